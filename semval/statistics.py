@@ -1,0 +1,81 @@
+"""Per-run statistics rows, equal to COLMAP's model_analyzer summary of a Reconstruction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import semval  # noqa: F401  (import order: cv2 before pycolmap)
+import pandas as pd
+import pycolmap
+
+# Column order of every statistics table (a public contract: users' scripts read these).
+COLUMNS: tuple[str, ...] = (
+    "scene", "run", "mapper", "seed", "stage", "status", "cameras", "images",
+    "registered_images", "points", "observations", "mean_track_length",
+    "mean_observations_per_image", "mean_reprojection_error", "points_removed",
+    "observations_removed",
+)
+
+# Stages in report order; later issues append rows for the validated stages.
+STAGES: tuple[str, ...] = ("raw", "consistent", "static", "unoccluded", "reprojection", "validated")
+
+
+def model_statistics(rec: pycolmap.Reconstruction) -> dict[str, float | int]:
+    """The model_analyzer figures of ``rec`` (zeros for an empty model)."""
+    return {
+        "cameras": int(rec.num_cameras()),
+        "images": int(rec.num_images()),
+        "registered_images": int(rec.num_reg_images()),
+        "points": int(rec.num_points3D()),
+        "observations": int(rec.compute_num_observations()),
+        "mean_track_length": float(rec.compute_mean_track_length()) if rec.num_points3D() else 0.0,
+        "mean_observations_per_image": (
+            float(rec.compute_mean_observations_per_reg_image()) if rec.num_reg_images() else 0.0
+        ),
+        "mean_reprojection_error": (
+            float(rec.compute_mean_reprojection_error()) if rec.num_points3D() else 0.0
+        ),
+    }
+
+
+def statistics_row(
+    rec: pycolmap.Reconstruction | None,
+    *,
+    scene: str,
+    run: str,
+    mapper: str,
+    seed: int,
+    stage: str,
+    status: str = "ok",
+    reference: pycolmap.Reconstruction | None = None,
+    **extra,
+) -> dict:
+    """One statistics row; ``reference`` (the raw model) gives points/observations removed."""
+    figures = model_statistics(rec) if rec is not None else model_statistics(pycolmap.Reconstruction())
+    removed_points = removed_obs = 0
+    if reference is not None and rec is not None:
+        removed_points = int(reference.num_points3D()) - figures["points"]
+        removed_obs = int(reference.compute_num_observations()) - figures["observations"]
+    row = {
+        "scene": scene, "run": run, "mapper": mapper, "seed": int(seed), "stage": stage,
+        "status": status, **figures,
+        "points_removed": removed_points, "observations_removed": removed_obs,
+    }
+    row.update(extra)
+    return row
+
+
+def rows_to_frame(rows: list[dict]) -> pd.DataFrame:
+    """A statistics DataFrame with the contract columns first, extra columns after."""
+    frame = pd.DataFrame(rows)
+    extra = [c for c in frame.columns if c not in COLUMNS]
+    return frame.reindex(columns=[*COLUMNS, *extra])
+
+
+def write_table(frame: pd.DataFrame, path: Path) -> None:
+    """Write a Parquet table atomically (temp file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    frame.to_parquet(tmp, index=False)
+    tmp.replace(path)
