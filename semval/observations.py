@@ -1,0 +1,319 @@
+"""The observation table: one row per observation (track element) of every 3D point, labelled.
+
+Observations are read straight from the model's COLMAP binary files with NumPy, because
+pycolmap 4 exposes keypoints and tracks only object by object (about 0.6 M observations/s
+from Python; the binary files give tens of millions). The only Python loops are one per
+image (and one per 3D point to find its record in ``points3D.bin``); all per-observation
+work is array work.
+
+Pixel convention (COLMAP): the centre of the top-left pixel is at (0.5, 0.5), so a keypoint
+at (x, y) lies in pixel column ``floor(x)``, row ``floor(y)``, and is inside an image of
+width w and height h when ``0 <= x < w`` and ``0 <= y < h``. A keypoint outside its image,
+or a label value that is not a class of the table, gets ``UNLABELLED_ID`` and the label
+``"unlabelled"``; both are counted on the returned :class:`ObservationTable`.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import tempfile
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import semval  # noqa: F401  (import order: cv2 before pycolmap)
+import cv2
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.csv as pa_csv
+import pycolmap
+
+from semval.classes import UNLABELLED_ID
+from semval.io import InputError
+from semval.statistics import write_table
+
+UNLABELLED = "unlabelled"
+
+OBSERVATION_COLUMNS: tuple[str, ...] = (
+    "point3D_id", "image_id", "image_name", "point2D_idx", "x", "y", "X", "Y", "Z",
+    "label_id", "label", "confidence",
+)
+
+# Appendix "Semantically Labelled 3D Points" layout: CSV column <- observation column.
+LABELLED_POINTS_COLUMNS: dict[str, str] = {
+    "imageid": "image_id", "X2D": "x", "Y2D": "y", "X3D": "X", "Y3D": "Y", "Z3D": "Z",
+    "INTENSITY": "label_id", "SEMANTIC_LABEL": "label",
+}
+
+# An image name -> a per-pixel array (label ids, or confidences) at the image's resolution.
+PixelMaps = Mapping[str, np.ndarray] | Callable[[str], np.ndarray]
+
+_INVALID_POINT3D_ID = -1  # COLMAP's uint64 max, read as int64
+_POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<i8")])
+_POINT3D_HEAD = struct.Struct("<Q3d3BdQ")  # id, xyz, rgb, error, track length
+
+
+@dataclass(frozen=True)
+class ModelObservations:
+    """The observations and 3D points of a binary model, as flat arrays."""
+
+    image_ids: np.ndarray  # (images,) uint32, file order
+    image_names: list[str]  # (images,)
+    image_sizes: np.ndarray  # (images, 2) width, height from the image's camera
+    image_index: np.ndarray  # (observations,) row into the per-image arrays
+    point2D_idx: np.ndarray  # (observations,) uint32
+    xy: np.ndarray  # (observations, 2) float64 keypoint position
+    point3D_id: np.ndarray  # (observations,) int64
+    points3D_id: np.ndarray  # (points,) int64, file order
+    points_xyz: np.ndarray  # (points, 3) float64
+    points_rgb: np.ndarray  # (points, 3) uint8
+
+    @property
+    def num_observations(self) -> int:
+        return len(self.point3D_id)
+
+
+@dataclass(frozen=True)
+class ObservationTable:
+    """The observation table plus the counts of observations that could not be labelled."""
+
+    frame: pd.DataFrame
+    outside_image: int  # keypoints outside their image
+    unknown_label: int  # label values that are not a class of the table
+
+
+def label_loader(labels_dir: Path) -> Callable[[str], np.ndarray]:
+    """Image name -> label map read from ``{labels_dir}/{image_stem}.png`` as stored (uint8 ids)."""
+    labels_dir = Path(labels_dir)
+
+    def load(image_name: str) -> np.ndarray:
+        path = labels_dir / f"{Path(image_name).with_suffix('').as_posix()}.png"
+        label_map = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if label_map is None:
+            raise InputError(f"{path}: label image missing or unreadable; run the segmentation stage")
+        if label_map.ndim != 2:
+            raise InputError(f"{path}: label image must have one channel of class ids, not {label_map.shape}")
+        return label_map
+
+    return load
+
+
+def read_model_observations(model: pycolmap.Reconstruction | Path | str) -> ModelObservations:
+    """All observations of a model (a Reconstruction, or a directory with a binary model)."""
+    if isinstance(model, pycolmap.Reconstruction):
+        with tempfile.TemporaryDirectory(prefix="semval-model-") as scratch:
+            model.write_binary(scratch)
+            return _read_binary_model(Path(scratch))
+    model_dir = Path(model)
+    if not (model_dir / "images.bin").is_file():  # a text model: let pycolmap convert it
+        return read_model_observations(pycolmap.Reconstruction(model_dir))
+    return _read_binary_model(model_dir)
+
+
+def build_observations(
+    model: pycolmap.Reconstruction | Path | str | ModelObservations,
+    labels: PixelMaps,
+    class_names: Sequence[str],
+    confidences: PixelMaps | None = None,
+) -> ObservationTable:
+    """The labelled observation table of ``model`` (columns ``OBSERVATION_COLUMNS``).
+
+    ``labels`` gives each image's label map (class ids indexing ``class_names``) at the image's
+    resolution; ``confidences`` optionally gives same-sized per-pixel confidences, sampled at
+    the same pixel (NaN outside the image). Rows are in image order, then keypoint order.
+    """
+    if UNLABELLED in class_names:
+        raise InputError(f"class name '{UNLABELLED}' is reserved for observations without a label")
+    if len(class_names) >= UNLABELLED_ID:
+        raise InputError(f"at most {UNLABELLED_ID} classes fit uint8 label ids, got {len(class_names)}")
+    data = model if isinstance(model, ModelObservations) else read_model_observations(model)
+    n_obs = data.num_observations
+    label_id = np.full(n_obs, UNLABELLED_ID, dtype=np.uint8)
+    confidence = np.full(n_obs, np.nan, dtype=np.float32) if confidences is not None else None
+    inside = np.zeros(n_obs, dtype=bool)
+    unknown_label = 0
+
+    bounds = np.searchsorted(data.image_index, np.arange(len(data.image_ids) + 1))
+    observed = [i for i in range(len(data.image_ids)) if bounds[i + 1] > bounds[i]]
+    names = [data.image_names[i] for i in observed]
+    for i, label_map, confidence_map in zip(
+        observed, _maps_in_order(labels, names), _maps_in_order(confidences, names)
+    ):
+        rows = slice(bounds[i], bounds[i + 1])
+        width, height = (int(v) for v in data.image_sizes[i])
+        if label_map.shape[:2] != (height, width):
+            raise InputError(
+                f"label map of {data.image_names[i]} is {label_map.shape[1]}x{label_map.shape[0]}, "
+                f"the image is {width}x{height}; label maps must be at the image's resolution")
+        x, y = data.xy[rows, 0], data.xy[rows, 1]
+        in_image = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+        inside[rows] = in_image
+        col = np.floor(x[in_image]).astype(np.intp)
+        row = np.floor(y[in_image]).astype(np.intp)
+        values = label_map[row, col]
+        known = values < len(class_names)
+        unknown_label += int(np.count_nonzero(~known))
+        image_labels = np.full(len(x), UNLABELLED_ID, dtype=np.uint8)
+        image_labels[np.flatnonzero(in_image)[known]] = values[known]
+        label_id[rows] = image_labels
+        if confidence is not None:
+            if confidence_map.shape[:2] != (height, width):
+                raise InputError(f"confidence map of {data.image_names[i]} is not {width}x{height}")
+            image_confidence = np.full(len(x), np.nan, dtype=np.float32)
+            image_confidence[in_image] = confidence_map[row, col]
+            confidence[rows] = image_confidence
+
+    point_row = _rows_of_points(data.points3D_id, data.point3D_id)
+    xyz = data.points_xyz[point_row]
+    label_codes = np.where(label_id == UNLABELLED_ID, len(class_names), label_id)
+    columns = {
+        "point3D_id": data.point3D_id,
+        "image_id": data.image_ids[data.image_index],
+        "image_name": pd.Categorical.from_codes(data.image_index, categories=data.image_names),
+        "point2D_idx": data.point2D_idx,
+        "x": data.xy[:, 0], "y": data.xy[:, 1],
+        "X": xyz[:, 0], "Y": xyz[:, 1], "Z": xyz[:, 2],
+        "label_id": label_id,
+        "label": pd.Categorical.from_codes(label_codes, categories=[*class_names, UNLABELLED]),
+    }
+    if confidence is not None:
+        columns["confidence"] = confidence
+    frame = pd.DataFrame(columns, copy=False)
+    return ObservationTable(
+        frame=frame, outside_image=int(n_obs - np.count_nonzero(inside)), unknown_label=unknown_label)
+
+
+def write_observations(frame: pd.DataFrame, path: Path) -> None:
+    """Write ``observations.parquet`` atomically (categorical columns stay categorical)."""
+    write_table(frame, path)
+
+
+def read_observations(path: Path) -> pd.DataFrame:
+    return pd.read_parquet(path)
+
+
+def write_labelled_points_csv(frame: pd.DataFrame, path: Path) -> None:
+    """Write the appendix CSV layout atomically, one row per observation.
+
+    ``imageid`` is the COLMAP image id; ``INTENSITY`` is, as in the report's appendix, the
+    value of the segmentation output at the keypoint (the label id; 255 when unlabelled).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    table = pa.table({
+        csv_name: (frame[column].astype(str) if column == "label" else frame[column]).to_numpy()
+        for csv_name, column in LABELLED_POINTS_COLUMNS.items()
+    })
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    pa_csv.write_csv(table, tmp, pa_csv.WriteOptions(quoting_style="needed"))
+    tmp.replace(path)
+
+
+def _maps_in_order(maps: PixelMaps | None, names: Sequence[str]) -> Iterator[np.ndarray | None]:
+    """The maps of ``names`` in order; files are decoded two at a time (cv2 releases the GIL)."""
+    if maps is None:
+        return iter([None] * len(names))
+    if isinstance(maps, Mapping):
+        missing = [n for n in names if n not in maps]
+        if missing:
+            raise InputError(f"no label map for image(s) {', '.join(missing[:5])}")
+        return (maps[n] for n in names)
+    return _prefetched(maps, names)
+
+
+def _prefetched(load: Callable[[str], np.ndarray], names: Sequence[str], depth: int = 8) -> Iterator[np.ndarray]:
+    """``load(name)`` for each name in order, at most ``depth`` maps ahead (bounded memory)."""
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pending: deque[Future] = deque()
+        for name in names:
+            pending.append(pool.submit(load, name))
+            if len(pending) > depth:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
+def _rows_of_points(points3D_id: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Row in ``points3D_id`` of each id in ``wanted``; a missing id means a corrupt model."""
+    if len(points3D_id) == 0:
+        if len(wanted):
+            raise InputError("model is inconsistent: keypoints refer to 3D points but there are none")
+        return np.empty(0, dtype=np.intp)
+    order = np.argsort(points3D_id)
+    rows = order[np.minimum(np.searchsorted(points3D_id, wanted, sorter=order), len(order) - 1)]
+    if np.any(points3D_id[rows] != wanted):
+        raise InputError("model is inconsistent: an image keypoint refers to a missing 3D point")
+    return rows
+
+
+def _read_binary_model(model_dir: Path) -> ModelObservations:
+    sizes = _read_camera_sizes(model_dir / "cameras.bin")
+    buf = (model_dir / "images.bin").read_bytes()
+    (num_images,) = struct.unpack_from("<Q", buf, 0)
+    offset = 8
+    image_ids = np.empty(num_images, dtype=np.uint32)
+    image_sizes = np.empty((num_images, 2), dtype=np.int64)
+    names: list[str] = []
+    per_image = []
+    for i in range(num_images):
+        image_id, camera_id = struct.unpack_from("<I56xI", buf, offset)
+        name_end = buf.index(b"\0", offset + 64)
+        names.append(buf[offset + 64:name_end].decode())
+        (num_points2D,) = struct.unpack_from("<Q", buf, name_end + 1)
+        points2D = np.frombuffer(buf, dtype=_POINT2D, count=num_points2D, offset=name_end + 9)
+        offset = name_end + 9 + num_points2D * _POINT2D.itemsize
+        image_ids[i] = image_id
+        image_sizes[i] = sizes[camera_id]
+        observed = np.flatnonzero(points2D["point3D_id"] != _INVALID_POINT3D_ID)
+        per_image.append((observed, points2D[observed]))
+    image_index = np.repeat(np.arange(num_images, dtype=np.int32), [len(o) for o, _ in per_image])
+    points2D = np.concatenate([p for _, p in per_image]) if per_image else np.empty(0, _POINT2D)
+    points3D_id, xyz, rgb = _read_points3D(model_dir / "points3D.bin")
+    return ModelObservations(
+        image_ids=image_ids, image_names=names, image_sizes=image_sizes, image_index=image_index,
+        point2D_idx=(np.concatenate([o for o, _ in per_image]) if per_image else np.empty(0)).astype(np.uint32),
+        xy=np.column_stack([points2D["x"], points2D["y"]]),
+        point3D_id=np.ascontiguousarray(points2D["point3D_id"]),
+        points3D_id=points3D_id, points_xyz=xyz, points_rgb=rgb,
+    )
+
+
+def _read_points3D(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ids, positions and colours; the loop only hops from record to record."""
+    buf = path.read_bytes()
+    (num_points,) = struct.unpack_from("<Q", buf, 0)
+    starts = np.empty(num_points, dtype=np.int64)
+    track_length = struct.Struct("<Q").unpack_from
+    offset = 8
+    for k in range(num_points):
+        starts[k] = offset
+        offset += _POINT3D_HEAD.size + 8 * track_length(buf, offset + 43)[0]
+    if offset != len(buf):
+        raise InputError(f"{path}: unexpected size; not a COLMAP binary points3D file")
+    raw = np.frombuffer(buf, dtype=np.uint8)
+    head = raw[starts[:, None] + np.arange(35)]
+    ids = head[:, :8].copy().view("<i8").ravel()
+    xyz = head[:, 8:32].copy().view("<f8")
+    rgb = head[:, 32:35].copy()
+    return ids, xyz, rgb
+
+
+def _read_camera_sizes(path: Path) -> dict[int, tuple[int, int]]:
+    buf = path.read_bytes()
+    (num_cameras,) = struct.unpack_from("<Q", buf, 0)
+    offset = 8
+    sizes = {}
+    for _ in range(num_cameras):
+        camera_id, model_id, width, height = struct.unpack_from("<IiQQ", buf, offset)
+        sizes[camera_id] = (width, height)
+        offset += 24 + 8 * _num_camera_params(model_id)
+    return sizes
+
+
+def _num_camera_params(model_id: int) -> int:
+    camera = pycolmap.Camera.create_from_model_id(0, pycolmap.CameraModelId(model_id), 1.0, 1, 1)
+    return len(camera.params)
