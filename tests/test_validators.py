@@ -1,0 +1,113 @@
+"""Validators over the observation table: majority, tie and unlabelled rules, sequencing."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+import pytest
+
+from hand_models import BUILDING, CAR, CLASS_NAMES, GROUPS, ROAD, SKY, votes_frame
+from semval.classes import UNLABELLED_ID as UNL
+from semval.validators import (
+    apply_in_sequence, group_label_ids, label_votes, motion_removal, semantic_consistency,
+    violation_points,
+)
+
+DYNAMIC = group_label_ids(CLASS_NAMES, GROUPS, "dynamic")
+
+
+def drops_per_point(frame, drop) -> list[list[bool]]:
+    return [drop[frame["point3D_id"].to_numpy() == pid].tolist() for pid in frame["point3D_id"].unique()]
+
+
+def test_consistency_drops_the_minority_observation():
+    frame = votes_frame([[BUILDING, BUILDING, ROAD], [ROAD, ROAD]])
+    drop = semantic_consistency(frame)
+    assert drops_per_point(frame, drop) == [[False, False, True], [False, False]]
+    assert violation_points(frame, drop) == 1
+
+
+def test_two_observation_point_losing_one_is_dropped_entirely():
+    frame = votes_frame([[BUILDING, ROAD], [BUILDING, BUILDING, BUILDING, ROAD]])
+    drop = semantic_consistency(frame)
+    assert drops_per_point(frame, drop) == [[True, True], [False, False, False, True]]
+    assert violation_points(frame, drop) == 2
+
+
+def test_tied_point_is_dropped_entirely_as_ambiguous():
+    frame = votes_frame([[ROAD, ROAD, BUILDING, BUILDING], [SKY, CAR, ROAD]])
+    drop = semantic_consistency(frame)
+    assert drop.all()
+    votes = label_votes(frame)
+    assert votes.tied.tolist() == [True, True]
+    assert votes.majority.tolist() == [UNL, UNL]
+
+
+def test_unlabelled_observations_do_not_vote_and_are_dropped():
+    frame = votes_frame([[ROAD, ROAD, UNL], [ROAD, UNL, UNL], [UNL, UNL], [BUILDING, BUILDING, UNL, UNL, ROAD]])
+    drop = semantic_consistency(frame)
+    assert drops_per_point(frame, drop) == [
+        [False, False, True], [True, True, True], [True, True], [False, False, True, True, True],
+    ]
+
+
+def test_min_track_length_applies_after_dropping():
+    frame = votes_frame([[ROAD, ROAD, BUILDING], [ROAD, ROAD, ROAD]])
+    drop = semantic_consistency(frame, min_track_length=3)
+    assert drops_per_point(frame, drop) == [[True, True, True], [False, False, False]]
+
+
+def test_motion_removal_removes_dynamic_majority_points():
+    frame = votes_frame([
+        [CAR, CAR, BUILDING],  # dynamic majority: removed
+        [BUILDING, BUILDING, CAR],  # dynamic minority: kept
+        [SKY, SKY, UNL, UNL, UNL],  # unlabelled do not vote: removed
+        [CAR, BUILDING],  # tie with a dynamic label: removed
+        [ROAD, BUILDING],  # tie without one: kept
+        [UNL, UNL],  # no evidence of motion: kept
+    ])
+    drop = motion_removal(frame, DYNAMIC)
+    assert drops_per_point(frame, drop) == [
+        [True] * 3, [False] * 3, [True] * 5, [True] * 2, [False] * 2, [False] * 2,
+    ]
+    assert violation_points(frame, drop) == 3
+
+
+def test_motion_removal_ignores_dynamic_ids_absent_from_the_table():
+    frame = votes_frame([[ROAD, ROAD]])
+    assert not motion_removal(frame, [CAR, 17, 250]).any()
+
+
+def test_inactive_observations_neither_vote_nor_are_marked():
+    frame = votes_frame([[CAR, CAR, BUILDING, BUILDING, BUILDING]])
+    active = np.array([True, True, False, False, True])
+    assert motion_removal(frame, DYNAMIC, active=active).tolist() == [True, True, False, False, True]
+    assert semantic_consistency(frame, active=active).tolist() == [False, False, False, False, True]
+
+
+def test_validated_runs_consistency_then_motion_removal():
+    frame = votes_frame([
+        [CAR, CAR, BUILDING, BUILDING, BUILDING],  # consistency keeps the buildings: static
+        [CAR, CAR, CAR, BUILDING],  # consistency keeps the cars, motion removes them
+        [ROAD, ROAD],
+    ])
+    steps = [partial(semantic_consistency, min_track_length=2), partial(motion_removal, dynamic_ids=DYNAMIC)]
+    drop = apply_in_sequence(frame, steps)
+    assert drops_per_point(frame, drop) == [
+        [True, True, False, False, False], [True] * 4, [False, False],
+    ]
+    assert violation_points(frame, drop) == 2
+
+
+def test_group_label_ids_refuses_unknown_classes():
+    assert DYNAMIC == [CAR, SKY]
+    with pytest.raises(ValueError, match="tram"):
+        group_label_ids(CLASS_NAMES, {"dynamic": ("car", "tram")}, "dynamic")
+
+
+def test_empty_table():
+    frame = votes_frame([])
+    assert semantic_consistency(frame).shape == (0,)
+    assert motion_removal(frame, DYNAMIC).shape == (0,)
+    assert violation_points(frame, np.zeros(0, dtype=bool)) == 0
