@@ -29,7 +29,9 @@ def labelled_points(obs: pd.DataFrame, drop: np.ndarray | None = None) -> pd.Dat
     active = ~effective_drop(obs, drop) if drop is not None else np.ones(len(obs), dtype=bool)
     votes = label_votes(obs, active)
     kept_points = np.bincount(votes.point_codes[active], minlength=len(votes.top)) > 0
-    _, first_row = np.unique(votes.point_codes, return_index=True)
+    # Point codes are numbered in order of first appearance, so a new code marks a first row.
+    codes = votes.point_codes
+    first_row = np.flatnonzero(np.r_[True, codes[1:] > np.maximum.accumulate(codes)[:-1]]) if len(codes) else codes
     rows = first_row[kept_points]
     return pd.DataFrame({
         "point3D_id": obs["point3D_id"].to_numpy()[rows],

@@ -204,10 +204,8 @@ def write_labelled_points_csv(frame: pd.DataFrame, path: Path) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    table = pa.table({
-        csv_name: (frame[column].astype(str) if column == "label" else frame[column]).to_numpy()
-        for csv_name, column in LABELLED_POINTS_COLUMNS.items()
-    })
+    selected = frame[list(LABELLED_POINTS_COLUMNS.values())].set_axis(list(LABELLED_POINTS_COLUMNS), axis=1)
+    table = pa.Table.from_pandas(selected, preserve_index=False)  # labels stay a dictionary
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     pa_csv.write_csv(table, tmp, pa_csv.WriteOptions(quoting_style="needed"))
     tmp.replace(path)
@@ -243,8 +241,13 @@ def _rows_of_points(points3D_id: np.ndarray, wanted: np.ndarray) -> np.ndarray:
         if len(wanted):
             raise InputError("model is inconsistent: keypoints refer to 3D points but there are none")
         return np.empty(0, dtype=np.intp)
-    order = np.argsort(points3D_id)
-    rows = order[np.minimum(np.searchsorted(points3D_id, wanted, sorter=order), len(order) - 1)]
+    if 0 <= points3D_id.min() and points3D_id.max() < 4 * len(points3D_id) + 1024:
+        row_of_id = np.zeros(int(points3D_id.max()) + 1, dtype=np.intp)  # dense ids: a lookup table
+        row_of_id[points3D_id] = np.arange(len(points3D_id))
+        rows = row_of_id[np.clip(wanted, 0, len(row_of_id) - 1)]
+    else:
+        order = np.argsort(points3D_id)
+        rows = order[np.minimum(np.searchsorted(points3D_id, wanted, sorter=order), len(order) - 1)]
     if np.any(points3D_id[rows] != wanted):
         raise InputError("model is inconsistent: an image keypoint refers to a missing 3D point")
     return rows
@@ -272,20 +275,54 @@ def _read_binary_model(model_dir: Path) -> ModelObservations:
         per_image.append((observed, points2D[observed]))
     image_index = np.repeat(np.arange(num_images, dtype=np.int32), [len(o) for o, _ in per_image])
     points2D = np.concatenate([p for _, p in per_image]) if per_image else np.empty(0, _POINT2D)
-    points3D_id, xyz, rgb = _read_points3D(model_dir / "points3D.bin")
+    point3D_id = np.ascontiguousarray(points2D["point3D_id"])
+    points3D_id, xyz, rgb = _read_points3D(model_dir / "points3D.bin", point3D_id)
     return ModelObservations(
         image_ids=image_ids, image_names=names, image_sizes=image_sizes, image_index=image_index,
         point2D_idx=(np.concatenate([o for o, _ in per_image]) if per_image else np.empty(0)).astype(np.uint32),
         xy=np.column_stack([points2D["x"], points2D["y"]]),
-        point3D_id=np.ascontiguousarray(points2D["point3D_id"]),
-        points3D_id=points3D_id, points_xyz=xyz, points_rgb=rgb,
+        point3D_id=point3D_id, points3D_id=points3D_id, points_xyz=xyz, points_rgb=rgb,
     )
 
 
-def _read_points3D(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ids, positions and colours; the loop only hops from record to record."""
+def _read_points3D(path: Path, observed_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ids, positions and colours of the 3D points, in file order.
+
+    Records have variable length (the track). COLMAP writes them by ascending id, so the
+    record starts follow from the track lengths counted in images.bin; if the ids found at
+    those starts disagree, the records are walked one by one instead.
+    """
     buf = path.read_bytes()
     (num_points,) = struct.unpack_from("<Q", buf, 0)
+    raw = np.frombuffer(buf, dtype=np.uint8)
+    starts = _record_starts_by_ascending_id(raw, num_points, observed_ids)
+    if starts is None:
+        starts = _walk_record_starts(buf, num_points, path)
+    head = raw[starts[:, None] + np.arange(35)]
+    ids = head[:, :8].copy().view("<i8").ravel()
+    xyz = head[:, 8:32].copy().view("<f8")
+    rgb = head[:, 32:35].copy()
+    return ids, xyz, rgb
+
+
+def _record_starts_by_ascending_id(raw: np.ndarray, num_points: int, observed_ids: np.ndarray) -> np.ndarray | None:
+    if len(observed_ids) and 0 <= observed_ids.min() and observed_ids.max() < 4 * len(observed_ids):
+        counts = np.bincount(observed_ids)  # dense ids (the usual case): no sort needed
+        ids = np.flatnonzero(counts)
+        track_lengths = counts[ids]
+    else:
+        ids, track_lengths = np.unique(observed_ids, return_counts=True)
+    if len(ids) != num_points:
+        return None
+    sizes = _POINT3D_HEAD.size + 8 * track_lengths
+    starts = 8 + np.concatenate([[0], np.cumsum(sizes[:-1])]) if num_points else np.zeros(0, np.int64)
+    if 8 + sizes.sum() != len(raw):
+        return None
+    found = raw[starts[:, None] + np.arange(8)].copy().view("<i8").ravel()
+    return starts if np.array_equal(found, ids) else None
+
+
+def _walk_record_starts(buf: bytes, num_points: int, path: Path) -> np.ndarray:
     starts = np.empty(num_points, dtype=np.int64)
     track_length = struct.Struct("<Q").unpack_from
     offset = 8
@@ -294,12 +331,7 @@ def _read_points3D(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         offset += _POINT3D_HEAD.size + 8 * track_length(buf, offset + 43)[0]
     if offset != len(buf):
         raise InputError(f"{path}: unexpected size; not a COLMAP binary points3D file")
-    raw = np.frombuffer(buf, dtype=np.uint8)
-    head = raw[starts[:, None] + np.arange(35)]
-    ids = head[:, :8].copy().view("<i8").ravel()
-    xyz = head[:, 8:32].copy().view("<f8")
-    rgb = head[:, 32:35].copy()
-    return ids, xyz, rgb
+    return starts
 
 
 def _read_camera_sizes(path: Path) -> dict[int, tuple[int, int]]:

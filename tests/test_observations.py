@@ -135,3 +135,35 @@ def test_csv_matches_parquet(tmp_path):
 def test_model_without_points_gives_an_empty_table():
     frame = build_observations(hand_model([]), column_label_maps(COLUMN_LABELS), CLASS_NAMES).frame
     assert len(frame) == 0 and tuple(frame.columns)[:3] == ("point3D_id", "image_id", "image_name")
+
+
+def test_points_file_in_any_record_order_is_read(tmp_path):
+    """COLMAP writes points by ascending id; another order takes the record-by-record path."""
+    rec = edge_model()
+    rec.write_binary(tmp_path)
+    labels = column_label_maps(COLUMN_LABELS)
+    expected = build_observations(tmp_path, labels, CLASS_NAMES).frame
+    points_file = tmp_path / "points3D.bin"
+    data = points_file.read_bytes()
+    records, offset = [], 8
+    while offset < len(data):
+        track_length = int.from_bytes(data[offset + 43:offset + 51], "little")
+        records.append(data[offset:offset + 51 + 8 * track_length])
+        offset += 51 + 8 * track_length
+    points_file.write_bytes(data[:8] + b"".join(reversed(records)))
+    pd.testing.assert_frame_equal(build_observations(tmp_path, labels, CLASS_NAMES).frame, expected)
+
+
+def test_sparse_point_ids_are_looked_up(tmp_path):
+    rec = edge_model()
+    far = pycolmap.Point3D()
+    far.xyz = np.array([1.0, 2.0, 3.0])
+    far.track = pycolmap.Track()
+    for image_id in (1, 2):
+        image = rec.image(image_id)
+        image.points2D.append(pycolmap.Point2D(np.array([0.5, 0.5])))
+        far.track.add_element(image_id, len(image.points2D) - 1)
+    rec.add_point3D_with_id(10**12, far)
+    frame = build_observations(rec, column_label_maps(COLUMN_LABELS), CLASS_NAMES).frame
+    far_rows = frame[frame["point3D_id"] == 10**12]
+    assert len(far_rows) == 2 and (far_rows[["X", "Y", "Z"]].to_numpy() == [1.0, 2.0, 3.0]).all()
