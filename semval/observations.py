@@ -70,7 +70,6 @@ class ModelObservations:
     point3D_id: np.ndarray  # (observations,) int64
     points3D_id: np.ndarray  # (points,) int64, file order
     points_xyz: np.ndarray  # (points, 3) float64
-    points_rgb: np.ndarray  # (points, 3) uint8
 
     @property
     def num_observations(self) -> int:
@@ -145,10 +144,10 @@ def build_observations(
     ):
         rows = slice(bounds[i], bounds[i + 1])
         width, height = (int(v) for v in data.image_sizes[i])
-        if label_map.shape[:2] != (height, width):
+        if label_map.shape != (height, width):
             raise InputError(
-                f"label map of {data.image_names[i]} is {label_map.shape[1]}x{label_map.shape[0]}, "
-                f"the image is {width}x{height}; label maps must be at the image's resolution")
+                f"label map of {data.image_names[i]} has shape {label_map.shape}, the image is "
+                f"{width}x{height}; label maps must be one channel at the image's resolution")
         x, y = data.xy[rows, 0], data.xy[rows, 1]
         in_image = (x >= 0) & (x < width) & (y >= 0) & (y < height)
         inside[rows] = in_image
@@ -161,7 +160,7 @@ def build_observations(
         image_labels[np.flatnonzero(in_image)[known]] = values[known]
         label_id[rows] = image_labels
         if confidence is not None:
-            if confidence_map.shape[:2] != (height, width):
+            if confidence_map.shape != (height, width):
                 raise InputError(f"confidence map of {data.image_names[i]} is not {width}x{height}")
             image_confidence = np.full(len(x), np.nan, dtype=np.float32)
             image_confidence[in_image] = confidence_map[row, col]
@@ -276,17 +275,17 @@ def _read_binary_model(model_dir: Path) -> ModelObservations:
     image_index = np.repeat(np.arange(num_images, dtype=np.int32), [len(o) for o, _ in per_image])
     points2D = np.concatenate([p for _, p in per_image]) if per_image else np.empty(0, _POINT2D)
     point3D_id = np.ascontiguousarray(points2D["point3D_id"])
-    points3D_id, xyz, rgb = _read_points3D(model_dir / "points3D.bin", point3D_id)
+    points3D_id, xyz = _read_points3D(model_dir / "points3D.bin", point3D_id)
     return ModelObservations(
         image_ids=image_ids, image_names=names, image_sizes=image_sizes, image_index=image_index,
         point2D_idx=(np.concatenate([o for o, _ in per_image]) if per_image else np.empty(0)).astype(np.uint32),
         xy=np.column_stack([points2D["x"], points2D["y"]]),
-        point3D_id=point3D_id, points3D_id=points3D_id, points_xyz=xyz, points_rgb=rgb,
+        point3D_id=point3D_id, points3D_id=points3D_id, points_xyz=xyz,
     )
 
 
-def _read_points3D(path: Path, observed_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ids, positions and colours of the 3D points, in file order.
+def _read_points3D(path: Path, observed_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ids and positions of the 3D points, in file order.
 
     Records have variable length (the track). COLMAP writes them by ascending id, so the
     record starts follow from the track lengths counted in images.bin; if the ids found at
@@ -298,11 +297,8 @@ def _read_points3D(path: Path, observed_ids: np.ndarray) -> tuple[np.ndarray, np
     starts = _record_starts_by_ascending_id(raw, num_points, observed_ids)
     if starts is None:
         starts = _walk_record_starts(buf, num_points, path)
-    head = raw[starts[:, None] + np.arange(35)]
-    ids = head[:, :8].copy().view("<i8").ravel()
-    xyz = head[:, 8:32].copy().view("<f8")
-    rgb = head[:, 32:35].copy()
-    return ids, xyz, rgb
+    head = raw[starts[:, None] + np.arange(32)]
+    return head[:, :8].copy().view("<i8").ravel(), head[:, 8:32].copy().view("<f8")
 
 
 def _record_starts_by_ascending_id(raw: np.ndarray, num_points: int, observed_ids: np.ndarray) -> np.ndarray | None:
