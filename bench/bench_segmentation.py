@@ -1,0 +1,161 @@
+"""Accuracy and throughput of the segmentation stage on CamVid 0016E5 (needs ../shared).
+
+    .venv/bin/python bench/bench_segmentation.py [--frames N] [--threads 2]
+
+(1) mIoU of the Cityscapes preset through the stage for each resize strategy,
+(2) agreement of the ADE20K preset after its own mapping to CamVid classes,
+(3) the stage's images/s against a bare ``session.run`` loop on pre-resized images.
+Tables go to stdout, all figures to bench/out/segmentation.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+import semval  # noqa: E402,F401
+from semval.segmentation import SegmentationConfig, label_source, segment_images  # noqa: E402
+from semval.segmentation.inference import resize_image  # noqa: E402
+
+CAMVID = ROOT.parent / "shared" / "data" / "camvid-0016E5"
+CAMVID_CLASSES = ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "SignSymbol", "Fence",
+                  "Car", "Pedestrian", "Bicyclist")
+CAMVID_IGNORE = 11
+
+# Cityscapes trainId -> CamVid id (mapping of ../shared/README.md).
+CITYSCAPES_TO_CAMVID = np.array([3, 4, 1, 1, 7, 2, 6, 6, 5, 5, 0, 9, 10, 8, 8, 8, 8, 10, 10], np.uint8)
+# ADE20K-31 id -> CamVid id; classes CamVid lacks map to the ignore id and so count as wrong.
+ADE20K_TO_CAMVID_BY_NAME = {
+    "sky": 0, "wall": 1, "building": 1, "house": 1, "door": 1, "windowpane": 1, "road": 3,
+    "sidewalk": 4, "tree": 5, "plant": 5, "grass": 5, "earth": 5, "field": 5, "car": 8, "person": 9,
+}
+
+VARIANTS = {
+    "stretch (anchor: nearest)": {"strategy": "stretch", "upsample": "nearest"},
+    "stretch": {"strategy": "stretch"},
+    "letterbox": {"strategy": "letterbox"},
+    "tile": {"strategy": "tile"},
+    "stretch+flip": {"strategy": "stretch", "flip": True},
+    "tile+flip": {"strategy": "tile", "flip": True},
+    "tile x1.25": {"strategy": "tile", "scales": [1.25]},
+    "stretch+scales 1,1.5": {"strategy": "stretch", "scales": [1.0, 1.5]},
+    "tile+scales 1,1.25": {"strategy": "tile", "scales": [1.0, 1.25]},
+}
+
+
+def confusion(gt: np.ndarray, pred: np.ndarray, classes: int) -> np.ndarray:
+    valid = gt != CAMVID_IGNORE
+    return np.bincount(gt[valid].astype(np.int64) * classes + pred[valid], minlength=classes * classes
+                       ).reshape(classes, classes)
+
+
+def scores(matrix: np.ndarray, present_only: bool = False) -> dict:
+    tp = np.diag(matrix).astype(float)
+    union = matrix.sum(0) + matrix.sum(1) - tp
+    iou = np.where(union > 0, tp / np.maximum(union, 1), np.nan)
+    if present_only:
+        iou = np.where(matrix.sum(0) > 0, iou, np.nan)
+    return {"miou": float(np.nanmean(iou[:len(CAMVID_CLASSES)]) * 100),
+            "pixel_acc": float(tp.sum() / matrix.sum() * 100),
+            "iou": {name: round(float(v) * 100, 1) for name, v in zip(CAMVID_CLASSES, iou)}}
+
+
+def run_stage(frames: list[Path], config: dict, threads: int, to_camvid: np.ndarray) -> tuple[np.ndarray, float]:
+    """Confusion matrix over all frames and seconds per image, through segment_images."""
+    source = label_source(config, threads)
+    lut = np.full(256, CAMVID_IGNORE, np.uint8)
+    lut[:len(to_camvid)] = to_camvid
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        segment_images(frames, Path(out), source)
+        seconds = (time.perf_counter() - start) / len(frames)
+        matrix = np.zeros((len(CAMVID_CLASSES) + 1,) * 2, np.int64)
+        for frame in frames:
+            labels = cv2.imread(str(Path(out) / "labels" / f"{frame.stem}.png"), cv2.IMREAD_UNCHANGED)
+            gt = cv2.imread(str(CAMVID / "labels" / frame.name), cv2.IMREAD_UNCHANGED)
+            matrix += confusion(gt, lut[labels], len(CAMVID_CLASSES) + 1)
+    return matrix, seconds
+
+
+def bare_loop_seconds(frames: list[Path], threads: int) -> float:
+    """session.run alone on images already resized to the network input (same outputs as the stage)."""
+    source = label_source({"strategy": "stretch"}, threads)
+    segmenter = source.segmenter
+    entry = segmenter.entry
+    batch = [np.ascontiguousarray(resize_image(cv2.imread(str(f))[:, :, ::-1], entry.input_size))[None]
+             for f in frames]
+    outputs = [entry.scores_output, entry.ids_output]
+    segmenter.session.run(outputs, {entry.input_name: batch[0]})
+    start = time.perf_counter()
+    for tensor in batch:
+        segmenter.session.run(outputs, {entry.input_name: tensor})
+    return (time.perf_counter() - start) / len(frames)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=0, help="use the first N frames (0: all 101)")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3, help="alternating throughput rounds")
+    parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="names from VARIANTS")
+    args = parser.parse_args()
+    if not CAMVID.is_dir():
+        sys.exit(f"{CAMVID} not found: the benchmark needs ../shared beside the project root")
+    frames = sorted((CAMVID / "images").glob("*.png"))[:args.frames or None]
+    results: dict = {"frames": len(frames), "threads": args.threads, "strategies": {}}
+
+    default = SegmentationConfig()
+    print(f"CamVid 0016E5, {len(frames)} frames, {args.threads} threads; stage default: strategy="
+          f"{default.strategy} scales={list(default.scales)} flip={default.flip} upsample={default.upsample}")
+    header = f"{'variant':28s} {'mIoU':>5s} {'acc':>5s} {'s/img':>6s} " + " ".join(f"{c[:6]:>6s}" for c in CAMVID_CLASSES)
+    print("\n(1) Cityscapes preset -> CamVid\n" + header)
+    for name in args.variants:
+        matrix, seconds = run_stage(frames, VARIANTS[name], args.threads, CITYSCAPES_TO_CAMVID)
+        row = scores(matrix) | {"seconds_per_image": seconds, "config": VARIANTS[name]}
+        results["strategies"][name] = row
+        print(f"{name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} {seconds:6.3f} "
+              + " ".join(f"{v:6.1f}" for v in row["iou"].values()), flush=True)
+
+    from semval.segmentation import PRESETS
+    ade_lut = np.full(len(PRESETS["ade20k"].classes), CAMVID_IGNORE, np.uint8)
+    for class_name, camvid_id in ADE20K_TO_CAMVID_BY_NAME.items():
+        ade_lut[PRESETS["ade20k"].classes.index(class_name)] = camvid_id
+    print("\n(2) ADE20K preset -> CamVid (mIoU over the classes it can express)\n" + header)
+    results["ade20k"] = {}
+    for name in ("stretch", "tile"):
+        matrix, seconds = run_stage(frames, {"model": "ade20k", **VARIANTS[name]}, args.threads, ade_lut)
+        row = scores(matrix, present_only=True) | {"seconds_per_image": seconds}
+        results["ade20k"][name] = row
+        print(f"{'ade20k ' + name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} {seconds:6.3f} "
+              + " ".join(f"{v:6.1f}" for v in row["iou"].values()), flush=True)
+
+    # Alternate the two loops and keep each one's best round: the machine is shared.
+    bare_rounds, stage_rounds = [], []
+    for _ in range(args.rounds):
+        bare_rounds.append(bare_loop_seconds(frames, args.threads))
+        stage_rounds.append(run_stage(frames, {"strategy": "stretch", "upsample": "nearest"}, args.threads,
+                                      CITYSCAPES_TO_CAMVID)[1])
+    bare, stage = min(bare_rounds), min(stage_rounds)
+    results["throughput"] = {"bare_images_per_s": 1 / bare, "stage_images_per_s": 1 / stage, "ratio": bare / stage,
+                             "bare_rounds_s": bare_rounds, "stage_rounds_s": stage_rounds}
+    print(f"\n(3) throughput (stretch, one pass, best of {args.rounds} alternating rounds): bare session.run "
+          f"{1 / bare:.2f} img/s, stage {1 / stage:.2f} img/s (read, infer, write 3 files), ratio {bare / stage:.2f}")
+
+    out = ROOT / "bench" / "out"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "segmentation.json").write_text(json.dumps(results, indent=2))
+    print(f"wrote {out / 'segmentation.json'}")
+
+
+if __name__ == "__main__":
+    main()

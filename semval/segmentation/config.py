@@ -1,0 +1,83 @@
+"""The per-scene ``segmentation:`` block (schema: workflow/schemas/segmentation.schema.yaml)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
+
+from .errors import SegmentationError
+from .inference import InferenceOptions
+from .presets import preset, validate_groups
+
+DEFAULT_CHUNK_SIZE = 50
+
+
+@dataclass(frozen=True)
+class SegmentationConfig:
+    """Parsed block; defaults equal the schema's so the stage also works on an unvalidated dict.
+
+    ``masks`` switches from inference to mask import; ``classes`` (a preset name or a list
+    of names in id order) and ``mapping`` (PNG id -> class id) belong to mask import.
+    ``groups`` replaces the named class groups of the preset.
+    """
+
+    model: str | Mapping[str, Any] = "cityscapes"
+    strategy: str = InferenceOptions.strategy
+    scales: tuple[float, ...] = InferenceOptions.scales
+    flip: bool = InferenceOptions.flip
+    tile_overlap: float = InferenceOptions.tile_overlap
+    upsample: str = InferenceOptions.upsample
+    confidence: bool = True
+    chunk_size: int = DEFAULT_CHUNK_SIZE
+    masks: str | None = None
+    classes: str | tuple[str, ...] = "cityscapes"
+    mapping: Mapping[int, int] | None = None
+    groups: Mapping[str, tuple[str, ...]] | None = None
+
+    @classmethod
+    def from_mapping(cls, block: Mapping[str, Any] | None) -> "SegmentationConfig":
+        block = dict(block or {})
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(block) - known)
+        if unknown:
+            raise SegmentationError(f"segmentation: unknown key(s) {unknown}; known: {sorted(known)}")
+        if "scales" in block:
+            block["scales"] = tuple(float(s) for s in block["scales"])
+        if isinstance(block.get("classes"), list):
+            block["classes"] = tuple(block["classes"])
+        if block.get("groups") is not None:
+            block["groups"] = {g: tuple(members) for g, members in block["groups"].items()}
+        config = cls(**block)
+        if config.chunk_size < 1:
+            raise SegmentationError(f"segmentation.chunk_size must be >= 1, got {config.chunk_size}")
+        return config
+
+    @property
+    def inference(self) -> InferenceOptions:
+        return InferenceOptions(strategy=self.strategy, scales=self.scales, flip=self.flip,
+                                tile_overlap=self.tile_overlap, upsample=self.upsample)
+
+    def mask_classes(self) -> tuple[tuple[str, ...], Mapping[str, tuple[str, ...]]]:
+        """Class names and default groups of the imported masks."""
+        if isinstance(self.classes, str):
+            entry = preset(self.classes)
+            return entry.classes, entry.groups
+        return tuple(self.classes), {}
+
+    def resolve_groups(self, classes: tuple[str, ...], defaults: Mapping[str, tuple[str, ...]],
+                       ) -> dict[str, tuple[str, ...]]:
+        groups = {**defaults, **(self.groups or {})}
+        validate_groups(groups, classes, "segmentation.groups")
+        return groups
+
+
+def resolve_path(path: str | Path, project_root: Path) -> Path:
+    """Config paths are relative to the project root (where Snakemake runs)."""
+    path = Path(path)
+    return path if path.is_absolute() else project_root / path
+
+

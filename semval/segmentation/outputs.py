@@ -1,0 +1,70 @@
+"""Per-image outputs, written so a killed job never leaves a valid-looking partial file."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for
+
+from .errors import SegmentationError
+
+VIS_ALPHA = 0.5
+JPEG_QUALITY = 90
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write to a hidden temp file beside ``path``, then rename over it (atomic on POSIX)."""
+    temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(temp, "wb") as stream:
+            stream.write(data)
+        os.replace(temp, path)
+    finally:
+        temp.unlink(missing_ok=True)
+
+
+def write_image_atomic(path: Path, image: np.ndarray, params: tuple[int, ...] = ()) -> None:
+    """Encode by ``path``'s extension (image in OpenCV channel order) and write atomically."""
+    ok, encoded = cv2.imencode(path.suffix, image, list(params))
+    if not ok:
+        raise SegmentationError(f"cannot encode {path}; check the output format")
+    write_atomic(path, encoded.tobytes())
+
+
+def class_palette(classes: tuple[str, ...]) -> np.ndarray:
+    """RGB rows per class id: the Cityscapes colours for Cityscapes classes, a fixed palette otherwise."""
+    known = CITYSCAPES_PALETTE if tuple(classes) == CITYSCAPES_CLASSES else None
+    return palette_for(len(classes), known)
+
+
+def blend_labels(image_rgb: np.ndarray, labels: np.ndarray, palette: np.ndarray) -> np.ndarray:
+    """Image with class colours blended in; unlabelled pixels keep the image."""
+    colours = np.zeros((256, 3), np.uint8)
+    colours[:len(palette)] = palette
+    coloured = colours[labels]
+    blended = cv2.addWeighted(image_rgb, 1.0 - VIS_ALPHA, coloured, VIS_ALPHA, 0.0)
+    unlabelled = labels == UNLABELLED_ID
+    blended[unlabelled] = image_rgb[unlabelled]
+    return blended
+
+
+def write_outputs(out_dir: Path, stem: str, image_rgb: np.ndarray, labels: np.ndarray,
+                  confidence: np.ndarray | None, palette: np.ndarray) -> None:
+    """labels/{stem}.png, confidence/{stem}.png (when given) and labels_vis/{stem}.jpg."""
+    write_image_atomic(out_dir / "labels" / f"{stem}.png", labels)
+    if confidence is not None:
+        write_image_atomic(out_dir / "confidence" / f"{stem}.png", confidence)
+    vis = blend_labels(image_rgb, labels, palette)
+    write_image_atomic(out_dir / "labels_vis" / f"{stem}.jpg", vis[:, :, ::-1],
+                       (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY))
+
+
+def class_fractions(labels: np.ndarray, num_classes: int) -> np.ndarray:
+    """Fraction of the image's pixels per class id (unlabelled pixels count in the total only)."""
+    counts = np.bincount(labels.ravel(), minlength=256)[:num_classes]
+    return counts / labels.size
