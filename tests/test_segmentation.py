@@ -416,7 +416,7 @@ def colour_scene(tmp_path, colour_models):
         expected[f"img{index}"] = labels
     entry = colour_models["nhwc-uint8-scores+ids"]
     model = {"path": entry.path, "sha256": entry.sha256, "input_name": "image", "input_size": [48, 48],
-             "classes": list(CLASS_NAMES), "ids_output": "ids", "scores_output": "scores", "file": "colour.onnx"}
+             "classes": list(CLASS_NAMES), "ids_output": "ids", "scores_output": "scores"}
     return sorted(images.glob("*.png")), expected, {"model": model}
 
 

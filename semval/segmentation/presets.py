@@ -7,7 +7,8 @@ override any field, so a user can swap in another export without touching code.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Mapping
 
 import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
@@ -127,6 +128,8 @@ def model_entry_from_config(model: str | Mapping[str, Any]) -> ModelEntry:
             overrides[name] = tuple(overrides[name])
     if base is None:
         overrides.setdefault("name", "custom")
+        if overrides.get("path"):
+            overrides.setdefault("file", Path(overrides["path"]).name)
         overrides.setdefault("groups", {})
         try:
             return ModelEntry(**overrides)
