@@ -6,7 +6,8 @@ mean track 5.6, so about 1.9M observations) with blocky random label PNGs, then 
 loading the raw model, reading its observations, labelling them (PNG decoding included),
 semantic consistency, motion removal, the validated sequence, writing the three stage models
 and their statistics rows; the Parquet, CSV and PLY outputs are timed as extras. Repeats at
-1x, 2x and 4x (images and points scaled together) to show the cost stays linear.
+1x, 2x and 4x (images and points scaled together) to show the cost stays linear. The machine
+may be shared: each step reports its fastest of ``--repeats`` runs, in wall and CPU seconds.
 
     .venv/bin/python bench/bench_validation.py            # 1x, 2x, 4x
     .venv/bin/python bench/bench_validation.py --scales 1
@@ -47,7 +48,7 @@ WIDTH, HEIGHT, CELL = 640, 480, 16  # label maps are 40 x 30 cells of one label 
 # Label frequencies of an urban facade scene (the rest spread evenly over the other classes).
 LABEL_SHARE = {"building": 0.40, "road": 0.12, "sidewalk": 0.10, "vegetation": 0.08, "sky": 0.05,
                "car": 0.05, "wall": 0.04, "pole": 0.03, "person": 0.02}
-ON_LABEL = 0.8  # share of observations placed on their point's true label
+ON_LABEL = 0.9  # share of observations placed on their point's true label (Brighton: 1 in 3 points violates)
 DEFAULT_OUT = Path(__file__).resolve().parent / "out"
 
 
@@ -140,14 +141,51 @@ def build_model(
 
 
 class Timer:
+    """Wall and CPU seconds per step; over repeats each step keeps its fastest run."""
+
     def __init__(self) -> None:
-        self.seconds: dict[str, float] = {}
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
 
     @contextmanager
     def step(self, name: str):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         yield
-        self.seconds[name] = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        self.wall[name] = min(wall, self.wall.get(name, wall))
+        self.cpu[name] = min(cpu, self.cpu.get(name, cpu))
+
+
+def validate_run(raw_dir: Path, run_dir: Path, label_of_image: Callable[[str], np.ndarray],
+                 dynamic: list[int], fields: dict, timer: Timer):
+    """The timed core: what the workflow does for one run once the raw model and labels exist."""
+    with timer.step("load_raw_model"):
+        rec = pycolmap.Reconstruction(raw_dir)
+    with timer.step("read_observations"):
+        arrays = read_model_observations(raw_dir)
+    with timer.step("label"):
+        table = build_observations(arrays, label_of_image, CITYSCAPES_CLASSES)
+    obs = table.frame
+    with timer.step("consistency"):
+        consistent = semantic_consistency(obs, min_track_length=2)
+    with timer.step("motion_removal"):
+        static = motion_removal(obs, dynamic)
+    with timer.step("stage_masks"):
+        masks = stage_masks(obs, validation_steps(dynamic))  # all three masks, as the workflow does
+    assert np.array_equal(consistent, masks["consistent"]) and np.array_equal(static, masks["static"])
+    models = {}
+    for stage, drop in masks.items():
+        with timer.step(f"apply_{stage}"):
+            models[stage] = apply_drop(rec, obs, drop)
+        with timer.step(f"write_{stage}"):
+            write_model(models[stage], run_dir / stage)
+    with timer.step("statistics"):
+        rows = [statistics_row(rec, stage="raw", **fields)] + [
+            statistics_row(models[stage], stage=stage, reference=rec,
+                           violation_points=violation_points(obs, drop), **fields)
+            for stage, drop in masks.items()]
+        write_table(rows_to_frame(rows), run_dir / "statistics.parquet")
+    return rec, table, masks, rows
 
 
 def run_scale(scale: int, args: argparse.Namespace, cells: np.ndarray, labels_dir: Path, work: Path) -> dict:
@@ -166,33 +204,11 @@ def run_scale(scale: int, args: argparse.Namespace, cells: np.ndarray, labels_di
     fields = {"scene": "bench", "run": f"scale{scale}", "mapper": "synthetic", "seed": args.seed}
 
     timer = Timer()
-    with timer.step("load_raw_model"):
-        rec = pycolmap.Reconstruction(raw_dir)
-    with timer.step("read_observations"):
-        arrays = read_model_observations(raw_dir)
-    with timer.step("label"):
-        table = build_observations(arrays, label_of_image, CITYSCAPES_CLASSES)
+    for _ in range(args.repeats):
+        rec, table, masks, rows = validate_run(raw_dir, run_dir, label_of_image, dynamic, fields, timer)
+    # consistency and motion_removal are timed alone for their rates; stage_masks repeats them.
+    core_steps = [name for name in timer.wall if name not in ("consistency", "motion_removal")]
     obs = table.frame
-    with timer.step("consistency"):
-        consistent = semantic_consistency(obs, min_track_length=2)
-    with timer.step("motion_removal"):
-        static = motion_removal(obs, dynamic)
-    with timer.step("validated_sequence"):
-        masks = stage_masks(obs, validation_steps(dynamic))  # all three masks, as the workflow does
-    models = {}
-    for stage, drop in masks.items():
-        with timer.step(f"apply_{stage}"):
-            models[stage] = apply_drop(rec, obs, drop)
-        with timer.step(f"write_{stage}"):
-            write_model(models[stage], run_dir / stage)
-    with timer.step("statistics"):
-        rows = [statistics_row(rec, stage="raw", **fields)] + [
-            statistics_row(models[stage], stage=stage, reference=rec,
-                           violation_points=violation_points(obs, drop), **fields)
-            for stage, drop in masks.items()]
-        write_table(rows_to_frame(rows), run_dir / "statistics.parquet")
-    core = sum(timer.seconds.values()) - timer.seconds["consistency"] - timer.seconds["motion_removal"]
-
     extras = Timer()
     with extras.step("parquet"):
         write_observations(obs, run_dir / "observations.parquet")
@@ -203,7 +219,6 @@ def run_scale(scale: int, args: argparse.Namespace, cells: np.ndarray, labels_di
         write_labelled_ply(obs, run_dir / "validated.ply", CITYSCAPES_PALETTE, masks["validated"])
 
     n = len(obs)
-    assert np.array_equal(consistent, masks["consistent"]) and np.array_equal(static, masks["static"])
     per_stage = {row["stage"]: {k: row[k] for k in ("points", "observations", "mean_track_length",
                                                      "points_removed", "observations_removed")}
                  | ({"violation_points": row["violation_points"]} if "violation_points" in row else {})
@@ -212,29 +227,33 @@ def run_scale(scale: int, args: argparse.Namespace, cells: np.ndarray, labels_di
     return {
         "scale": scale, "images": int(rec.num_images()), "points": int(rec.num_points3D()),
         "observations": n, "mean_track_length": float(rec.compute_mean_track_length()),
-        "keypoints_outside_image": table.outside_image,
-        "setup_seconds": setup, "seconds": timer.seconds, "core_seconds": core,
-        "extra_seconds": extras.seconds,
+        "keypoints_outside_image": table.outside_image, "repeats": args.repeats,
+        "setup_seconds": setup, "wall_seconds": timer.wall, "cpu_seconds": timer.cpu,
+        "core_wall_seconds": sum(timer.wall[k] for k in core_steps),
+        "core_cpu_seconds": sum(timer.cpu[k] for k in core_steps),
+        "extra_wall_seconds": extras.wall,
         "observations_per_second": {
-            "table (read + label)": n / (timer.seconds["read_observations"] + timer.seconds["label"]),
-            "label": n / timer.seconds["label"],
-            "consistency": n / timer.seconds["consistency"],
-            "motion_removal": n / timer.seconds["motion_removal"],
+            "table (read + label)": n / (timer.wall["read_observations"] + timer.wall["label"]),
+            "label": n / timer.wall["label"],
+            "consistency": n / timer.wall["consistency"],
+            "motion_removal": n / timer.wall["motion_removal"],
         },
         "stages": per_stage,
     }
 
 
 def print_result(result: dict) -> None:
+    n = result["observations"]
     print(f"\n== scale {result['scale']}x: {result['images']} images, {result['points']:,} points, "
-          f"{result['observations']:,} observations (mean track {result['mean_track_length']:.2f}); "
-          f"setup (model building) {result['setup_seconds']:.1f} s")
-    for name, seconds in result["seconds"].items():
-        print(f"  {name:<22} {seconds:7.3f} s  {result['observations'] / seconds / 1e6:8.2f} M obs/s")
-    print(f"  {'core total':<22} {result['core_seconds']:7.3f} s  (validated_sequence recomputes "
-          "consistency and motion, so those two are not counted twice)")
-    for name, seconds in result["extra_seconds"].items():
-        print(f"  extra {name:<16} {seconds:7.3f} s")
+          f"{n:,} observations (mean track {result['mean_track_length']:.2f}); "
+          f"setup (model building) {result['setup_seconds']:.1f} s; best of {result['repeats']}")
+    print(f"  {'step':<22} {'wall s':>7} {'cpu s':>7} {'M obs/s (wall)':>15}")
+    for name, wall in result["wall_seconds"].items():
+        print(f"  {name:<22} {wall:7.3f} {result['cpu_seconds'][name]:7.3f} {n / wall / 1e6:15.2f}")
+    print(f"  {'core total':<22} {result['core_wall_seconds']:7.3f} {result['core_cpu_seconds']:7.3f}"
+          "   (without the lone consistency/motion_removal; stage_masks runs them)")
+    for name, wall in result["extra_wall_seconds"].items():
+        print(f"  extra {name:<16} {wall:7.3f}")
     for stage, figures in result["stages"].items():
         print(f"  {stage:<10} {figures}")
 
@@ -249,6 +268,7 @@ def main() -> None:
                         help="keypoints without a 3D point per triangulated keypoint")
     parser.add_argument("--png-compression", type=int, default=3,
                         help="IMWRITE_PNG_COMPRESSION of the label PNGs; -1: OpenCV's defaults")
+    parser.add_argument("--repeats", type=int, default=2, help="runs per scale; fastest per step kept")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT / "bench_validation.json")
     args = parser.parse_args()
@@ -269,10 +289,10 @@ def main() -> None:
     base = results[0]
     print("\nscaling (core seconds per million observations; linear = flat):")
     for result in results:
-        print(f"  {result['scale']}x  {result['observations']:>10,} obs  {result['core_seconds']:7.2f} s  "
-              f"{result['core_seconds'] / result['observations'] * 1e6:6.2f} s/M  "
-              f"x{result['core_seconds'] / base['core_seconds']:.2f} time for "
-              f"x{result['observations'] / base['observations']:.2f} obs")
+        wall, cpu, n = result["core_wall_seconds"], result["core_cpu_seconds"], result["observations"]
+        print(f"  {result['scale']}x  {n:>10,} obs  wall {wall:6.2f} s ({wall / n * 1e6:5.2f} s/M)  "
+              f"cpu {cpu:6.2f} s ({cpu / n * 1e6:5.2f} s/M)  x{wall / base['core_wall_seconds']:.2f} wall "
+              f"for x{n / base['observations']:.2f} obs")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
