@@ -2,10 +2,12 @@
 
 A drop mask (one bool per row of the observation table) is applied to a copy of the
 run's raw Reconstruction with pycolmap: whole points first (``delete_point3D``, one call
-per point), then the remaining single observations (``delete_observation``). COLMAP keeps
-no point with fewer than two observations (its ``delete_observation`` deletes such a point),
-so :func:`effective_drop` extends a mask the same way beforehand; the written model then
-equals the table with the effective mask applied, which :func:`table_statistics` reports.
+per point: measured 1.7 us per point against 2.5 us per observation, 14 us per point of
+track length 5.6, for ``delete_observation``), then the single observations of the points
+that stay. COLMAP keeps no point with fewer than two observations (its
+``delete_observation`` deletes such a point), so :func:`effective_drop` extends a mask the
+same way beforehand; the written model then equals the table with the effective mask
+applied, which :func:`table_statistics` reports.
 """
 
 from __future__ import annotations
