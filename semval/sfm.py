@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import semval  # noqa: F401  (import order: cv2 before pycolmap)
@@ -202,7 +201,29 @@ def load_model(path: Path) -> pycolmap.Reconstruction | None:
     return pycolmap.Reconstruction(str(path))
 
 
-def copy_model(src: Path, dst: Path) -> None:
-    with atomic_directory(Path(dst)) as tmp:
-        for f in Path(src).iterdir():
-            shutil.copy2(f, tmp / f.name)
+def features_stage(scene: str, scene_cfg: dict, image_dir: Path, manifest: Path, database: Path,
+                   summary_path: Path, synthetic_dir: Path | None, threads: int) -> dict:
+    """The features stage: the scene's matched database and a JSON summary of it."""
+    from semval.ingest import read_manifest
+
+    opts = FeatureOptions.from_scene(scene_cfg)
+    if "synthetic" in scene_cfg and not opts.camera_params:
+        from semval.synthetic import SyntheticOptions, camera_prior
+
+        synthetic = SyntheticOptions.from_config(scene_cfg["synthetic"])
+        opts = replace(opts, camera_params=camera_prior(synthetic, opts.camera_model))
+    names = read_manifest(manifest)["name"].tolist()
+    summary = build_database(image_dir, names, database, opts, threads)
+    summary["scene"] = scene
+    write_text(Path(summary_path), json.dumps(summary, indent=2))
+    print(f"[features] {scene}: {summary}", flush=True)
+    return summary
+
+
+def reconstruct_stage(database: Path, image_dir: Path, output: Path, result_path: Path,
+                      mapper: str, seed: int, threads: int) -> RunResult:
+    """The reconstruct stage: one run's model and its ``reconstruction.json``."""
+    result = reconstruct(database, image_dir, output, mapper, seed, threads)
+    write_run_result(result, result_path)
+    print(f"[reconstruct] {mapper} seed {seed}: {result.status} {result.reason}".rstrip(), flush=True)
+    return result

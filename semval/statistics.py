@@ -79,3 +79,27 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     frame.to_parquet(tmp, index=False)
     tmp.replace(path)
+
+
+def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
+                   ground_truth: Path | None = None) -> pd.DataFrame:
+    """The statistics stage: the run's ``raw`` row (plus GT camera errors where GT exists)."""
+    from semval.sfm import load_model, read_run_result
+
+    result = read_run_result(result_path)
+    rec = load_model(model_dir)
+    extra = {"reason": result.reason, "other_models": result.other_models,
+             "mapping_seconds": result.seconds}
+    if ground_truth is not None and rec is not None:
+        from semval.evaluation import camera_errors
+
+        summary = camera_errors(rec, pycolmap.Reconstruction(str(ground_truth)))[1]
+        extra.update(gt_median_centre_error=summary["median_centre_error"],
+                     gt_max_centre_error=summary["max_centre_error"],
+                     gt_median_rotation_error_deg=summary["median_rotation_error_deg"],
+                     gt_fraction_within=summary["fraction_within"])
+    row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
+                         stage="raw", status=result.status, **extra)
+    frame = rows_to_frame([row])
+    write_table(frame, output)
+    return frame

@@ -1,0 +1,41 @@
+# Two entry points for a fresh machine: `make demo` and `make test` (see README.md).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+CORES  ?= $(shell nproc)
+CONFIG ?= config/config.yaml
+
+.PHONY: demo test venv system-deps bench clean-results
+
+demo: system-deps $(STAMP)
+	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
+	@$(BIN)/python -m semval.summary results
+
+test: system-deps $(STAMP)
+	$(BIN)/python -m pytest
+
+venv: $(STAMP)
+
+# open3d's wheel needs libusb-1.0 at import time; install it with apt where we are root.
+system-deps:
+	@if ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing libusb-1.0-0 (needed by open3d)"; \
+	  (apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || \
+	   (apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null)); \
+	else echo "error: open3d needs libusb-1.0 (Debian/Ubuntu: sudo apt-get install libusb-1.0-0)"; exit 1; fi
+
+$(STAMP): envs/requirements.txt envs/requirements-test.txt pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -r envs/requirements-test.txt
+	$(BIN)/python -m pip install -q --no-deps -e .
+	touch $(STAMP)
+
+bench: system-deps $(STAMP)
+	$(BIN)/python bench/bench_workflow.py
+
+clean-results:
+	rm -rf results/* .snakemake
+	touch results/.gitkeep

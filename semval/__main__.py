@@ -1,0 +1,150 @@
+"""Command line of the workflow's stages: ``python -m semval STAGE ...``.
+
+Each Snakemake rule calls one subcommand, and each subcommand calls one function of the
+package. ``--log FILE`` sends everything the stage prints, COLMAP's glog output included,
+to FILE; a bad-input error is also printed as one line on the terminal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import semval  # noqa: F401  (import order: cv2 before pycolmap)
+from semval.io import InputError
+
+
+def _redirect_output(log: Path | None) -> int:
+    """Point fds 1 and 2 at ``log`` (so C++ logging lands there too); return the old stderr."""
+    saved = os.dup(2)
+    if log is not None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+    return saved
+
+
+def _json(text: str) -> dict:
+    return json.loads(text) if text else {}
+
+
+def cmd_synthesize(args) -> None:
+    from semval.synthetic import SyntheticOptions, render_scene
+
+    render_scene(SyntheticOptions.from_config(_json(args.options)), args.output,
+                 progress=lambda i, n: print(f"[synthesize] rendered {i}/{n} images", flush=True))
+
+
+def cmd_ingest(args) -> None:
+    from semval.ingest import ingest_scene
+
+    ingest_scene(args.scene, _json(args.scene_config), args.images, args.manifest, args.synthetic)
+
+
+def cmd_features(args) -> None:
+    from semval.sfm import features_stage
+
+    features_stage(args.scene, _json(args.scene_config), args.images, args.manifest,
+                   args.database, args.summary, args.synthetic, args.threads)
+
+
+def cmd_reconstruct(args) -> None:
+    from semval.sfm import reconstruct_stage
+
+    reconstruct_stage(args.database, args.images, args.output, args.result, args.mapper,
+                      args.seed, args.threads)
+
+
+def cmd_statistics(args) -> None:
+    from semval.statistics import run_statistics
+
+    run_statistics(args.scene, args.run, args.model, args.result, args.output, args.ground_truth)
+
+
+def cmd_aggregate(args) -> None:
+    from semval.report import aggregate
+
+    aggregate(args.tables, args.output, args.markdown, args.html)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m semval", description=__doc__)
+    parser.add_argument("--log", type=Path, default=None, help="file receiving all output")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("synthesize", help="render the synthetic square")
+    p.add_argument("--options", default="{}", help="the scene's `synthetic:` block as JSON")
+    p.add_argument("--output", type=Path, required=True)
+    p.set_defaults(func=cmd_synthesize)
+
+    p = sub.add_parser("ingest", help="copy/extract a scene's images and write the manifest")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--scene-config", default="{}")
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--synthetic", type=Path, default=None)
+    p.set_defaults(func=cmd_ingest)
+
+    p = sub.add_parser("features", help="SIFT features and matching into database.db")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--scene-config", default="{}")
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--database", type=Path, required=True)
+    p.add_argument("--summary", type=Path, required=True)
+    p.add_argument("--synthetic", type=Path, default=None)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=cmd_features)
+
+    p = sub.add_parser("reconstruct", help="one seeded mapping run")
+    p.add_argument("--database", type=Path, required=True)
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--mapper", required=True)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=cmd_reconstruct)
+
+    p = sub.add_parser("statistics", help="the run's statistics table")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--ground-truth", type=Path, default=None)
+    p.set_defaults(func=cmd_statistics)
+
+    p = sub.add_parser("aggregate", help="all runs' tables and the statistics report")
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--markdown", type=Path, required=True)
+    p.add_argument("--html", type=Path, required=True)
+    p.add_argument("tables", type=Path, nargs="*")
+    p.set_defaults(func=cmd_aggregate)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    terminal = _redirect_output(args.log)
+    try:
+        args.func(args)
+    except InputError as err:
+        message = f"error: {err}\n"
+        sys.stderr.write(message)
+        sys.stderr.flush()
+        if args.log is not None:
+            os.write(terminal, message.encode())
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,40 @@
+"""Shared fixtures: project paths and a tiny rendered synthetic scene."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+import semval  # noqa: F401  (cv2 before pycolmap)
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
+
+# The tests' scene: ~12 images at 320x240 on a quarter of the ring, distinct facades, so
+# that COLMAP reconstructs it quickly and reliably.
+TINY_SYNTHETIC = {
+    "num_images": 12, "width": 320, "height": 240, "path_degrees": 100.0,
+    "duplicate_facades": False, "distinguishing_objects": 1, "people": 2, "seed": 3,
+}
+
+
+@pytest.fixture(scope="session")
+def tiny_scene(tmp_path_factory) -> Path:
+    from semval.synthetic import SyntheticOptions, render_scene
+
+    out = tmp_path_factory.mktemp("synthetic") / "scene"
+    render_scene(SyntheticOptions.from_config(TINY_SYNTHETIC), out)
+    return out
+
+
+@pytest.fixture()
+def fresh_copy(tmp_path):
+    """Copy a directory into this test's tmp dir (tests never edit session fixtures)."""
+    def copy(src: Path) -> Path:
+        dst = tmp_path / src.name
+        shutil.copytree(src, dst)
+        return dst
+    return copy

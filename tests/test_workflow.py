@@ -1,0 +1,90 @@
+"""The Snakemake workflow end to end on a tiny synthetic scene, its DAG, and a failed scene."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pycolmap
+import pytest
+import yaml
+
+from semval.statistics import COLUMNS, model_statistics
+
+from conftest import ROOT, TINY_SYNTHETIC
+
+SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
+
+
+def _config(tmp_path, scenes, runs):
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump({"scenes": scenes, "runs": runs}))
+    return path
+
+
+def _snakemake(workdir, config, *extra, timeout=1200):
+    cmd = [*SNAKEMAKE, "--directory", str(workdir), "--configfile", str(config), "--cores", "2", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+def test_dry_run_lists_one_job_per_stage_and_run(tmp_path):
+    config = _config(tmp_path, {"sq": {"synthetic": TINY_SYNTHETIC}},
+                     {"seeds": [0, 1, 2], "mappers": ["incremental", "global"]})
+    out = _snakemake(tmp_path, config, "-n", "--quiet", "rules")
+    assert out.returncode == 0, out.stderr[-3000:]
+    counts = dict(line.split()[:2] for line in out.stdout.splitlines()
+                  if len(line.split()) == 2 and line.split()[1].isdigit())
+    assert counts["reconstruct"] == "6" and counts["statistics"] == "6"
+    assert counts["features"] == "1" and counts["ingest"] == "1" and counts["aggregate"] == "1"
+
+
+def test_config_typo_stops_the_run_naming_the_key(tmp_path):
+    config = _config(tmp_path, {"sq": {"synthetic": {**TINY_SYNTHETIC, "num_imagse": 3}}},
+                     {"seeds": [0], "mappers": ["incremental"]})
+    out = _snakemake(tmp_path, config, "-n")
+    assert out.returncode != 0
+    assert "config error at 'scenes.sq.synthetic'" in out.stdout + out.stderr
+    assert "num_imagse" in out.stdout + out.stderr
+
+
+@pytest.mark.slow
+def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
+    noise = tmp_path / "noise_images"
+    noise.mkdir()
+    rng = np.random.default_rng(2)
+    for i in range(4):
+        cv2.imwrite(str(noise / f"n{i}.jpg"), rng.integers(0, 255, (120, 160, 3), np.uint8))
+    config = _config(tmp_path, {"tiny": {"synthetic": TINY_SYNTHETIC, "max_image_size": 320},
+                                "noise": {"images": str(noise)}},
+                     {"seeds": [0], "mappers": ["incremental", "global"]})
+    out = _snakemake(tmp_path, config)
+    assert out.returncode == 0, out.stderr[-4000:]
+    res = tmp_path / "results"
+    manifest = pd.read_csv(res / "tiny" / "manifest.csv")
+    assert len(manifest) == 12 and list(manifest.columns) == ["name", "width", "height", "sha1"]
+    assert len(list((res / "tiny" / "images").iterdir())) == 12
+    assert json.loads((res / "tiny" / "features.json").read_text())["verified_pairs"] > 0
+    for run in ("incremental-seed0", "global-seed0"):
+        run_dir = res / "tiny" / "runs" / run
+        table = pd.read_parquet(run_dir / "statistics.parquet")
+        assert tuple(table.columns[: len(COLUMNS)]) == COLUMNS
+        row = table[table.stage == "raw"].iloc[0]
+        assert row.status == "ok" and row.run == run and row.scene == "tiny"
+        rec = pycolmap.Reconstruction(str(run_dir / "sparse"))
+        for key, value in model_statistics(rec).items():
+            assert row[key] == pytest.approx(value), key
+        assert row.gt_fraction_within > 0.5
+        failed = pd.read_parquet(res / "noise" / "runs" / run / "statistics.parquet").iloc[0]
+        assert failed.status == "failed" and failed.reason and failed.registered_images == 0
+    everything = pd.read_parquet(res / "statistics.parquet")
+    assert len(everything[everything.stage == "raw"]) == 4
+    markdown = (res / "report" / "statistics.md").read_text()
+    assert "Raw Sparse Models" in markdown and "| Registered Images |" in markdown
+    assert "incremental-seed0" in markdown and "global-seed0" in markdown
+    assert "<table>" in (res / "report" / "statistics.html").read_text()
+    # Nothing to do on a rerun: finished jobs are not recomputed.
+    again = _snakemake(tmp_path, config, "-n")
+    assert "Nothing to be done" in again.stdout + again.stderr

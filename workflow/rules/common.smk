@@ -1,0 +1,76 @@
+# Helpers shared by the rules: scenes, runs, the Python that runs the stages, resources.
+
+import json
+import sys
+
+from snakemake_interface_executor_plugins.settings import DeploymentMethod
+
+from semval.ingest import image_count_hint
+from semval.sfm import run_id
+
+SCENES = sorted(config["scenes"])
+RUNS = {
+    run_id(mapper, seed): {"mapper": mapper, "seed": seed}
+    for mapper in config["runs"]["mappers"]
+    for seed in config["runs"]["seeds"]
+}
+
+# With --sdm conda every rule runs in envs/semval.yaml, so `python` is that env's; otherwise
+# the interpreter running Snakemake (the project's .venv) runs the stages too.
+PYTHON = (
+    "python"
+    if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method
+    else sys.executable
+)
+STAGE = f"{PYTHON} -m semval"
+CONDA_ENV = "../../envs/semval.yaml"
+
+
+wildcard_constraints:
+    scene="|".join(SCENES) if SCENES else "none",
+    run="|".join(RUNS) if RUNS else "none",
+
+
+def scene_config(scene):
+    return config["scenes"][scene]
+
+
+def scene_json(wildcards):
+    return json.dumps(scene_config(wildcards.scene), sort_keys=True)
+
+
+def is_synthetic(scene):
+    return "synthetic" in scene_config(scene)
+
+
+def synthetic_dir(wildcards):
+    """The rendered square, an input only of synthetic scenes."""
+    return f"results/{wildcards.scene}/synthetic" if is_synthetic(wildcards.scene) else []
+
+
+def ground_truth_input(wildcards):
+    """What the scene's ground truth is read from: the rendered square, or the configured model."""
+    if is_synthetic(wildcards.scene):
+        return f"results/{wildcards.scene}/synthetic"
+    return scene_config(wildcards.scene).get("ground_truth", [])
+
+
+def ground_truth_model(wildcards):
+    """The COLMAP model of the scene's true cameras, or "" where the scene has none."""
+    if is_synthetic(wildcards.scene):
+        return f"results/{wildcards.scene}/synthetic/gt_sparse"
+    return scene_config(wildcards.scene).get("ground_truth", "")
+
+
+def images_of(scene):
+    return max(image_count_hint(scene_config(scene)), 1)
+
+
+def scaled_mem(base_mb, per_image_mb):
+    """mem_mb growing with the scene's image count (known from config before ingest)."""
+    return lambda wildcards, attempt: int((base_mb + per_image_mb * images_of(wildcards.scene)) * attempt)
+
+
+def scaled_runtime(base_min, per_image_min):
+    """runtime (minutes) growing with the scene's image count."""
+    return lambda wildcards, attempt: int((base_min + per_image_min * images_of(wildcards.scene)) * attempt)

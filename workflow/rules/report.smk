@@ -1,0 +1,41 @@
+# Per-run statistics and the aggregated tables of every scene and run.
+
+
+rule statistics:
+    input:
+        model="results/{scene}/runs/{run}/sparse",
+        result="results/{scene}/runs/{run}/reconstruction.json",
+        ground_truth=ground_truth_input,
+    output:
+        "results/{scene}/runs/{run}/statistics.parquet",
+    params:
+        ground_truth=lambda wc: f"--ground-truth {ground_truth_model(wc)}" if ground_truth_model(wc) else "",
+    log:
+        "results/{scene}/logs/statistics-{run}.log",
+    resources:
+        mem_mb=scaled_mem(1000, 2),
+        runtime=10,
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
+        " --model {input.model} --result {input.result} --output {output} {params.ground_truth}"
+
+
+rule aggregate:
+    input:
+        expand("results/{scene}/runs/{run}/statistics.parquet", scene=SCENES, run=sorted(RUNS)),
+    output:
+        table="results/statistics.parquet",
+        markdown="results/report/statistics.md",
+        html="results/report/statistics.html",
+    log:
+        "results/logs/aggregate.log",
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} aggregate --output {output.table} --markdown {output.markdown}"
+        " --html {output.html} {input}"

@@ -1,0 +1,88 @@
+# Ingest, features + matching (shared by all runs of a scene), one mapping job per run.
+
+
+rule synthesize:
+    output:
+        directory("results/{scene}/synthetic"),
+    params:
+        options=lambda wc: json.dumps(scene_config(wc.scene)["synthetic"], sort_keys=True),
+    log:
+        "results/{scene}/logs/synthesize.log",
+    threads: 2
+    resources:
+        mem_mb=scaled_mem(2000, 5),
+        runtime=scaled_runtime(5, 0.05),
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} synthesize --options {params.options:q} --output {output}"
+
+
+checkpoint ingest:
+    input:
+        synthetic=synthetic_dir,
+    output:
+        images=directory("results/{scene}/images"),
+        manifest="results/{scene}/manifest.csv",
+    params:
+        scene_config=scene_json,
+        synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
+    log:
+        "results/{scene}/logs/ingest.log",
+    resources:
+        mem_mb=2000,
+        runtime=scaled_runtime(5, 0.02),
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} ingest --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
+        " --images {output.images} --manifest {output.manifest} {params.synthetic}"
+
+
+rule features:
+    input:
+        images="results/{scene}/images",
+        manifest="results/{scene}/manifest.csv",
+        synthetic=synthetic_dir,
+    output:
+        database="results/{scene}/database.db",
+        summary="results/{scene}/features.json",
+    params:
+        scene_config=scene_json,
+        synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
+    log:
+        "results/{scene}/logs/features.log",
+    threads: config["threads"]["features"]
+    resources:
+        mem_mb=scaled_mem(3000, 4),
+        runtime=scaled_runtime(10, 0.3),
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} features --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
+        " --images {input.images} --manifest {input.manifest} --database {output.database}"
+        " --summary {output.summary} --threads {threads} {params.synthetic}"
+
+
+rule reconstruct:
+    input:
+        database="results/{scene}/database.db",
+        images="results/{scene}/images",
+    output:
+        model=directory("results/{scene}/runs/{run}/sparse"),
+        result="results/{scene}/runs/{run}/reconstruction.json",
+    params:
+        mapper=lambda wc: RUNS[wc.run]["mapper"],
+        seed=lambda wc: RUNS[wc.run]["seed"],
+    log:
+        "results/{scene}/logs/reconstruct-{run}.log",
+    threads: config["threads"]["mapping"]
+    resources:
+        mem_mb=scaled_mem(4000, 8),
+        runtime=scaled_runtime(10, 0.5),
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} reconstruct --database {input.database} --images {input.images}"
+        " --output {output.model} --result {output.result} --mapper {params.mapper}"
+        " --seed {params.seed} --threads {threads}"

@@ -1,0 +1,108 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+description: >
+  Configuration of the semval workflow (config/config.yaml). Validated at start; defaults
+  live here. A typo or a wrong type stops the run with a message naming the key.
+type: object
+additionalProperties: false
+required: [scenes]
+properties:
+  scenes:
+    description: scene name -> one source (images, video or synthetic) and its settings
+    type: object
+    minProperties: 1
+    propertyNames:
+      description: scene names become folder names, so they are plain names
+      pattern: "^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"
+      not: {pattern: "\\.\\."}
+    additionalProperties: {$ref: "#/$defs/scene"}
+  runs:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      seeds:
+        description: one mapping run per seed and mapper; run id {mapper}-seed{N}
+        type: array
+        items: {type: integer, minimum: 0}
+        minItems: 1
+        uniqueItems: true
+        default: [0, 1]
+      mappers:
+        type: array
+        items: {type: string, enum: [incremental, global]}
+        minItems: 1
+        uniqueItems: true
+        default: [incremental, global]
+  threads:
+    description: threads of the heavy stages (Snakemake caps them at --cores)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      features: {type: integer, minimum: 1, default: 4}
+      mapping: {type: integer, minimum: 1, default: 2}
+      segmentation: {type: integer, minimum: 1, default: 2}
+      validation: {type: integer, minimum: 1, default: 1}
+$defs:
+  scene:
+    type: object
+    additionalProperties: false
+    oneOf:
+      - required: [images]
+      - required: [video]
+      - required: [synthetic]
+    properties:
+      images: {type: string, description: folder of images}
+      video: {type: string, description: video file; frames are extracted with OpenCV}
+      fps: {type: number, exclusiveMinimum: 0, description: frames per second taken from the video}
+      max_frames: {type: integer, minimum: 1}
+      on_corrupt:
+        description: what to do with an image that cannot be decoded
+        type: string
+        enum: [fail, skip]
+        default: fail
+      single_camera:
+        description: all images share one camera (they must then share one size)
+        type: boolean
+        default: true
+      synthetic: {$ref: "#/$defs/synthetic"}
+      camera_model:
+        type: string
+        enum: [SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV]
+        default: SIMPLE_RADIAL
+      camera_params:
+        description: known intrinsics in the camera model's parameter order, comma separated
+        type: string
+        default: ""
+      max_image_size: {type: integer, minimum: 64, default: 1600}
+      max_num_features: {type: integer, minimum: 64, default: 8192}
+      matching:
+        type: string
+        enum: [exhaustive, sequential]
+        default: exhaustive
+      overlap: {type: integer, minimum: 1, default: 10, description: sequential matching neighbours}
+      ground_truth:
+        description: a COLMAP model (folder) with the scene's image names
+        type: string
+      segmentation: {$ref: "segmentation.schema.yaml"}
+  synthetic:
+    description: the built-in doppelganger square (semval.synthetic.SyntheticOptions)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      size: {type: number, exclusiveMinimum: 4, default: 20.0}
+      floors: {type: integer, minimum: 1, maximum: 8, default: 3}
+      duplicate_facades: {type: boolean, default: true}
+      distinguishing_objects: {type: integer, minimum: 0, maximum: 16, default: 2}
+      num_images: {type: integer, minimum: 2, default: 36}
+      width: {type: integer, minimum: 32, default: 640}
+      height: {type: integer, minimum: 32, default: 480}
+      fov_degrees: {type: number, exclusiveMinimum: 10, exclusiveMaximum: 150, default: 65.0}
+      ring_radius: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 0.4, default: 0.2}
+      path_degrees: {type: number, exclusiveMinimum: 0, maximum: 360, default: 360.0}
+      parked_cars: {type: integer, minimum: 0, default: 1}
+      people: {type: integer, minimum: 0, default: 4}
+      seed: {type: integer, minimum: 0, default: 0}
+      supersample: {type: integer, minimum: 1, maximum: 4, default: 2}
+      texture_px_per_m: {type: integer, minimum: 16, default: 96}
