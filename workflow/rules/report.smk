@@ -12,6 +12,8 @@ rule statistics:
         ground_truth=lambda wc: f"--ground-truth {ground_truth_model(wc)}" if ground_truth_model(wc) else "",
     log:
         "results/{scene}/logs/statistics-{run}.log",
+    benchmark:
+        "results/{scene}/benchmarks/statistics-{run}.tsv"
     resources:
         mem_mb=scaled_mem(1000, 2),
         runtime=10,
@@ -31,6 +33,8 @@ rule aggregate:
         html="results/report/statistics.html",
     log:
         "results/logs/aggregate.log",
+    benchmark:
+        "results/benchmarks/aggregate.tsv"
     resources:
         mem_mb=1000,
         runtime=10,

@@ -8,6 +8,8 @@ rule synthesize:
         options=lambda wc: json.dumps(scene_config(wc.scene)["synthetic"], sort_keys=True),
     log:
         "results/{scene}/logs/synthesize.log",
+    benchmark:
+        "results/{scene}/benchmarks/synthesize.tsv"
     threads: 2
     resources:
         mem_mb=scaled_mem(2000, 5),
@@ -29,6 +31,8 @@ checkpoint ingest:
         synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
     log:
         "results/{scene}/logs/ingest.log",
+    benchmark:
+        "results/{scene}/benchmarks/ingest.tsv"
     resources:
         mem_mb=2000,
         runtime=scaled_runtime(5, 0.02),
@@ -52,6 +56,8 @@ rule features:
         synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
     log:
         "results/{scene}/logs/features.log",
+    benchmark:
+        "results/{scene}/benchmarks/features.tsv"
     threads: config["threads"]["features"]
     resources:
         mem_mb=scaled_mem(3000, 4),
@@ -76,6 +82,8 @@ rule reconstruct:
         seed=lambda wc: RUNS[wc.run]["seed"],
     log:
         "results/{scene}/logs/reconstruct-{run}.log",
+    benchmark:
+        "results/{scene}/benchmarks/reconstruct-{run}.tsv"
     threads: config["threads"]["mapping"]
     resources:
         mem_mb=scaled_mem(4000, 8),
