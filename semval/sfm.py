@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -150,19 +151,23 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
         raise InputError(f"runs.mappers: unknown mapper '{mapper}'; use one of {', '.join(MAPPERS)}")
     output = Path(output)
     pycolmap.set_random_seed(seed)
-    db = pycolmap.Database.open(str(database))
-    total = int(db.num_images())
-    db.close()
     started = time.perf_counter()
     result = RunResult(mapper=mapper, seed=seed, status="failed")
     with tempfile.TemporaryDirectory(prefix=".mapping-", dir=output.parent) as scratch:
+        # COLMAP writes to any database it opens (mappers included); each run works on a
+        # private copy so the scene's shared database and its timestamp stay untouched.
+        private_db = Path(scratch) / "database.db"
+        shutil.copyfile(database, private_db)
+        db = pycolmap.Database.open(str(private_db))
+        total = int(db.num_images())
+        db.close()
         try:
             if mapper == "incremental":
                 models = pycolmap.incremental_mapping(
-                    database, image_dir, scratch, options=_incremental_options(seed, threads),
+                    private_db, image_dir, scratch, options=_incremental_options(seed, threads),
                     next_image_callback=_progress_printer(total))
             else:
-                models = pycolmap.global_mapping(database, image_dir, scratch,
+                models = pycolmap.global_mapping(private_db, image_dir, scratch,
                                                  options=_global_options(seed, threads))
         except RuntimeError as err:  # COLMAP gives up (e.g. no initial pair) by raising
             models = {}

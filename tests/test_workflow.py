@@ -65,7 +65,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     res = tmp_path / "results"
     manifest = pd.read_csv(res / "tiny" / "manifest.csv")
     assert len(manifest) == 12 and list(manifest.columns) == ["name", "width", "height", "sha1"]
-    assert len(list((res / "tiny" / "images").iterdir())) == 12
+    assert len([p for p in (res / "tiny" / "images").iterdir() if not p.name.startswith(".")]) == 12
     assert json.loads((res / "tiny" / "features.json").read_text())["verified_pairs"] > 0
     for run in ("incremental-seed0", "global-seed0"):
         run_dir = res / "tiny" / "runs" / run
