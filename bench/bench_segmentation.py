@@ -45,6 +45,7 @@ VARIANTS = {
     "stretch": {"strategy": "stretch"},
     "letterbox": {"strategy": "letterbox"},
     "tile": {"strategy": "tile"},
+    "tile (nearest)": {"strategy": "tile", "upsample": "nearest"},
     "stretch+flip": {"strategy": "stretch", "flip": True},
     "tile+flip": {"strategy": "tile", "flip": True},
     "tile x1.25": {"strategy": "tile", "scales": [1.25]},
@@ -106,7 +107,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=0, help="use the first N frames (0: all 101)")
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--rounds", type=int, default=3, help="alternating throughput rounds")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating timing/throughput rounds")
+    parser.add_argument("--timing-frames", type=int, default=20, help="frames per timing round")
     parser.add_argument("--variants", nargs="*", default=list(VARIANTS), help="names from VARIANTS")
     args = parser.parse_args()
     if not CAMVID.is_dir():
@@ -117,14 +119,30 @@ def main() -> None:
     default = SegmentationConfig()
     print(f"CamVid 0016E5, {len(frames)} frames, {args.threads} threads; stage default: strategy="
           f"{default.strategy} scales={list(default.scales)} flip={default.flip} upsample={default.upsample}")
-    header = f"{'variant':28s} {'mIoU':>5s} {'acc':>5s} {'s/img':>6s} " + " ".join(f"{c[:6]:>6s}" for c in CAMVID_CLASSES)
-    print("\n(1) Cityscapes preset -> CamVid\n" + header)
+    header = f"{'variant':28s} {'mIoU':>5s} {'acc':>5s} " + " ".join(f"{c[:6]:>6s}" for c in CAMVID_CLASSES)
+    print("\n(1) Cityscapes preset -> CamVid, per-class IoU\n" + header)
     for name in args.variants:
-        matrix, seconds = run_stage(frames, VARIANTS[name], args.threads, CITYSCAPES_TO_CAMVID)
-        row = scores(matrix) | {"seconds_per_image": seconds, "config": VARIANTS[name]}
+        matrix, _ = run_stage(frames, VARIANTS[name], args.threads, CITYSCAPES_TO_CAMVID)
+        row = scores(matrix) | {"config": VARIANTS[name]}
         results["strategies"][name] = row
-        print(f"{name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} {seconds:6.3f} "
+        print(f"{name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} "
               + " ".join(f"{v:6.1f}" for v in row["iou"].values()), flush=True)
+
+    # Time per image: alternate the variants over a subset, keep each one's best round
+    # (the machine is shared, so a single pass mostly measures the neighbours).
+    timing_frames = frames[:args.timing_frames]
+    best = {name: float("inf") for name in args.variants}
+    for _ in range(args.rounds):
+        for name in args.variants:
+            best[name] = min(best[name], run_stage(timing_frames, VARIANTS[name], args.threads,
+                                                   CITYSCAPES_TO_CAMVID)[1])
+    anchor = best.get("stretch (anchor: nearest)", min(best.values()))
+    print(f"\ntime per image (best of {args.rounds} alternating rounds on {len(timing_frames)} frames, "
+          f"read + infer + write)\n{'variant':28s} {'mIoU':>5s} {'s/img':>6s} {'x plain':>7s}")
+    for name in args.variants:
+        row = results["strategies"][name]
+        row |= {"seconds_per_image": best[name], "x_plain_time": best[name] / anchor}
+        print(f"{name:28s} {row['miou']:5.1f} {best[name]:6.3f} {best[name] / anchor:6.2f}x")
 
     from semval.segmentation import PRESETS
     ade_lut = np.full(len(PRESETS["ade20k"].classes), CAMVID_IGNORE, np.uint8)
@@ -133,23 +151,29 @@ def main() -> None:
     print("\n(2) ADE20K preset -> CamVid (mIoU over the classes it can express)\n" + header)
     results["ade20k"] = {}
     for name in ("stretch", "tile"):
-        matrix, seconds = run_stage(frames, {"model": "ade20k", **VARIANTS[name]}, args.threads, ade_lut)
-        row = scores(matrix, present_only=True) | {"seconds_per_image": seconds}
+        matrix, _ = run_stage(frames, {"model": "ade20k", **VARIANTS[name]}, args.threads, ade_lut)
+        row = scores(matrix, present_only=True)
         results["ade20k"][name] = row
-        print(f"{'ade20k ' + name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} {seconds:6.3f} "
+        print(f"{'ade20k ' + name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} "
               + " ".join(f"{v:6.1f}" for v in row["iou"].values()), flush=True)
 
-    # Alternate the two loops and keep each one's best round: the machine is shared.
+    # Alternate the two loops on chunks of frames and compare each pair: the machine is
+    # shared, so only runs close in time see the same load.
+    chunks = [frames[i:i + args.timing_frames] for i in range(0, len(frames), args.timing_frames)]
     bare_rounds, stage_rounds = [], []
     for _ in range(args.rounds):
-        bare_rounds.append(bare_loop_seconds(frames, args.threads))
-        stage_rounds.append(run_stage(frames, {"strategy": "stretch", "upsample": "nearest"}, args.threads,
-                                      CITYSCAPES_TO_CAMVID)[1])
+        for chunk in chunks:
+            bare_rounds.append(bare_loop_seconds(chunk, args.threads))
+            stage_rounds.append(run_stage(chunk, VARIANTS["stretch (anchor: nearest)"], args.threads,
+                                          CITYSCAPES_TO_CAMVID)[1])
+    paired = np.array(bare_rounds) / np.array(stage_rounds)
     bare, stage = min(bare_rounds), min(stage_rounds)
-    results["throughput"] = {"bare_images_per_s": 1 / bare, "stage_images_per_s": 1 / stage, "ratio": bare / stage,
+    results["throughput"] = {"bare_images_per_s": 1 / bare, "stage_images_per_s": 1 / stage,
+                             "ratio_of_best": bare / stage, "ratio_median_paired": float(np.median(paired)),
                              "bare_rounds_s": bare_rounds, "stage_rounds_s": stage_rounds}
-    print(f"\n(3) throughput (stretch, one pass, best of {args.rounds} alternating rounds): bare session.run "
-          f"{1 / bare:.2f} img/s, stage {1 / stage:.2f} img/s (read, infer, write 3 files), ratio {bare / stage:.2f}")
+    print(f"\n(3) throughput (stretch, one pass; {len(paired)} alternating rounds of {args.timing_frames} frames): "
+          f"bare session.run {1 / bare:.2f} img/s, stage {1 / stage:.2f} img/s (read, infer, write 3 files); "
+          f"ratio of best rounds {bare / stage:.2f}, median paired ratio {np.median(paired):.2f}")
 
     out = ROOT / "bench" / "out"
     out.mkdir(parents=True, exist_ok=True)

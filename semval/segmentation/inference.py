@@ -78,6 +78,8 @@ class OnnxSegmenter:
         session_options = ort.SessionOptions()
         session_options.intra_op_num_threads = max(1, threads)
         session_options.inter_op_num_threads = 1
+        # Idle workers sleep instead of spinning: the I/O thread and other jobs need the cores.
+        session_options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(str(self.model_path), session_options,
                                             providers=["CPUExecutionProvider"])
         self._check_declared_shapes()
