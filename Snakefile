@@ -20,6 +20,7 @@ validate(config, "workflow/schemas/config.schema.yaml")
 
 include: "workflow/rules/common.smk"
 include: "workflow/rules/sfm.smk"
+include: "workflow/rules/semantics.smk"
 include: "workflow/rules/report.smk"
 
 

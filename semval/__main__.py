@@ -15,6 +15,7 @@ from pathlib import Path
 
 import semval  # noqa: F401  (import order: cv2 before pycolmap)
 from semval.io import InputError
+from semval.segmentation.errors import SegmentationError
 
 
 def _redirect_output(log: Path | None) -> int:
@@ -65,7 +66,28 @@ def cmd_reconstruct(args) -> None:
 def cmd_statistics(args) -> None:
     from semval.statistics import run_statistics
 
-    run_statistics(args.scene, args.run, args.model, args.result, args.output, args.ground_truth)
+    run_statistics(args.scene, args.run, args.model, args.result, args.output, args.ground_truth,
+                   args.stage_tables)
+
+
+def cmd_segment(args) -> None:
+    from semval.labels import segment_stage
+
+    segment_stage(_json(args.segmentation), args.images, args.manifest, args.chunk, args.scene_dir,
+                  args.output, args.threads)
+
+
+def cmd_class_fractions(args) -> None:
+    from semval.labels import merge_stage
+
+    merge_stage(args.tables, args.output)
+
+
+def cmd_validate(args) -> None:
+    from semval.validation import validate_run
+
+    validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
+                 args.run_dir, args.min_track_length)
 
 
 def cmd_aggregate(args) -> None:
@@ -120,7 +142,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--result", type=Path, required=True)
     p.add_argument("--output", type=Path, required=True)
     p.add_argument("--ground-truth", type=Path, default=None)
+    p.add_argument("stage_tables", type=Path, nargs="*", help="rows of the validated stages")
     p.set_defaults(func=cmd_statistics)
+
+    p = sub.add_parser("segment", help="label one chunk of a scene's images")
+    p.add_argument("--segmentation", default="{}", help="the scene's segmentation block as JSON")
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--chunk", type=int, required=True)
+    p.add_argument("--scene-dir", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=cmd_segment)
+
+    p = sub.add_parser("class-fractions", help="merge a scene's chunk tables")
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("tables", type=Path, nargs="+")
+    p.set_defaults(func=cmd_class_fractions)
+
+    p = sub.add_parser("validate", help="labelled observations, validators, corrected models")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--labels", type=Path, required=True)
+    p.add_argument("--segmentation", default="{}")
+    p.add_argument("--run-dir", type=Path, required=True)
+    p.add_argument("--min-track-length", type=int, default=2)
+    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("aggregate", help="all runs' tables and the statistics report")
     p.add_argument("--output", type=Path, required=True)
@@ -136,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     terminal = _redirect_output(args.log)
     try:
         args.func(args)
-    except InputError as err:
+    except (InputError, SegmentationError) as err:
         message = f"error: {err}\n"
         sys.stderr.write(message)
         sys.stderr.flush()

@@ -53,11 +53,16 @@ def _format(value) -> str:
     return str(value)
 
 
+# Rows that mean something only in some stages' tables.
+ROW_STAGES = {"violation_points": ("consistent", "validated")}
+
+
 def stage_table(frame: pd.DataFrame, scene: str, stage: str) -> pd.DataFrame:
     """One report table: statistic rows x run columns (runs sorted by id)."""
     rows = frame[(frame.scene == scene) & (frame.stage == stage)].sort_values("run")
     shown = [(label, col) for label, col in REPORT_ROWS
-             if col in rows.columns and rows[col].replace("", pd.NA).notna().any()]
+             if col in rows.columns and rows[col].replace("", pd.NA).notna().any()
+             and stage in ROW_STAGES.get(col, (stage,))]
     table = pd.DataFrame(
         {run: [_format(r[col]) for _, col in shown] for run, (_, r) in zip(rows.run, rows.iterrows())},
         index=[label for label, _ in shown])

@@ -82,8 +82,9 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
 
 
 def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
-                   ground_truth: Path | None = None) -> pd.DataFrame:
-    """The statistics stage: the run's ``raw`` row (plus GT camera errors where GT exists)."""
+                   ground_truth: Path | None = None, stage_tables: list[Path] = ()) -> pd.DataFrame:
+    """The statistics stage: the run's ``raw`` row (plus GT camera errors where GT exists)
+    followed by the rows of the validated stages (``stage_tables``)."""
     from semval.sfm import load_model, read_run_result
 
     result = read_run_result(result_path)
@@ -100,6 +101,7 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
                      gt_fraction_within=summary["fraction_within"])
     row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
                          stage="raw", status=result.status, **extra)
-    frame = rows_to_frame([row])
+    rows = [row] + [r for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
+    frame = rows_to_frame(rows)
     write_table(frame, output)
     return frame

@@ -57,7 +57,8 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     rng = np.random.default_rng(2)
     for i in range(4):
         cv2.imwrite(str(noise / f"n{i}.jpg"), rng.integers(0, 255, (120, 160, 3), np.uint8))
-    config = _config(tmp_path, {"tiny": {"synthetic": TINY_SYNTHETIC, "max_image_size": 320},
+    config = _config(tmp_path, {"tiny": {"synthetic": TINY_SYNTHETIC, "max_image_size": 320,
+                                         "segmentation": {"chunk_size": 5}},
                                 "noise": {"images": str(noise)}},
                      {"seeds": [0], "mappers": ["incremental", "global"]})
     out = _snakemake(tmp_path, config)
@@ -77,13 +78,36 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
         for key, value in model_statistics(rec).items():
             assert row[key] == pytest.approx(value), key
         assert row.gt_fraction_within > 0.5
-        failed = pd.read_parquet(res / "noise" / "runs" / run / "statistics.parquet").iloc[0]
-        assert failed.status == "failed" and failed.reason and failed.registered_images == 0
+        assert table.stage.tolist() == ["raw", "consistent", "static", "validated"]
+        for stage in ("consistent", "static", "validated"):
+            corrected = pycolmap.Reconstruction(str(run_dir / stage))
+            stage_row = table[table.stage == stage].iloc[0]
+            for key, value in model_statistics(corrected).items():
+                assert stage_row[key] == pytest.approx(value), (stage, key)
+            assert stage_row.points_removed == row.points - stage_row.points
+        obs = pd.read_parquet(run_dir / "observations.parquet")
+        assert len(obs) == row.observations
+        assert {"point3D_id", "image_id", "image_name", "point2D_idx", "x", "y", "X", "Y", "Z",
+                "label_id", "label", "drop_consistent", "drop_static", "drop_validated"} <= set(obs.columns)
+        csv = pd.read_csv(run_dir / "labelled_points.csv")
+        assert list(csv.columns) == ["imageid", "X2D", "Y2D", "X3D", "Y3D", "Z3D", "INTENSITY",
+                                     "SEMANTIC_LABEL"] and len(csv) == len(obs)
+        assert (run_dir / "points_validated.ply").stat().st_size > 0
+        failed = pd.read_parquet(res / "noise" / "runs" / run / "statistics.parquet")
+        assert (failed.status == "failed").all() and failed.reason.iloc[0]
+        assert (failed.registered_images == 0).all()
     everything = pd.read_parquet(res / "statistics.parquet")
-    assert len(everything[everything.stage == "raw"]) == 4
+    assert len(everything[everything.stage == "raw"]) == 4 and len(everything) == 16
+    # Segmentation of the synthetic scene imports its GT labels, in chunks of 5 images.
+    assert len(list((res / "tiny" / "segmentation").glob("chunk-*.parquet"))) == 3
+    labels = sorted((res / "tiny" / "labels").glob("*.png"))
+    assert len(labels) == 12 and len(list((res / "tiny" / "labels_vis").glob("*.jpg"))) == 12
+    fractions = pd.read_parquet(res / "tiny" / "class_fractions.parquet")
+    assert fractions.groupby("image_name").fraction.sum().between(0.99, 1.01).all()
     markdown = (res / "report" / "statistics.md").read_text()
     assert "Raw Sparse Models" in markdown and "| Registered Images |" in markdown
     assert "incremental-seed0" in markdown and "global-seed0" in markdown
+    assert "Semantic Consistency Validated" in markdown and "Motion Removed" in markdown
     assert "<table>" in (res / "report" / "statistics.html").read_text()
     # Nothing to do on a rerun: finished jobs are not recomputed.
     again = _snakemake(tmp_path, config, "-n")

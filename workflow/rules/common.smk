@@ -74,3 +74,24 @@ def scaled_mem(base_mb, per_image_mb):
 def scaled_runtime(base_min, per_image_min):
     """runtime (minutes) growing with the scene's image count."""
     return lambda wildcards, attempt: int((base_min + per_image_min * images_of(wildcards.scene)) * attempt)
+
+
+def segmentation_config(wildcards):
+    """The scene's segmentation block (a synthetic scene defaults to importing its GT labels)."""
+    from semval.labels import scene_segmentation
+
+    synthetic = f"results/{wildcards.scene}/synthetic" if is_synthetic(wildcards.scene) else None
+    return scene_segmentation(scene_config(wildcards.scene), synthetic)
+
+
+def segmentation_json(wildcards):
+    return json.dumps(segmentation_config(wildcards), sort_keys=True)
+
+
+def segment_chunks(wildcards):
+    """The scene's chunk tables; their number is known once ingest wrote the manifest."""
+    from semval.labels import chunk_count
+
+    manifest = checkpoints.ingest.get(scene=wildcards.scene).output.manifest
+    count = chunk_count(manifest, segmentation_config(wildcards))
+    return [f"results/{wildcards.scene}/segmentation/chunk-{i:04d}.parquet" for i in range(count)]

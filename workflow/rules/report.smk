@@ -6,6 +6,7 @@ rule statistics:
         model="results/{scene}/runs/{run}/sparse",
         result="results/{scene}/runs/{run}/reconstruction.json",
         ground_truth=ground_truth_input,
+        stages="results/{scene}/runs/{run}/validation.parquet",
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
     params:
@@ -22,6 +23,7 @@ rule statistics:
     shell:
         "{STAGE} --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --result {input.result} --output {output} {params.ground_truth}"
+        " {input.stages}"
 
 
 rule aggregate:

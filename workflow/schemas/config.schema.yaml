@@ -33,6 +33,16 @@ properties:
         minItems: 1
         uniqueItems: true
         default: [incremental, global]
+  validation:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      min_track_length:
+        description: points left with fewer observations after consistency are dropped
+        type: integer
+        minimum: 2
+        default: 2
   threads:
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object

@@ -1,0 +1,87 @@
+"""The validate stage: label every observation of a run, apply the validators, write corrected models.
+
+Stages, each a drop mask over the observation table (semval.validators), each model
+written from the raw one as in the seed report's separate tables: ``consistent``
+(semantic consistency), ``static`` (motion removal) and ``validated`` (all steps in order).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import semval  # noqa: F401  (import order: cv2 before pycolmap)
+import numpy as np
+import pandas as pd
+
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, palette_for
+from semval.correct import stage_masks, validation_steps, write_stage_models
+from semval.export import write_labelled_ply
+from semval.io import atomic_directory
+from semval.observations import (OBSERVATION_COLUMNS, build_observations, label_loader,
+                                 write_labelled_points_csv, write_observations)
+from semval.segmentation import SegmentationConfig, model_entry_from_config
+from semval.sfm import load_model, read_run_result
+from semval.statistics import rows_to_frame, statistics_row, write_table
+from semval.validators import group_label_ids
+
+VALIDATED_STAGES = ("consistent", "static", "validated")
+
+
+def label_space(seg_cfg: dict | None) -> tuple[tuple[str, ...], dict[str, tuple[str, ...]]]:
+    """Class names (in id order) and class groups of a scene's label images."""
+    config = SegmentationConfig.from_mapping(seg_cfg or {})
+    if config.masks is not None:
+        classes, defaults = config.mask_classes()
+    else:
+        entry = model_entry_from_config(config.model)
+        classes, defaults = entry.classes, entry.groups
+    return classes, config.resolve_groups(classes, defaults)
+
+
+def class_palette(classes: tuple[str, ...]) -> np.ndarray:
+    known = CITYSCAPES_PALETTE if tuple(classes) == CITYSCAPES_CLASSES else None
+    return palette_for(len(classes), known)
+
+
+def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,
+                 seg_cfg: dict | None, run_dir: Path, min_track_length: int = 2) -> pd.DataFrame:
+    """Write the run's observation table, labelled CSV, corrected models, PLYs and stage rows."""
+    run_dir = Path(run_dir)
+    result = read_run_result(result_path)
+    rec = load_model(model_dir)
+    fields = dict(scene=scene, run=run, mapper=result.mapper, seed=result.seed)
+    if rec is None:  # a failed run: empty outputs, rows that say so
+        empty = pd.DataFrame(columns=list(OBSERVATION_COLUMNS))
+        write_observations(empty, run_dir / "observations.parquet")
+        write_labelled_points_csv(empty, run_dir / "labelled_points.csv")
+        for stage in VALIDATED_STAGES:
+            with atomic_directory(run_dir / stage):
+                pass
+        for name in ("points_raw.ply", "points_validated.ply"):
+            write_labelled_ply(empty.assign(label_id=np.uint8(0)), run_dir / name, class_palette(()))
+        rows = [statistics_row(None, stage=s, status="failed", reason=result.reason, **fields)
+                for s in VALIDATED_STAGES]
+        frame = rows_to_frame(rows)
+        write_table(frame, run_dir / "validation.parquet")
+        return frame
+
+    classes, groups = label_space(seg_cfg)
+    table = build_observations(rec, label_loader(Path(labels_dir)), classes)
+    obs = table.frame
+    dynamic = group_label_ids(classes, groups, "dynamic")
+    masks = stage_masks(obs, validation_steps(dynamic, min_track_length))
+    rows, _ = write_stage_models(rec, obs, run_dir, masks, **fields)
+    for row in rows:
+        row.update(outside_image=table.outside_image, unknown_label=table.unknown_label)
+    for stage, drop in masks.items():
+        obs[f"drop_{stage}"] = drop
+    write_observations(obs, run_dir / "observations.parquet")
+    write_labelled_points_csv(obs, run_dir / "labelled_points.csv")
+    palette = class_palette(classes)
+    write_labelled_ply(obs, run_dir / "points_raw.ply", palette)
+    write_labelled_ply(obs, run_dir / "points_validated.ply", palette, drop=masks["validated"])
+    frame = rows_to_frame(rows)
+    write_table(frame, run_dir / "validation.parquet")
+    print(f"[validate] {scene}/{run}: {len(obs)} observations, "
+          + ", ".join(f"{r['stage']} {r['points']} points" for r in rows), flush=True)
+    return frame

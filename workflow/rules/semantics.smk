@@ -1,0 +1,79 @@
+# Segmentation in chunks of images (not one job per image), then validation per run.
+
+
+rule segment:
+    input:
+        images="results/{scene}/images",
+        manifest="results/{scene}/manifest.csv",
+        synthetic=synthetic_dir,
+    output:
+        "results/{scene}/segmentation/chunk-{chunk}.parquet",
+    wildcard_constraints:
+        chunk=r"\d{4}",
+    params:
+        segmentation=segmentation_json,
+        chunk=lambda wc: int(wc.chunk),
+    log:
+        "results/{scene}/logs/segment-{chunk}.log",
+    benchmark:
+        "results/{scene}/benchmarks/segment-{chunk}.tsv"
+    threads: config["threads"]["segmentation"]
+    resources:
+        mem_mb=3000,
+        runtime=30,
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} segment --segmentation {params.segmentation:q} --images {input.images}"
+        " --manifest {input.manifest} --chunk {params.chunk} --scene-dir results/{wildcards.scene}"
+        " --output {output} --threads {threads}"
+
+
+rule class_fractions:
+    input:
+        segment_chunks,
+    output:
+        "results/{scene}/class_fractions.parquet",
+    log:
+        "results/{scene}/logs/class_fractions.log",
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} class-fractions --output {output} {input}"
+
+
+rule validate:
+    input:
+        model="results/{scene}/runs/{run}/sparse",
+        result="results/{scene}/runs/{run}/reconstruction.json",
+        labels="results/{scene}/class_fractions.parquet",
+    output:
+        observations="results/{scene}/runs/{run}/observations.parquet",
+        csv="results/{scene}/runs/{run}/labelled_points.csv",
+        consistent=directory("results/{scene}/runs/{run}/consistent"),
+        static=directory("results/{scene}/runs/{run}/static"),
+        validated=directory("results/{scene}/runs/{run}/validated"),
+        rows="results/{scene}/runs/{run}/validation.parquet",
+        ply_raw="results/{scene}/runs/{run}/points_raw.ply",
+        ply_validated="results/{scene}/runs/{run}/points_validated.ply",
+    params:
+        segmentation=segmentation_json,
+        min_track_length=config["validation"]["min_track_length"],
+    log:
+        "results/{scene}/logs/validate-{run}.log",
+    benchmark:
+        "results/{scene}/benchmarks/validate-{run}.tsv"
+    threads: config["threads"]["validation"]
+    resources:
+        mem_mb=scaled_mem(2000, 10),
+        runtime=scaled_runtime(5, 0.02),
+    conda:
+        CONDA_ENV
+    shell:
+        "{STAGE} --log {log} validate --scene {wildcards.scene:q} --run {wildcards.run}"
+        " --model {input.model} --result {input.result} --labels results/{wildcards.scene}/labels"
+        " --segmentation {params.segmentation:q} --run-dir results/{wildcards.scene}/runs/{wildcards.run}"
+        " --min-track-length {params.min_track_length}"
