@@ -1,10 +1,15 @@
 """The observation table: one row per observation (track element) of every 3D point, labelled.
 
-Observations are read straight from the model's COLMAP binary files with NumPy, because
-pycolmap 4 exposes keypoints and tracks only object by object (about 0.6 M observations/s
-from Python; the binary files give tens of millions). The only Python loops are one per
-image (and one per 3D point to find its record in ``points3D.bin``); all per-observation
-work is array work.
+Observations are read from a ``pycolmap.Reconstruction`` (a model directory is opened with
+pycolmap first): per registered image, its triangulated keypoints
+(``get_observation_points2D``) and their indices, then the position of every 3D point.
+pycolmap 4 exposes keypoints and points only object by object, so this costs a few Python
+calls per observation, mapped over each image's keypoints; the only Python loop is one per
+image. Measured on the Brighton-sized bench (1,100 images, 340k points, 1.9M observations,
+``bench/bench_validation.py``, a shared 2-core machine): about 3.1 s CPU (0.6 M
+observations/s; 4.5 s wall) from a loaded Reconstruction, about 0.8 s of it for the 3D
+points; opening a model directory adds about 0.6-0.8 s CPU. Everything after the read is
+array work.
 
 Pixel convention (COLMAP): the centre of the top-left pixel is at (0.5, 0.5), so a keypoint
 at (x, y) lies in pixel column ``floor(x)``, row ``floor(y)``, and is inside an image of
@@ -16,8 +21,6 @@ or a label value that is not a class of the table, gets ``UNLABELLED_ID`` and th
 from __future__ import annotations
 
 import os
-import struct
-import tempfile
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -52,23 +55,25 @@ LABELLED_POINTS_COLUMNS: dict[str, str] = {
 # An image name -> a per-pixel array (label ids, or confidences) at the image's resolution.
 PixelMaps = Mapping[str, np.ndarray] | Callable[[str], np.ndarray]
 
-_INVALID_POINT3D_ID = -1  # COLMAP's uint64 max, read as int64
-_POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<i8")])
-_POINT3D_HEAD = struct.Struct("<Q3d3BdQ")  # id, xyz, rgb, error, track length
+# Unbound accessors, mapped over the keypoints of an image without a Python-level loop.
+_point2D_x = pycolmap.Point2D.x
+_point2D_y = pycolmap.Point2D.y
+_point2D_point3D_id = pycolmap.Point2D.point3D_id.fget
+_point3D_xyz = pycolmap.Point3D.xyz.fget
 
 
 @dataclass(frozen=True)
 class ModelObservations:
-    """The observations and 3D points of a binary model, as flat arrays."""
+    """The observations and 3D points of a model, as flat arrays."""
 
-    image_ids: np.ndarray  # (images,) uint32, file order
+    image_ids: np.ndarray  # (images,) uint32, registration order (COLMAP's images.bin order)
     image_names: list[str]  # (images,)
     image_sizes: np.ndarray  # (images, 2) width, height from the image's camera
     image_index: np.ndarray  # (observations,) row into the per-image arrays
     point2D_idx: np.ndarray  # (observations,) uint32
     xy: np.ndarray  # (observations, 2) float64 keypoint position
     point3D_id: np.ndarray  # (observations,) int64
-    points3D_id: np.ndarray  # (points,) int64, file order
+    points3D_id: np.ndarray  # (points,) int64, ascending
     points_xyz: np.ndarray  # (points, 3) float64
 
     @property
@@ -102,15 +107,36 @@ def label_loader(labels_dir: Path) -> Callable[[str], np.ndarray]:
 
 
 def read_model_observations(model: pycolmap.Reconstruction | Path | str) -> ModelObservations:
-    """All observations of a model (a Reconstruction, or a directory with a binary model)."""
-    if isinstance(model, pycolmap.Reconstruction):
-        with tempfile.TemporaryDirectory(prefix="semval-model-") as scratch:
-            model.write_binary(scratch)
-            return _read_binary_model(Path(scratch))
-    model_dir = Path(model)
-    if not (model_dir / "images.bin").is_file():  # a text model: let pycolmap convert it
-        return read_model_observations(pycolmap.Reconstruction(model_dir))
-    return _read_binary_model(model_dir)
+    """All observations of a model (a Reconstruction, or a directory pycolmap can read)."""
+    rec = model if isinstance(model, pycolmap.Reconstruction) else pycolmap.Reconstruction(str(model))
+    images = [rec.image(image_id) for image_id in rec.reg_image_ids()]
+    counts = [image.num_points3D for image in images]
+    camera_ids = [image.camera_id for image in images]
+    n_obs = sum(counts)
+    point2D_idx = np.empty(n_obs, dtype=np.uint32)
+    xy = np.empty((n_obs, 2), dtype=np.float64)
+    point3D_id = np.empty(n_obs, dtype=np.int64)
+    end = 0
+    for image, count in zip(images, counts):
+        start, end = end, end + count
+        points2D = list(image.get_observation_points2D())  # one Python object per keypoint
+        point2D_idx[start:end] = image.get_observation_point2D_idxs()
+        xy[start:end, 0] = list(map(_point2D_x, points2D))
+        xy[start:end, 1] = list(map(_point2D_y, points2D))
+        point3D_id[start:end] = list(map(_point2D_point3D_id, points2D))
+    points = rec.points3D
+    ids = np.fromiter(points.keys(), dtype=np.int64, count=len(points))
+    xyz = np.array(list(map(_point3D_xyz, points.values())), dtype=np.float64).reshape(-1, 3)
+    order = np.argsort(ids)  # ascending id, the order COLMAP writes points3D.bin in
+    return ModelObservations(
+        image_ids=np.array([image.image_id for image in images], dtype=np.uint32),
+        image_names=[image.name for image in images],
+        image_sizes=np.array([(camera.width, camera.height) for camera in map(rec.camera, camera_ids)],
+                             dtype=np.int64).reshape(-1, 2),
+        image_index=np.repeat(np.arange(len(images), dtype=np.int32), counts),
+        point2D_idx=point2D_idx, xy=xy, point3D_id=point3D_id,
+        points3D_id=ids[order], points_xyz=xyz[order],
+    )
 
 
 def build_observations(
@@ -250,98 +276,3 @@ def _rows_of_points(points3D_id: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     if np.any(points3D_id[rows] != wanted):
         raise InputError("model is inconsistent: an image keypoint refers to a missing 3D point")
     return rows
-
-
-def _read_binary_model(model_dir: Path) -> ModelObservations:
-    sizes = _read_camera_sizes(model_dir / "cameras.bin")
-    buf = (model_dir / "images.bin").read_bytes()
-    (num_images,) = struct.unpack_from("<Q", buf, 0)
-    offset = 8
-    image_ids = np.empty(num_images, dtype=np.uint32)
-    image_sizes = np.empty((num_images, 2), dtype=np.int64)
-    names: list[str] = []
-    per_image = []
-    for i in range(num_images):
-        image_id, camera_id = struct.unpack_from("<I56xI", buf, offset)
-        name_end = buf.index(b"\0", offset + 64)
-        names.append(buf[offset + 64:name_end].decode())
-        (num_points2D,) = struct.unpack_from("<Q", buf, name_end + 1)
-        points2D = np.frombuffer(buf, dtype=_POINT2D, count=num_points2D, offset=name_end + 9)
-        offset = name_end + 9 + num_points2D * _POINT2D.itemsize
-        image_ids[i] = image_id
-        image_sizes[i] = sizes[camera_id]
-        observed = np.flatnonzero(points2D["point3D_id"] != _INVALID_POINT3D_ID)
-        per_image.append((observed, points2D[observed]))
-    image_index = np.repeat(np.arange(num_images, dtype=np.int32), [len(o) for o, _ in per_image])
-    points2D = np.concatenate([p for _, p in per_image]) if per_image else np.empty(0, _POINT2D)
-    point3D_id = np.ascontiguousarray(points2D["point3D_id"])
-    points3D_id, xyz = _read_points3D(model_dir / "points3D.bin", point3D_id)
-    return ModelObservations(
-        image_ids=image_ids, image_names=names, image_sizes=image_sizes, image_index=image_index,
-        point2D_idx=(np.concatenate([o for o, _ in per_image]) if per_image else np.empty(0)).astype(np.uint32),
-        xy=np.column_stack([points2D["x"], points2D["y"]]),
-        point3D_id=point3D_id, points3D_id=points3D_id, points_xyz=xyz,
-    )
-
-
-def _read_points3D(path: Path, observed_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ids and positions of the 3D points, in file order.
-
-    Records have variable length (the track). COLMAP writes them by ascending id, so the
-    record starts follow from the track lengths counted in images.bin; if the ids found at
-    those starts disagree, the records are walked one by one instead.
-    """
-    buf = path.read_bytes()
-    (num_points,) = struct.unpack_from("<Q", buf, 0)
-    raw = np.frombuffer(buf, dtype=np.uint8)
-    starts = _record_starts_by_ascending_id(raw, num_points, observed_ids)
-    if starts is None:
-        starts = _walk_record_starts(buf, num_points, path)
-    head = raw[starts[:, None] + np.arange(32)]
-    return head[:, :8].copy().view("<i8").ravel(), head[:, 8:32].copy().view("<f8")
-
-
-def _record_starts_by_ascending_id(raw: np.ndarray, num_points: int, observed_ids: np.ndarray) -> np.ndarray | None:
-    if len(observed_ids) and 0 <= observed_ids.min() and observed_ids.max() < 4 * len(observed_ids):
-        counts = np.bincount(observed_ids)  # dense ids (the usual case): no sort needed
-        ids = np.flatnonzero(counts)
-        track_lengths = counts[ids]
-    else:
-        ids, track_lengths = np.unique(observed_ids, return_counts=True)
-    if len(ids) != num_points:
-        return None
-    sizes = _POINT3D_HEAD.size + 8 * track_lengths
-    starts = 8 + np.concatenate([[0], np.cumsum(sizes[:-1])]) if num_points else np.zeros(0, np.int64)
-    if 8 + sizes.sum() != len(raw):
-        return None
-    found = raw[starts[:, None] + np.arange(8)].copy().view("<i8").ravel()
-    return starts if np.array_equal(found, ids) else None
-
-
-def _walk_record_starts(buf: bytes, num_points: int, path: Path) -> np.ndarray:
-    starts = np.empty(num_points, dtype=np.int64)
-    track_length = struct.Struct("<Q").unpack_from
-    offset = 8
-    for k in range(num_points):
-        starts[k] = offset
-        offset += _POINT3D_HEAD.size + 8 * track_length(buf, offset + 43)[0]
-    if offset != len(buf):
-        raise InputError(f"{path}: unexpected size; not a COLMAP binary points3D file")
-    return starts
-
-
-def _read_camera_sizes(path: Path) -> dict[int, tuple[int, int]]:
-    buf = path.read_bytes()
-    (num_cameras,) = struct.unpack_from("<Q", buf, 0)
-    offset = 8
-    sizes = {}
-    for _ in range(num_cameras):
-        camera_id, model_id, width, height = struct.unpack_from("<IiQQ", buf, offset)
-        sizes[camera_id] = (width, height)
-        offset += 24 + 8 * _num_camera_params(model_id)
-    return sizes
-
-
-def _num_camera_params(model_id: int) -> int:
-    camera = pycolmap.Camera.create_from_model_id(0, pycolmap.CameraModelId(model_id), 1.0, 1, 1)
-    return len(camera.params)

@@ -137,21 +137,31 @@ def test_model_without_points_gives_an_empty_table():
     assert len(frame) == 0 and tuple(frame.columns)[:3] == ("point3D_id", "image_id", "image_name")
 
 
-def test_points_file_in_any_record_order_is_read(tmp_path):
-    """COLMAP writes points by ascending id; another order takes the record-by-record path."""
-    rec = edge_model()
+def test_rows_follow_image_then_keypoint_order_whatever_the_point_ids(tmp_path):
+    """Points added by descending id still give rows in image order, then keypoint order."""
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(
+        pycolmap.Camera.create_from_model_name(1, "SIMPLE_PINHOLE", 10.0, WIDTH, HEIGHT))
+    for image_id in (1, 2):
+        keypoints = np.array([[0.5 + k, 2.5] for k in range(4)])
+        rec.add_image_with_trivial_frame(
+            pycolmap.Image(name=image_name(image_id - 1), keypoints=keypoints, camera_id=1, image_id=image_id),
+            pycolmap.Rigid3d())
+    for point3D_id, point2D_idx in [(50, 0), (30, 1), (7, 3)]:  # keypoint 2 stays untriangulated
+        point = pycolmap.Point3D()
+        point.xyz = np.array([float(point3D_id), 0.0, 0.0])
+        point.track = pycolmap.Track()
+        for image_id in (1, 2):
+            point.track.add_element(image_id, point2D_idx)
+        rec.add_point3D_with_id(point3D_id, point)
+    labels = column_label_maps(COLUMN_LABELS, num_images=2)
+    frame = build_observations(rec, labels, CLASS_NAMES).frame
+    assert frame["image_id"].tolist() == [1, 1, 1, 2, 2, 2]
+    assert frame["point2D_idx"].tolist() == [0, 1, 3] * 2
+    assert frame["point3D_id"].tolist() == [50, 30, 7] * 2
+    assert (frame["X"] == frame["point3D_id"]).all()
     rec.write_binary(tmp_path)
-    labels = column_label_maps(COLUMN_LABELS)
-    expected = build_observations(tmp_path, labels, CLASS_NAMES).frame
-    points_file = tmp_path / "points3D.bin"
-    data = points_file.read_bytes()
-    records, offset = [], 8
-    while offset < len(data):
-        track_length = int.from_bytes(data[offset + 43:offset + 51], "little")
-        records.append(data[offset:offset + 51 + 8 * track_length])
-        offset += 51 + 8 * track_length
-    points_file.write_bytes(data[:8] + b"".join(reversed(records)))
-    pd.testing.assert_frame_equal(build_observations(tmp_path, labels, CLASS_NAMES).frame, expected)
+    pd.testing.assert_frame_equal(build_observations(tmp_path, labels, CLASS_NAMES).frame, frame)
 
 
 def test_sparse_point_ids_are_looked_up(tmp_path):
