@@ -1,6 +1,8 @@
 # semval: validate and correct COLMAP reconstructions with semantic segmentation.
 # Usage: snakemake --cores 2 [--configfile config/config.yaml]   (see README.md)
 
+from pathlib import Path
+
 from snakemake.exceptions import WorkflowError
 from snakemake.utils import min_version, validate
 
@@ -13,7 +15,7 @@ configfile: "config/config.yaml"
 
 
 # A one-line message naming the bad key first; then Snakemake's validate fills the defaults.
-if (problem := config_error(config, workflow.source_path("workflow/schemas/config.schema.yaml"))):
+if (problem := config_error(config, Path(workflow.basedir) / "workflow/schemas/config.schema.yaml")):
     raise WorkflowError(problem)
 validate(config, "workflow/schemas/config.schema.yaml")
 

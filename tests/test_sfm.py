@@ -31,8 +31,8 @@ def _row(model_dir, result):
 
 
 def test_incremental_run_is_right_and_seeded_runs_are_identical(tiny_scene, tiny_database, tmp_path):
-    first = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "a", "incremental", 7, threads=2)
-    second = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "b", "incremental", 7, threads=2)
+    first = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "a", "incremental", 7, threads=1)
+    second = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "b", "incremental", 7, threads=1)
     assert first.status == "ok" and first.registered_images >= 10
     assert _row(tmp_path / "a", first) == _row(tmp_path / "b", second)
     gt = pycolmap.Reconstruction(str(tiny_scene / "gt_sparse"))
@@ -41,10 +41,12 @@ def test_incremental_run_is_right_and_seeded_runs_are_identical(tiny_scene, tiny
     assert summary["median_centre_error"] < 0.01 * size, summary
 
 
-def test_global_run_writes_a_model(tiny_scene, tiny_database, tmp_path):
-    result = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "g", "global", 0, threads=2)
+def test_global_run_writes_a_model_and_is_seeded(tiny_scene, tiny_database, tmp_path):
+    result = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "g", "global", 0, threads=1)
+    again = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "h", "global", 0, threads=1)
     assert result.status == "ok" and result.registered_images >= 10
     assert load_model(tmp_path / "g").num_points3D() > 100
+    assert _row(tmp_path / "g", result) == _row(tmp_path / "h", again)
 
 
 def test_images_without_overlap_give_a_failed_run_not_a_crash(tmp_path):

@@ -50,7 +50,13 @@ properties:
     default: {}
     properties:
       features: {type: integer, minimum: 1, default: 4}
-      mapping: {type: integer, minimum: 1, default: 2}
+      mapping:
+        description: >
+          threads of one mapping run; 1 keeps seeded runs bit-identical (COLMAP's
+          multi-threaded mappers depend on thread timing), and runs go in parallel anyway
+        type: integer
+        minimum: 1
+        default: 1
       segmentation: {type: integer, minimum: 1, default: 2}
       validation: {type: integer, minimum: 1, default: 1}
 $defs:
