@@ -94,7 +94,11 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
     if ground_truth is not None and rec is not None:
         from semval.evaluation import camera_errors
 
-        summary = camera_errors(rec, pycolmap.Reconstruction(str(ground_truth)))[1]
+        from semval.ground_truth import check_common_images, load_ground_truth
+
+        gt = load_ground_truth(ground_truth)
+        check_common_images(gt, [im.name for im in rec.images.values()], ground_truth)
+        summary = camera_errors(rec, gt)[1]
         extra.update(gt_median_centre_error=summary["median_centre_error"],
                      gt_max_centre_error=summary["max_centre_error"],
                      gt_median_rotation_error_deg=summary["median_rotation_error_deg"],
