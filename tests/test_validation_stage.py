@@ -1,0 +1,70 @@
+"""The validate stage on a hand-built run: models, table, CSV, PLYs and rows agree; failed runs."""
+
+import json
+
+import cv2
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from hand_models import HEIGHT, WIDTH, hand_model, image_name
+from semval.classes import CITYSCAPES_ID
+from semval.statistics import model_statistics
+from semval.validation import validate_run
+
+BUILDING, CAR, ROAD = CITYSCAPES_ID["building"], CITYSCAPES_ID["car"], CITYSCAPES_ID["road"]
+
+
+def _run(tmp_path, rec, status="ok"):
+    model = tmp_path / "run" / "sparse"
+    model.mkdir(parents=True)
+    if rec is not None:
+        rec.write_binary(str(model))
+    result = tmp_path / "run" / "reconstruction.json"
+    result.write_text(json.dumps({"mapper": "incremental", "seed": 3, "status": status,
+                                  "reason": "" if rec else "registered no images"}))
+    return model, result
+
+
+def test_validate_stage_on_a_hand_built_run(tmp_path):
+    # Columns 0-3 building, 4-5 car, 6-7 road in every image.
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    row = np.array([BUILDING] * 4 + [CAR] * 2 + [ROAD] * 2, np.uint8)
+    for i in range(3):
+        cv2.imwrite(str(labels / f"{image_name(i)[:-4]}.png"), np.tile(row, (HEIGHT, 1)))
+    tracks = [
+        [(0, 1.5, 1.0), (1, 2.5, 2.0), (2, 3.5, 3.0)],  # building everywhere: kept
+        [(0, 1.5, 1.0), (1, 2.5, 2.0), (2, 6.5, 3.0)],  # one road observation dropped, point kept
+        [(0, 4.5, 1.0), (1, 5.5, 2.0), (2, 1.5, 3.0)],  # car majority: one dropped; moving, removed
+        [(0, 6.5, 1.0), (1, 1.5, 2.0)],                 # tie road/building: dropped
+    ]
+    rec = hand_model(tracks)
+    model, result = _run(tmp_path, rec)
+    frame = validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
+                         tmp_path / "run")
+    rows = frame.set_index("stage")
+    assert list(rows.index) == ["consistent", "static", "validated"]
+    assert rows.loc["consistent", "points"] == 3 and rows.loc["consistent", "violation_points"] == 3
+    assert rows.loc["consistent", "observations"] == 3 + 2 + 2
+    assert rows.loc["static", "points"] == 3
+    assert rows.loc["validated", "points"] == 2
+    for stage in rows.index:
+        written = pycolmap.Reconstruction(str(tmp_path / "run" / stage))
+        for key, value in model_statistics(written).items():
+            assert rows.loc[stage, key] == value, (stage, key)
+    obs = pd.read_parquet(tmp_path / "run" / "observations.parquet")
+    assert len(obs) == 11 and obs.drop_validated.sum() == 11 - rows.loc["validated", "observations"]
+    csv = pd.read_csv(tmp_path / "run" / "labelled_points.csv")
+    assert len(csv) == 11 and set(csv.SEMANTIC_LABEL) == {"building", "car", "road"}
+    assert (tmp_path / "run" / "points_validated.ply").stat().st_size > 0
+
+
+def test_a_failed_run_still_gets_its_outputs(tmp_path):
+    model, result = _run(tmp_path, None, status="failed")
+    frame = validate_run("s", "global-seed0", model, result, tmp_path / "labels", {}, tmp_path / "run")
+    assert (frame.status == "failed").all() and (frame.points == 0).all()
+    assert frame.reason.iloc[0] == "registered no images"
+    for name in ("observations.parquet", "labelled_points.csv", "points_raw.ply", "validation.parquet"):
+        assert (tmp_path / "run" / name).exists()
+    assert all((tmp_path / "run" / stage).is_dir() for stage in ("consistent", "static", "validated"))
