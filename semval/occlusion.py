@@ -65,6 +65,14 @@ class CameraCentres:
 
     def lookup(self, image_id: np.ndarray) -> np.ndarray:
         """(N, 3) centre of each image id; an unknown id is an error (table from another model)."""
+        image_id = np.asarray(image_id, dtype=np.int64)
+        if len(self.image_ids) and 0 <= self.image_ids.min() and self.image_ids.max() < 8 * len(self.image_ids) + 1024:
+            row_of_id = np.full(int(self.image_ids.max()) + 2, -1, dtype=np.int64)  # dense ids: a table
+            row_of_id[self.image_ids] = np.arange(len(self.image_ids))
+            rows = row_of_id[np.clip(image_id, 0, len(row_of_id) - 1)] if len(image_id) else image_id
+            if np.any(rows < 0):
+                raise ValueError("observation table refers to images that are not registered in the model")
+            return self.centres[rows]
         order = np.argsort(self.image_ids)
         sorted_ids = self.image_ids[order]
         pos = np.minimum(np.searchsorted(sorted_ids, image_id), len(sorted_ids) - 1)
@@ -113,6 +121,12 @@ class OccluderScene:
             t_limit = np.where(length > 0, 1.0 - tol / length, -np.inf)  # hits before this occlude
             t_step = np.where(length > 0, 0.01 * tol / length, 0.0)
         todo = np.flatnonzero(t_limit > 0)
+        # Cheap first pass: any hit at all before the limit (Embree occlusion rays, directions
+        # scaled so the limit is t = 1). Only those rays are cast for their hit surface.
+        limited = np.concatenate([o[todo], d[todo] * t_limit[todo, None].astype(np.float32)], axis=1)
+        any_hit = self.scene.test_occlusions(o3d.core.Tensor(np.ascontiguousarray(limited, np.float32)),
+                                             tnear=0.0, tfar=1.0).numpy().astype(bool)
+        todo = todo[any_hit]
         t_start = np.zeros(n, dtype=np.float64)
         for _ in range(max_skips + 1):
             if len(todo) == 0:

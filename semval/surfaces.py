@@ -49,9 +49,10 @@ class PlaneOptions:
     close_cells: int = 1  # morphological closing radius, cells (fills holes in sparse walls)
     min_inliers: int = 30  # stop when the best plane has fewer inliers
     min_component_inliers: int = 8  # drop grid islands with fewer inliers
-    max_planes: int = 30
+    max_planes: int = 30  # RANSAC rounds
     ransac_n: int = 3
     num_iterations: int = 1000
+    ransac_sample: int = 20_000  # points RANSAC fits on; inliers are then taken from all points
     seed: int = 0
 
 
@@ -246,12 +247,20 @@ def extract_planes(xyz: np.ndarray, labels: np.ndarray, scale: float | None = No
     threshold = options.distance_fraction * scale
     cell = options.cell_fraction * scale
     o3d.utility.random.seed(options.seed)
+    rng = np.random.default_rng(options.seed)
     remaining = np.arange(len(xyz))
     parts = []
-    while len(parts) < options.max_planes and len(remaining) >= max(options.min_inliers, options.ransac_n):
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[remaining]))
-        plane, inliers = cloud.segment_plane(threshold, options.ransac_n, options.num_iterations)
-        inliers = np.asarray(inliers, dtype=np.int64)
+    for _ in range(options.max_planes):  # attempts, kept or not: scattered points end the search
+        if len(remaining) < max(options.min_inliers, options.ransac_n):
+            break
+        # RANSAC on a random sample (the best plane of a large sample is the best plane), then
+        # the inliers among all remaining points.
+        sample = remaining if len(remaining) <= options.ransac_sample else \
+            np.sort(rng.choice(remaining, options.ransac_sample, replace=False))
+        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[sample]))
+        plane, _ = cloud.segment_plane(threshold, options.ransac_n, options.num_iterations)
+        plane = np.asarray(plane, dtype=np.float64) / np.linalg.norm(plane[:3])
+        inliers = np.flatnonzero(np.abs(xyz[remaining] @ plane[:3] + plane[3]) <= threshold)
         if len(inliers) < options.min_inliers:
             break
         rows = remaining[inliers]
