@@ -15,7 +15,6 @@ from pathlib import Path
 
 import semval  # noqa: F401  (import order: cv2 before pycolmap)
 from semval.io import InputError
-from semval.segmentation.errors import SegmentationError
 
 
 def _redirect_output(log: Path | None) -> int:
@@ -185,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     terminal = _redirect_output(args.log)
     try:
         args.func(args)
-    except (InputError, SegmentationError) as err:
+    except InputError as err:
         message = f"error: {err}\n"
         sys.stderr.write(message)
         sys.stderr.flush()
