@@ -11,7 +11,10 @@ from semval.config import config_error
 min_version("9.0")
 
 
-configfile: "config/config.yaml"
+# The default run, only when no --configfile is given (Snakemake would merge the two).
+if not config:
+
+    configfile: "config/config.yaml"
 
 
 # A one-line message naming the bad key first; then Snakemake's validate fills the defaults.

@@ -72,8 +72,8 @@ def cmd_statistics(args) -> None:
 def cmd_segment(args) -> None:
     from semval.labels import segment_stage
 
-    segment_stage(_json(args.segmentation), args.images, args.manifest, args.chunk, args.scene_dir,
-                  args.output, args.threads)
+    segment_stage(_json(args.segmentation), args.images, args.manifest, args.chunk, args.chunks,
+                  args.scene_dir, args.output, args.threads)
 
 
 def cmd_class_fractions(args) -> None:
@@ -149,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--images", type=Path, required=True)
     p.add_argument("--manifest", type=Path, required=True)
     p.add_argument("--chunk", type=int, required=True)
+    p.add_argument("--chunks", type=int, required=True, help="chunks planned for the scene")
     p.add_argument("--scene-dir", type=Path, required=True)
     p.add_argument("--output", type=Path, required=True)
     p.add_argument("--threads", type=int, default=1)

@@ -115,12 +115,27 @@ def read_manifest(path: Path) -> pd.DataFrame:
     return pd.read_csv(path, dtype={"name": str, "sha1": str})
 
 
+def video_frame_count(video: Path, fps: float | None, max_frames: int | None) -> int:
+    """Frames ``ingest_video`` will take, from the container's frame count (0 if unreadable)."""
+    capture = cv2.VideoCapture(str(video))
+    total = int(capture.get(cv2.CAP_PROP_FRAME_COUNT) or 0) if capture.isOpened() else 0
+    native = capture.get(cv2.CAP_PROP_FPS) or 0.0
+    capture.release()
+    step = max(1, int(round(native / fps))) if fps and native > 0 else 1
+    count = (total + step - 1) // step
+    return min(count, max_frames) if max_frames else count
+
+
 def image_count_hint(scene_cfg: dict) -> int:
-    """Images a scene will have, known from config before ingest (for resources and chunks)."""
+    """Images a scene will have, known from config before ingest (for chunks and resources).
+
+    Exact for synthetic scenes and image folders (less any corrupt image skipped); for a
+    video, the container's frame count, which some formats only estimate.
+    """
     if "synthetic" in scene_cfg:
         return int(scene_cfg["synthetic"].get("num_images", 36))
     if "video" in scene_cfg:
-        return int(scene_cfg.get("max_frames") or 300)
+        return video_frame_count(Path(scene_cfg["video"]), scene_cfg.get("fps"), scene_cfg.get("max_frames"))
     folder = Path(scene_cfg.get("images", ""))
     if folder.is_dir():
         return sum(1 for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)

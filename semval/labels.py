@@ -22,22 +22,30 @@ def scene_segmentation(scene_cfg: dict, synthetic_dir: Path | None = None) -> di
     return block
 
 
-def chunk_count(manifest: Path, seg_cfg: dict) -> int:
-    """How many ``segment`` jobs the scene has (chunks of ``chunk_size`` images)."""
+def chunk_count(image_count: int, seg_cfg: dict) -> int:
+    """How many ``segment`` jobs a scene of ``image_count`` images has."""
     size = SegmentationConfig.from_mapping(seg_cfg).chunk_size
-    return len(chunk_items(read_manifest(manifest)["name"].tolist(), size))
+    return max(1, -(-image_count // size))
 
 
-def segment_stage(seg_cfg: dict, image_dir: Path, manifest: Path, chunk: int, scene_dir: Path,
-                  output: Path, threads: int) -> pd.DataFrame:
-    """Label chunk ``chunk`` of the manifest into scene_dir/{labels,confidence,labels_vis}."""
+def segment_stage(seg_cfg: dict, image_dir: Path, manifest: Path, chunk: int, planned: int,
+                  scene_dir: Path, output: Path, threads: int) -> pd.DataFrame:
+    """Label chunk ``chunk`` of the manifest into scene_dir/{labels,confidence,labels_vis}.
+
+    The chunks are planned from the image count known before ingest; a chunk past the
+    manifest's end (images skipped as corrupt, a video shorter than its header said) is an
+    empty table, and images past the planned chunks are an error naming the fix.
+    """
     names = read_manifest(manifest)["name"].tolist()
-    chunks = chunk_items(names, SegmentationConfig.from_mapping(seg_cfg).chunk_size)
-    if not 0 <= chunk < len(chunks):
-        raise InputError(f"{manifest}: chunk {chunk} does not exist ({len(chunks)} chunks); rerun ingest")
-    table = segment_chunk([Path(image_dir) / n for n in chunks[chunk]], Path(scene_dir), seg_cfg, threads)
+    config = SegmentationConfig.from_mapping(seg_cfg)
+    chunks = chunk_items(names, config.chunk_size)
+    if chunk == planned - 1 and len(chunks) > planned:
+        raise InputError(f"{manifest}: {len(names)} images need {len(chunks)} chunks, {planned} were "
+                         "planned from the config (a video's header undercounts?); set max_frames")
+    paths = [Path(image_dir) / n for n in chunks[chunk]] if chunk < len(chunks) else []
+    table = segment_chunk(paths, Path(scene_dir), seg_cfg, threads)
     write_parquet_atomic(table, Path(output))
-    print(f"[segment] chunk {chunk}: {len(chunks[chunk])} images", flush=True)
+    print(f"[segment] chunk {chunk}: {len(paths)} images", flush=True)
     return table
 
 

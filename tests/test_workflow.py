@@ -41,6 +41,34 @@ def test_dry_run_lists_one_job_per_stage_and_run(tmp_path):
     assert counts["features"] == "1" and counts["ingest"] == "1" and counts["aggregate"] == "1"
 
 
+def _job_counts(stdout):
+    return {line.split()[0]: int(line.split()[1]) for line in stdout.splitlines()
+            if len(line.split()) == 2 and line.split()[1].isdigit()}
+
+
+def test_until_segment_plans_only_ingest_and_segment_jobs(tmp_path):
+    images = tmp_path / "imgs"
+    images.mkdir()
+    for i in range(7):
+        cv2.imwrite(str(images / f"i{i}.jpg"), np.zeros((8, 8, 3), np.uint8))
+    config = _config(tmp_path, {"s": {"images": str(images), "segmentation": {"chunk_size": 3}}},
+                     {"seeds": [0], "mappers": ["incremental"]})
+    out = _snakemake(tmp_path, config, "-n", "--quiet", "rules", "--until", "segment")
+    assert out.returncode == 0, out.stdout[-3000:]
+    counts = _job_counts(out.stdout)
+    assert counts.get("segment") == 3 and counts.get("ingest") == 1
+    assert not {"features", "reconstruct", "validate"} & set(counts)
+
+
+def test_a_configfile_replaces_the_default_config(tmp_path):
+    (tmp_path / "config").mkdir()
+    (tmp_path / "config" / "config.yaml").write_text((ROOT / "config" / "config.yaml").read_text())
+    config = _config(tmp_path, {"other": {"synthetic": TINY_SYNTHETIC}}, {"seeds": [0], "mappers": ["global"]})
+    out = _snakemake(tmp_path, config, "-n")
+    assert out.returncode == 0
+    assert "scene=other" in out.stdout and "scene=square" not in out.stdout
+
+
 def test_config_typo_stops_the_run_naming_the_key(tmp_path):
     config = _config(tmp_path, {"sq": {"synthetic": {**TINY_SYNTHETIC, "num_imagse": 3}}},
                      {"seeds": [0], "mappers": ["incremental"]})

@@ -76,22 +76,26 @@ def scaled_runtime(base_min, per_image_min):
     return lambda wildcards, attempt: int((base_min + per_image_min * images_of(wildcards.scene)) * attempt)
 
 
-def segmentation_config(wildcards):
+def segmentation_config(scene):
     """The scene's segmentation block (a synthetic scene defaults to importing its GT labels)."""
     from semval.labels import scene_segmentation
 
-    synthetic = f"results/{wildcards.scene}/synthetic" if is_synthetic(wildcards.scene) else None
-    return scene_segmentation(scene_config(wildcards.scene), synthetic)
+    synthetic = f"results/{scene}/synthetic" if is_synthetic(scene) else None
+    return scene_segmentation(scene_config(scene), synthetic)
 
 
 def segmentation_json(wildcards):
-    return json.dumps(segmentation_config(wildcards), sort_keys=True)
+    return json.dumps(segmentation_config(wildcards.scene), sort_keys=True)
+
+
+def planned_chunks(scene):
+    """The scene's number of segment jobs, planned from its image count before ingest (so that
+    `snakemake --until segment` sees every job up front)."""
+    from semval.labels import chunk_count
+
+    return chunk_count(images_of(scene), segmentation_config(scene))
 
 
 def segment_chunks(wildcards):
-    """The scene's chunk tables; their number is known once ingest wrote the manifest."""
-    from semval.labels import chunk_count
-
-    manifest = checkpoints.ingest.get(scene=wildcards.scene).output.manifest
-    count = chunk_count(manifest, segmentation_config(wildcards))
-    return [f"results/{wildcards.scene}/segmentation/chunk-{i:04d}.parquet" for i in range(count)]
+    return [f"results/{wildcards.scene}/segmentation/chunk-{i:04d}.parquet"
+            for i in range(planned_chunks(wildcards.scene))]

@@ -13,6 +13,7 @@ rule segment:
     params:
         segmentation=segmentation_json,
         chunk=lambda wc: int(wc.chunk),
+        chunks=lambda wc: planned_chunks(wc.scene),
     log:
         "results/{scene}/logs/segment-{chunk}.log",
     benchmark:
@@ -25,7 +26,7 @@ rule segment:
         CONDA_ENV
     shell:
         "{STAGE} --log {log} segment --segmentation {params.segmentation:q} --images {input.images}"
-        " --manifest {input.manifest} --chunk {params.chunk} --scene-dir results/{wildcards.scene}"
+        " --manifest {input.manifest} --chunk {params.chunk} --chunks {params.chunks} --scene-dir results/{wildcards.scene}"
         " --output {output} --threads {threads}"
 
 

@@ -20,7 +20,7 @@ rule synthesize:
         "{STAGE} --log {log} synthesize --options {params.options:q} --output {output}"
 
 
-checkpoint ingest:
+rule ingest:
     input:
         synthetic=synthetic_dir,
     output:
