@@ -22,7 +22,9 @@ REPORT_ROWS: tuple[tuple[str, str], ...] = (
     ("Mean Observations per Image", "mean_observations_per_image"),
     ("Mean Re-projection Error", "mean_reprojection_error"),
     ("Semantic Consistency Constraint Violation Points", "violation_points"),
-    ("Occlusion Flagged Points", "flagged_points"),
+    ("Flagged Points", "flagged_points"),
+    ("Outlier Images (suspected mis-registration)", "outlier_images"),
+    ("Median Image Conflict Score", "median_image_score"),
     ("Points Removed", "points_removed"),
     ("Observations Removed", "observations_removed"),
     ("GT Median Camera Centre Error", "gt_median_centre_error"),
@@ -54,7 +56,9 @@ def _format(value) -> str:
 
 
 # Rows that mean something only in some stages' tables.
-ROW_STAGES = {"violation_points": ("consistent", "validated")}
+ROW_STAGES = {"violation_points": ("consistent", "validated"),
+              "flagged_points": ("reprojection",), "outlier_images": ("reprojection",),
+              "median_image_score": ("reprojection",)}
 
 
 def stage_table(frame: pd.DataFrame, scene: str, stage: str) -> pd.DataFrame:

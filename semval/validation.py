@@ -2,7 +2,9 @@
 
 Stages, each a drop mask over the observation table (semval.validators), each model
 written from the raw one as in the seed report's separate tables: ``consistent``
-(semantic consistency), ``static`` (motion removal) and ``validated`` (all steps in order).
+(semantic consistency), ``static`` (motion removal), ``unoccluded`` (points seen through
+opaque surfaces built from the run's own points) and ``validated`` (all steps in order).
+The semantic reprojection check is reported as a ``reprojection`` row (flags, no model).
 """
 
 from __future__ import annotations
@@ -19,12 +21,16 @@ from semval.export import write_labelled_ply
 from semval.io import atomic_directory
 from semval.observations import (OBSERVATION_COLUMNS, build_observations, label_loader,
                                  write_labelled_points_csv, write_observations)
+from semval.occlusion import CameraCentres, OcclusionCheck, median_distance, write_flagged_ply
+from semval.reprojection import reprojection_check
+from semval.surfaces import build_surfaces, write_surfaces_ply
 from semval.segmentation import SegmentationConfig, model_entry_from_config
 from semval.sfm import load_model, read_run_result
 from semval.statistics import rows_to_frame, statistics_row, write_table
 from semval.validators import group_label_ids
 
-VALIDATED_STAGES = ("consistent", "static", "validated")
+VALIDATED_STAGES = ("consistent", "static", "unoccluded", "validated")
+EXTRA_OUTPUTS = ("points_occluded.ply", "surfaces.ply")
 
 
 def label_space(seg_cfg: dict | None) -> tuple[tuple[str, ...], dict[str, tuple[str, ...]]]:
@@ -57,27 +63,52 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
         for stage in VALIDATED_STAGES:
             with atomic_directory(run_dir / stage):
                 pass
-        for name in ("points_raw.ply", "points_validated.ply"):
+        for name in ("points_raw.ply", "points_validated.ply", *EXTRA_OUTPUTS):
             write_labelled_ply(empty.assign(label_id=np.uint8(0)), run_dir / name, class_palette(()))
+        for name in ("reprojection_images.parquet", "reprojection_points.parquet"):
+            write_table(pd.DataFrame(), run_dir / name)
         rows = [statistics_row(None, stage=s, status="failed", reason=result.reason, **fields)
-                for s in VALIDATED_STAGES]
+                for s in (*VALIDATED_STAGES, "reprojection")]
         frame = rows_to_frame(rows)
         write_table(frame, run_dir / "validation.parquet")
         return frame
 
     classes, groups = label_space(seg_cfg)
-    table = build_observations(rec, label_loader(Path(labels_dir)), classes)
+    labels = label_loader(Path(labels_dir))
+    table = build_observations(rec, labels, classes)
     obs = table.frame
     dynamic = group_label_ids(classes, groups, "dynamic")
-    masks = stage_masks(obs, validation_steps(dynamic, min_track_length))
+    opaque = group_label_ids(classes, groups, "opaque")
+    palette = class_palette(classes)
+
+    centres = CameraCentres.from_reconstruction(rec)
+    surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres))
+    write_surfaces_ply(surfaces, run_dir / "surfaces.ply", palette)
+    occlusion = OcclusionCheck(centres, surfaces, opaque)
+    steps = {**validation_steps(dynamic, min_track_length), "unoccluded": occlusion}
+    masks = stage_masks(obs, steps)
     rows, _ = write_stage_models(rec, obs, run_dir, masks, **fields)
     for row in rows:
         row.update(outside_image=table.outside_image, unknown_label=table.unknown_label)
-    for stage, drop in masks.items():
+    obs["occluded"] = occlusion.observe(obs)
+    write_flagged_ply(obs, masks["unoccluded"], run_dir / "points_occluded.ply")
+
+    # People and cars hide what is behind them, so they are no evidence of a conflict.
+    hiders = [i for i in dynamic if classes[i] != "sky"]
+    check = reprojection_check(obs, rec, labels, occlusion.scene, num_classes=len(classes),
+                               ignore_ids=hiders, active=~masks["validated"])
+    write_table(check.images, run_dir / "reprojection_images.parquet")
+    write_table(check.points, run_dir / "reprojection_points.parquet")
+    summary = check.summary()
+    rows.append(statistics_row(rec, stage="reprojection", reference=rec, **fields,
+                               flagged_points=summary["flagged_points"],
+                               outlier_images=summary["outlier_images"],
+                               median_image_score=summary["median_image_score"]))
+    rows[-1]["observations_removed"] = summary["observations_removed"]
+    for stage, drop in {**masks, "reprojection": check.drop}.items():
         obs[f"drop_{stage}"] = drop
     write_observations(obs, run_dir / "observations.parquet")
     write_labelled_points_csv(obs, run_dir / "labelled_points.csv")
-    palette = class_palette(classes)
     write_labelled_ply(obs, run_dir / "points_raw.ply", palette)
     write_labelled_ply(obs, run_dir / "points_validated.ply", palette, drop=masks["validated"])
     frame = rows_to_frame(rows)

@@ -44,12 +44,14 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
     frame = validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
                          tmp_path / "run")
     rows = frame.set_index("stage")
-    assert list(rows.index) == ["consistent", "static", "validated"]
+    assert list(rows.index) == ["consistent", "static", "unoccluded", "validated", "reprojection"]
     assert rows.loc["consistent", "points"] == 3 and rows.loc["consistent", "violation_points"] == 3
     assert rows.loc["consistent", "observations"] == 3 + 2 + 2
     assert rows.loc["static", "points"] == 3
     assert rows.loc["validated", "points"] == 2
-    for stage in rows.index:
+    assert rows.loc["unoccluded", "points"] == 4  # no opaque surface can be built from 4 points
+    assert rows.loc["reprojection", "points"] == 4 and rows.loc["reprojection", "flagged_points"] >= 0
+    for stage in ("consistent", "static", "unoccluded", "validated"):
         written = pycolmap.Reconstruction(str(tmp_path / "run" / stage))
         for key, value in model_statistics(written).items():
             assert rows.loc[stage, key] == value, (stage, key)
@@ -67,4 +69,6 @@ def test_a_failed_run_still_gets_its_outputs(tmp_path):
     assert frame.reason.iloc[0] == "registered no images"
     for name in ("observations.parquet", "labelled_points.csv", "points_raw.ply", "validation.parquet"):
         assert (tmp_path / "run" / name).exists()
-    assert all((tmp_path / "run" / stage).is_dir() for stage in ("consistent", "static", "validated"))
+    assert all((tmp_path / "run" / stage).is_dir()
+               for stage in ("consistent", "static", "unoccluded", "validated"))
+    assert set(frame.stage) == {"consistent", "static", "unoccluded", "validated", "reprojection"}

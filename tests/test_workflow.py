@@ -106,8 +106,9 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
         for key, value in model_statistics(rec).items():
             assert row[key] == pytest.approx(value), key
         assert row.gt_fraction_within > 0.5
-        assert table.stage.tolist() == ["raw", "consistent", "static", "validated"]
-        for stage in ("consistent", "static", "validated"):
+        assert table.stage.tolist() == ["raw", "consistent", "static", "unoccluded", "validated",
+                                        "reprojection"]
+        for stage in ("consistent", "static", "unoccluded", "validated"):
             corrected = pycolmap.Reconstruction(str(run_dir / stage))
             stage_row = table[table.stage == stage].iloc[0]
             for key, value in model_statistics(corrected).items():
@@ -116,7 +117,10 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
         obs = pd.read_parquet(run_dir / "observations.parquet")
         assert len(obs) == row.observations
         assert {"point3D_id", "image_id", "image_name", "point2D_idx", "x", "y", "X", "Y", "Z",
-                "label_id", "label", "drop_consistent", "drop_static", "drop_validated"} <= set(obs.columns)
+                "label_id", "label", "drop_consistent", "drop_static", "drop_unoccluded", "drop_validated",
+                "drop_reprojection", "occluded"} <= set(obs.columns)
+        images = pd.read_parquet(run_dir / "reprojection_images.parquet")
+        assert len(images) == row.registered_images and "outlier" in images.columns
         csv = pd.read_csv(run_dir / "labelled_points.csv")
         assert list(csv.columns) == ["imageid", "X2D", "Y2D", "X3D", "Y3D", "Z3D", "INTENSITY",
                                      "SEMANTIC_LABEL"] and len(csv) == len(obs)
@@ -125,7 +129,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
         assert (failed.status == "failed").all() and failed.reason.iloc[0]
         assert (failed.registered_images == 0).all()
     everything = pd.read_parquet(res / "statistics.parquet")
-    assert len(everything[everything.stage == "raw"]) == 4 and len(everything) == 16
+    assert len(everything[everything.stage == "raw"]) == 4 and len(everything) == 24
     # Segmentation of the synthetic scene imports its GT labels, in chunks of 5 images.
     assert len(list((res / "tiny" / "segmentation").glob("chunk-*.parquet"))) == 3
     labels = sorted((res / "tiny" / "labels").glob("*.png"))
