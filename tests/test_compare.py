@@ -1,0 +1,91 @@
+"""Pairwise run comparison after a similarity alignment, and the GT-free run ranking."""
+
+import numpy as np
+import pandas as pd
+import pycolmap
+import pytest
+
+import semval  # noqa: F401
+from semval.compare import compare_pair, pairwise, rank_runs, ranking_text, variability_matrix, variability_table
+
+
+def _model(centres, names=None):
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=10, height=10,
+                                                    params=[10, 10, 5, 5], camera_id=1))
+    names = names or [f"{i:03d}.jpg" for i in range(len(centres))]
+    for i, (c, name) in enumerate(zip(centres, names), start=1):
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=name, camera_id=1, image_id=i),
+                                         pycolmap.Rigid3d(pycolmap.Rotation3d(), -np.asarray(c, float)))
+    return rec
+
+
+def _ring(n=12):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    return np.stack([4 * np.cos(t), 4 * np.sin(t), 0.2 * np.sin(3 * t)], axis=1)
+
+
+def test_a_similar_run_agrees_and_a_folded_image_is_measured():
+    centres = _ring()
+    rot = pycolmap.Rotation3d(np.array([0.1, -0.2, 0.7])).matrix()
+    other = 3.0 * centres @ rot.T + [5, 1, -2]
+    same = compare_pair(_model(centres), _model(other))
+    assert same["shared_images"] == 12 and same["median_relative_error"] < 1e-6
+    folded = other.copy()
+    folded[2] = folded[8]
+    result = compare_pair(_model(centres), _model(folded))
+    assert result["fraction_within"] == pytest.approx(11 / 12)
+    assert result["max_relative_error"] > 0.5 and result["median_relative_error"] < 1e-6
+    partial = compare_pair(_model(centres[:5]), _model(other))
+    assert partial["shared_images"] == 5
+    assert compare_pair(None, _model(other))["shared_images"] == 0
+
+
+def test_pairwise_table_and_heatmap_matrix():
+    centres = _ring()
+    models = {"a": _model(centres), "b": _model(2 * centres), "c": None}
+    pairs = pairwise("s", models)
+    assert len(pairs) == 6
+    matrix = variability_matrix(pairs)
+    assert list(matrix.index) == ["a", "b", "c"] and matrix.loc["a", "b"] < 1e-6
+    assert np.isnan(matrix.loc["a", "c"]) and matrix.loc["a", "a"] == 0
+    table = variability_table(pairs).set_index("run")
+    assert table.loc["c", "min_shared_images"] == 0
+
+
+def _stats(run, registered, points, violations, flagged, within=None, median=None, status="ok"):
+    rows = [{"scene": "s", "run": run, "stage": "raw", "status": status, "registered_images": registered,
+             "points": points, "gt_fraction_within": within, "gt_median_centre_error": median}]
+    rows += [{"scene": "s", "run": run, "stage": "consistent", "status": status, "points": points - violations,
+              "violation_points": violations},
+             {"scene": "s", "run": run, "stage": "validated", "status": status, "points": points - flagged,
+              "violation_points": flagged}]
+    return rows
+
+
+def test_ranking_of_toy_runs():
+    stats = pd.DataFrame(
+        _stats("good", 10, 1000, 50, 100, within=1.0, median=0.01)      # 1.0 * 0.9 * 0.95 = 0.855
+        + _stats("folded", 10, 1000, 300, 400, within=0.5, median=4.0)  # 1.0 * 0.6 * 0.7 = 0.42
+        + _stats("partial", 6, 800, 0, 0, within=0.6, median=0.02)      # 0.6
+        + _stats("failed", 0, 0, 0, 0, status="failed"))
+    ranking = rank_runs(stats, scene_images=10)
+    assert ranking.run.tolist() == ["good", "partial", "folded", "failed"]
+    assert ranking["rank"].tolist() == [1, 2, 3, 4]
+    assert ranking.score.tolist() == pytest.approx([0.855, 0.6, 0.42, 0.0])
+    assert ranking.gt_best.tolist() == [True, False, False, False]
+    assert ranking.top_is_gt_best.iloc[0] is True or ranking.top_is_gt_best.iloc[0] == True  # noqa: E712
+    text = ranking_text(ranking)
+    assert "1. good" in text and "top-ranked run is the GT-best: yes" in text
+    # Same within-fraction: the lower median error is GT-best; here not the top-ranked run.
+    stats.loc[(stats.run == "partial") & (stats.stage == "raw"), ["gt_fraction_within", "gt_median_centre_error"]] = [1.0, 0.001]
+    ranking = rank_runs(stats, scene_images=10)
+    assert ranking.set_index("run").gt_best["partial"] and not ranking.top_is_gt_best.iloc[0]
+
+
+def test_ranking_without_ground_truth():
+    stats = pd.DataFrame(_stats("a", 10, 100, 10, 10) + _stats("b", 10, 100, 0, 0))
+    ranking = rank_runs(stats)
+    assert ranking.run.tolist() == ["b", "a"] and not ranking.gt_best.any()
+    assert ranking.top_is_gt_best.isna().all()
+    assert "GT-best" not in ranking_text(ranking)

@@ -1,0 +1,102 @@
+"""The HTML report renders every section of a tiny scene built from synthetic inputs (~5 s;
+the same files the workflow writes, without running COLMAP)."""
+
+import base64
+import re
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+import semval  # noqa: F401
+from semval.compare import compare_scene
+from semval.html_report import SECTIONS, build_report, print_ranking
+from semval.scoring import score_run
+from semval.statistics import rows_to_frame, statistics_row
+
+from test_scoring import _gt_and_points, _obs, _run
+
+
+def _database(path, names):
+    db = pycolmap.Database.open(str(path))
+    camera_id = db.write_camera(pycolmap.Camera(model="PINHOLE", width=200, height=150,
+                                                params=[150, 150, 100, 75]))
+    ids = [db.write_image(pycolmap.Image(name=name, camera_id=camera_id)) for name in names]
+    for a, b in zip(ids, ids[1:]):
+        geometry = pycolmap.TwoViewGeometry()
+        geometry.inlier_matches = np.array([[0, 0], [1, 1], [2, 2]], dtype=np.uint32)
+        db.write_two_view_geometry(a, b, geometry)
+    db.close()
+
+
+def _scene(results):
+    gt, points = _gt_and_points()
+    scene = results / "tiny"
+    (scene / "gt").mkdir(parents=True)
+    gt.write_binary(str(scene / "gt"))
+    names = sorted(im.name for im in gt.images.values())
+    pd.DataFrame({"name": names}).to_csv(scene / "manifest.csv", index=False)
+    _database(scene / "database.db", names)
+    pd.DataFrame({"image_name": np.repeat(names, 2), "class_id": [2, 13] * len(names),
+                  "class_name": ["building", "car"] * len(names), "fraction": [0.8, 0.2] * len(names)}
+                 ).to_parquet(scene / "class_fractions.parquet")
+    stats, models = [], {}
+    for run, swap in (("incremental-seed0", None), ("global-seed0", (3, 4, 17))):
+        run_dir = scene / "runs" / run
+        (run_dir / "sparse").mkdir(parents=True)
+        rec = _run(gt, points, swap=swap)
+        rec.write_binary(str(run_dir / "sparse"))
+        obs = _obs(rec)
+        obs["label_id"] = np.where(obs.point3D_id % 5 == 0, 13, 2).astype(np.uint8)
+        obs["label"] = np.where(obs.label_id == 13, "car", "building")
+        obs["drop_consistent"] = ((obs.image_id == 3) & obs.point3D_id.isin([5, 18]) & (swap is not None)).to_numpy()
+        obs["drop_static"] = (obs.label_id == 13).to_numpy()
+        obs["drop_validated"] = obs.drop_consistent | obs.drop_static
+        obs.to_parquet(run_dir / "observations.parquet")
+        score_run("tiny", run, run_dir / "sparse", run_dir / "observations.parquet", scene / "gt",
+                  run_dir / "scoring.parquet")
+        fields = dict(scene="tiny", run=run, mapper=run.split("-")[0], seed=0)
+        rows = [statistics_row(rec, stage="raw", gt_fraction_within=1.0 if swap is None else 0.8,
+                               gt_median_centre_error=0.0, **fields)]
+        for stage in ("consistent", "static", "validated"):
+            rows.append(statistics_row(rec, stage=stage, violation_points=int(
+                obs[obs[f"drop_{stage}"]].point3D_id.nunique()), **fields))
+        table = rows_to_frame(rows)
+        table.to_parquet(run_dir / "statistics.parquet")
+        stats.append(table)
+        models[run] = run_dir / "sparse"
+    pd.concat(stats, ignore_index=True).to_parquet(results / "statistics.parquet")
+    compare_scene("tiny", models, [scene / "runs" / r / "statistics.parquet" for r in models],
+                  scene / "comparison" / "pairs.parquet", scene / "comparison" / "ranking.parquet",
+                  scene / "manifest.csv")
+
+
+def test_report_renders_every_section(tmp_path):
+    results = tmp_path / "results"
+    _scene(results)
+    index = build_report(results, results / "report" / "index.html", results / "report" / "figures")
+    page = index.read_text()
+    for key in SECTIONS:
+        assert f"id='tiny-{key}'" in page, key
+    assert "Reconstruction Statistics for Raw Sparse Models" in page
+    assert "Fraction of GT-erroneous points per stage" in page and "combined" in page
+    assert "Top-ranked run is the GT-best run: <b>yes</b>" in page
+    assert "this scene has no ground truth" not in page and "class='note'" not in page
+    images = re.findall(r"src='data:image/png;base64,([^']+)'", page)
+    assert len(images) == 2 + 4  # two top-down views, matches, classes, precision/recall, heatmap
+    assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)
+    pngs = sorted(p.name for p in (results / "report" / "figures" / "tiny").glob("*.png"))
+    assert pngs == ["classes.png", "matches.png", "precision_recall.png", "topdown-global-seed0.png",
+                    "topdown-incremental-seed0.png", "variability.png"]
+    assert "src='http" not in page and "<link" not in page  # self-contained
+    text = print_ranking(results)
+    assert str(index) in text and "1. incremental-seed0" in text and "GT-best: yes" in text
+
+
+def test_report_of_a_scene_without_inputs_still_has_every_section(tmp_path):
+    results = tmp_path / "results"
+    (results / "empty" / "runs").mkdir(parents=True)
+    page = build_report(results, tmp_path / "index.html", tmp_path / "figures").read_text()
+    for key in SECTIONS:
+        assert f"id='empty-{key}'" in page, key
+    assert "this scene has no ground truth" in page

@@ -1,0 +1,162 @@
+"""GT-erroneous tracks (triangulation with the GT cameras) and the validators' precision/recall."""
+
+import numpy as np
+import pandas as pd
+import pycolmap
+import pytest
+
+import semval  # noqa: F401
+from semval.observations import build_observations
+from semval.scoring import gt_point_errors, precision_recall, score_observations, score_run, statistics_extra
+
+W, H = 200, 150
+
+
+def _look_at(centre, target):
+    forward = np.asarray(target, float) - centre
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, [0, 0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return np.stack([right, down, forward])  # cam_from_world rotation
+
+
+def _gt_and_points(n_images=5, n_points=30, seed=0):
+    rng = np.random.default_rng(seed)
+    gt = pycolmap.Reconstruction()
+    gt.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=W, height=H,
+                                                   params=[150, 150, W / 2, H / 2], camera_id=1))
+    angles = np.linspace(-0.5, 0.5, n_images)
+    for i, a in enumerate(angles, start=1):
+        c = np.array([10 * np.sin(a), -10 * np.cos(a), 0.0])
+        R = _look_at(c, [0, 0, 0])
+        gt.add_image_with_trivial_frame(pycolmap.Image(name=f"im{i}.jpg", camera_id=1, image_id=i),
+                                        pycolmap.Rigid3d(pycolmap.Rotation3d(R), -R @ c))
+    points = rng.uniform(-1.5, 1.5, size=(n_points, 3))
+    return gt, points
+
+
+def _run(gt, points, swap=None, scale=1.0):
+    """A run with the GT images' names, another camera (``scale`` x the resolution, other
+    focal length), keypoints = the GT projections; ``swap=(image, p, q)`` exchanges the
+    keypoints of points p and q in one image (one wrong observation in each track)."""
+    run = pycolmap.Reconstruction()
+    run.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(W * scale),
+                                                    height=int(H * scale), params=[80, 50, 40],
+                                                    camera_id=1))
+    cam = gt.cameras[1]
+    keypoints = {}
+    for image_id in sorted(gt.images):
+        image = gt.images[image_id]
+        xy = cam.img_from_cam(points @ image.cam_from_world().rotation.matrix().T
+                              + image.cam_from_world().translation, check_cheirality=False)
+        keypoints[image_id] = xy * scale
+    if swap is not None:
+        image, p, q = swap
+        keypoints[image][[p, q]] = keypoints[image][[q, p]]
+    for image_id, xy in keypoints.items():
+        run.add_image_with_trivial_frame(
+            pycolmap.Image(name=gt.images[image_id].name, keypoints=xy, camera_id=1, image_id=image_id),
+            pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([float(image_id), 0, 0])))
+    for k, xyz in enumerate(points):
+        track = pycolmap.Track()
+        for image_id in keypoints:
+            track.add_element(image_id, k)
+        run.add_point3D(xyz * 3.0, track, np.zeros(3, np.uint8))  # run points: not GT's frame
+    return run
+
+
+def _obs(run):
+    labels = {im.name: np.zeros((run.cameras[1].height, run.cameras[1].width), np.uint8)
+              for im in run.images.values()}
+    return build_observations(run, labels, ("building",)).frame
+
+
+def _sizes(run):
+    return {im.name: (run.cameras[1].width, run.cameras[1].height) for im in run.images.values()}
+
+
+def test_a_swapped_observation_makes_both_tracks_erroneous():
+    gt, points = _gt_and_points()
+    run = _run(gt, points, swap=(3, 4, 17))
+    obs = _obs(run)
+    verdict = gt_point_errors(obs, gt, _sizes(run))
+    wrong = set(verdict.index[verdict.gt_erroneous])
+    ids = sorted(verdict.index)
+    assert wrong == {ids[4], ids[17]}
+    assert verdict.gt_evaluable.all()
+    assert verdict.drop([ids[4], ids[17]]).gt_max_error.max() < 1e-6
+
+
+def test_keypoints_at_another_resolution_are_rescaled_to_the_gt_camera():
+    gt, points = _gt_and_points()
+    run = _run(gt, points, scale=0.5)
+    verdict = gt_point_errors(_obs(run), gt, _sizes(run))
+    assert not verdict.gt_erroneous.any() and verdict.gt_max_error.max() < 1e-6
+
+
+def test_threshold_is_configurable_and_images_not_in_gt_are_not_judged():
+    gt, points = _gt_and_points()
+    run = _run(gt, points)
+    obs = _obs(run)
+    obs.loc[obs.image_name == "im2.jpg", "x"] += 8.0  # 8 px off in one image
+    assert gt_point_errors(obs, gt).gt_erroneous.all()
+    assert not gt_point_errors(obs, gt, max_error=20.0).gt_erroneous.any()
+    only_one = obs[obs.image_name.isin(["im1.jpg"])]
+    verdict = gt_point_errors(only_one, gt)
+    assert not verdict.gt_evaluable.any() and not verdict.gt_erroneous.any()
+
+
+def test_a_point_behind_the_gt_cameras_fails():
+    gt, points = _gt_and_points(n_points=3)
+    points[0] = [0.0, -30.0, 0.0]  # behind every camera: its projections fit exactly
+    run = _run(gt, points)
+    obs = _obs(run)
+    verdict = gt_point_errors(obs, gt)
+    assert verdict.gt_erroneous.tolist() == [True, False, False]
+    assert np.isinf(verdict.gt_max_error.iloc[0])
+
+
+def test_precision_recall_on_a_toy_example():
+    flagged = np.array([1, 1, 1, 0, 0, 0, 1, 0], bool)
+    wrong = np.array([1, 1, 0, 1, 0, 0, 0, 0], bool)
+    pr = precision_recall(flagged, wrong)
+    assert pr["true_positives"] == 2 and pr["flagged_points"] == 4
+    assert pr["precision"] == pytest.approx(0.5) and pr["recall"] == pytest.approx(2 / 3)
+    assert pr["f1"] == pytest.approx(2 * 0.5 * (2 / 3) / (0.5 + 2 / 3))
+    none = precision_recall(np.zeros(3, bool), np.array([1, 0, 0], bool))
+    assert np.isnan(none["precision"]) and none["recall"] == 0.0
+
+
+def test_stage_fractions_and_validators(tmp_path):
+    gt, points = _gt_and_points()
+    run = _run(gt, points, swap=(3, 4, 17))
+    obs = _obs(run)
+    ids = sorted(obs.point3D_id.unique())
+    # "consistent" drops exactly the two swapped observations; "static" removes points 4 and 9.
+    swapped = (obs.image_id == 3) & obs.point3D_id.isin([ids[4], ids[17]])
+    obs["drop_consistent"] = swapped.to_numpy()
+    obs["drop_static"] = obs.point3D_id.isin([ids[4], ids[9]]).to_numpy()
+    obs["drop_validated"] = obs.drop_consistent | obs.drop_static
+    table = score_observations(obs, gt, _sizes(run)).set_index("stage")
+    assert table.loc["raw", "gt_erroneous_points"] == 2
+    assert table.loc["raw", "gt_erroneous_fraction"] == pytest.approx(2 / 30)
+    assert table.loc["consistent", "gt_erroneous_points"] == 0  # the wrong observations are gone
+    assert table.loc["consistent", ["precision", "recall"]].tolist() == [1.0, 1.0]
+    assert table.loc["static", "points"] == 28
+    assert table.loc["static", "gt_erroneous_points"] == 1
+    assert table.loc["static", "precision"] == 0.5 and table.loc["static", "recall"] == 0.5
+    assert table.loc["validated", "validator"] == "combined"
+    assert table.loc["validated", "precision"] == pytest.approx(2 / 3)
+    # Through the stage's files: a model directory, the observation table, a GT model.
+    (tmp_path / "sparse").mkdir()
+    (tmp_path / "gt").mkdir()
+    run.write_binary(str(tmp_path / "sparse"))
+    gt.write_binary(str(tmp_path / "gt"))
+    obs.to_parquet(tmp_path / "observations.parquet")
+    frame = score_run("s", "r", tmp_path / "sparse", tmp_path / "observations.parquet", tmp_path / "gt",
+                      tmp_path / "scoring.parquet")
+    assert pd.read_parquet(tmp_path / "scoring.parquet").stage.tolist() == \
+        ["raw", "consistent", "static", "validated"]
+    assert frame.gt_fraction_within.notna().all()
+    assert statistics_extra(tmp_path / "scoring.parquet")["raw"]["gt_erroneous_points"] == 2

@@ -1,0 +1,109 @@
+# Ground-truth scoring per run, comparison and ranking of a scene's runs, the HTML report.
+# (include after common.smk, semantics.smk and report.smk; targets: EVALUATION_TARGETS)
+
+
+def has_ground_truth(scene):
+    return bool(is_synthetic(scene) or scene_config(scene).get("ground_truth"))
+
+
+GT_SCENES = [scene for scene in SCENES if has_ground_truth(scene)]
+EVALUATION_TARGETS = ["results/report/index.html"]
+
+
+def scored_ground_truth(wildcards):
+    if not has_ground_truth(wildcards.scene):
+        raise WorkflowError(f"scene '{wildcards.scene}' has no ground truth: nothing to score")
+    return ground_truth_input(wildcards)
+
+
+def run_files(scene, name):
+    return [f"results/{scene}/runs/{run}/{name}" for run in sorted(RUNS)]
+
+
+rule score_run:
+    input:
+        model="results/{scene}/runs/{run}/sparse",
+        observations="results/{scene}/runs/{run}/observations.parquet",
+        stages="results/{scene}/runs/{run}/validation.parquet",
+        ground_truth=scored_ground_truth,
+    output:
+        "results/{scene}/runs/{run}/scoring.parquet",
+    params:
+        ground_truth=ground_truth_model,
+        max_error=config.get("evaluation", {}).get("max_reprojection_error", 4.0),
+        threshold=config.get("evaluation", {}).get("threshold_fraction", 0.05),
+    log:
+        "results/{scene}/logs/score-{run}.log",
+    benchmark:
+        "results/{scene}/benchmarks/score-{run}.tsv"
+    resources:
+        mem_mb=scaled_mem(1500, 10),
+        runtime=scaled_runtime(5, 0.02),
+    conda:
+        CONDA_ENV
+    shell:
+        "{PYTHON} -m semval.scoring --log {log} --scene {wildcards.scene:q} --run {wildcards.run}"
+        " --model {input.model} --observations {input.observations}"
+        " --ground-truth {params.ground_truth:q} --output {output}"
+        " --max-error {params.max_error} --threshold-fraction {params.threshold}"
+
+
+rule compare_runs:
+    input:
+        models=lambda wc: run_files(wc.scene, "sparse"),
+        statistics=lambda wc: run_files(wc.scene, "statistics.parquet"),
+        manifest="results/{scene}/manifest.csv",
+    output:
+        pairs="results/{scene}/comparison/pairs.parquet",
+        ranking="results/{scene}/comparison/ranking.parquet",
+    params:
+        runs=lambda wc: " ".join(f"--run {run} results/{wc.scene}/runs/{run}/sparse" for run in sorted(RUNS)),
+        threshold=config.get("evaluation", {}).get("threshold_fraction", 0.05),
+    log:
+        "results/{scene}/logs/compare_runs.log",
+    benchmark:
+        "results/{scene}/benchmarks/compare_runs.tsv"
+    resources:
+        mem_mb=lambda wc, attempt: int((1000 + 4 * images_of(wc.scene) * len(RUNS)) * attempt),
+        runtime=10,
+    conda:
+        CONDA_ENV
+    shell:
+        "{PYTHON} -m semval.compare --log {log} --scene {wildcards.scene:q} {params.runs}"
+        " --manifest {input.manifest} --pairs {output.pairs} --ranking {output.ranking}"
+        " --threshold-fraction {params.threshold} {input.statistics}"
+
+
+rule report:
+    input:
+        statistics="results/statistics.parquet",
+        rankings=expand("results/{scene}/comparison/ranking.parquet", scene=SCENES),
+        pairs=expand("results/{scene}/comparison/pairs.parquet", scene=SCENES),
+        scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
+        observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
+        classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
+        databases=expand("results/{scene}/database.db", scene=SCENES),
+    output:
+        html="results/report/index.html",
+        figures=report(
+            directory("results/report/figures"),
+            patterns=["{scene}/{name}.png"],
+            caption="../report/figures.rst",
+            category="Figures",
+            subcategory="{scene}",
+            labels={"scene": "{scene}", "figure": "{name}"},
+        ),
+    params:
+        scenes=" ".join(f"--scene {scene}" for scene in SCENES),
+    log:
+        "results/logs/report.log",
+    benchmark:
+        "results/benchmarks/report.tsv"
+    resources:
+        mem_mb=lambda wc, attempt: int((2000 + sum(images_of(s) for s in SCENES)) * attempt),
+        runtime=lambda wc, attempt: int((10 + 0.01 * sum(images_of(s) for s in SCENES) * len(RUNS)) * attempt),
+    conda:
+        CONDA_ENV
+    shell:
+        "{PYTHON} -m semval.html_report --log {log} --results results --statistics {input.statistics}"
+        " --output {output.html} --figures {output.figures} {params.scenes}"
