@@ -27,6 +27,7 @@ exists, the **GT-best** run has the highest ``gt_fraction_within``, then the low
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -36,6 +37,7 @@ import pandas as pd
 import pycolmap
 
 from semval.evaluation import align_to, camera_poses, scene_extent
+from semval.io import InputError
 from semval.statistics import write_table
 
 PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_relative_error",
@@ -202,9 +204,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threshold-fraction", type=float, default=0.05)
     parser.add_argument("statistics", type=Path, nargs="*")
     args = parser.parse_args(argv)
-    _redirect_output(args.log)
-    compare_scene(args.scene, {run: Path(m) for run, m in args.run}, args.statistics, args.pairs,
-                  args.ranking, args.manifest, args.threshold_fraction)
+    terminal = _redirect_output(args.log)
+    try:
+        compare_scene(args.scene, {run: Path(m) for run, m in args.run}, args.statistics, args.pairs,
+                      args.ranking, args.manifest, args.threshold_fraction)
+    except InputError as err:
+        message = f"error: {err}\n"
+        sys.stderr.write(message)
+        sys.stderr.flush()
+        if args.log is not None:
+            os.write(terminal, message.encode())
+        return 2
     return 0
 
 

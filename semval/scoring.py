@@ -25,6 +25,7 @@ recall and F1 are measured against the raw GT-erroneous points (evaluable points
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -33,6 +34,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.io import InputError
 from semval.statistics import STAGES, write_table
 
 MAX_REPROJECTION_ERROR = 4.0
@@ -284,9 +286,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-error", type=float, default=MAX_REPROJECTION_ERROR)
     parser.add_argument("--threshold-fraction", type=float, default=0.05)
     args = parser.parse_args(argv)
-    _redirect_output(args.log)
-    score_run(args.scene, args.run, args.model, args.observations, args.ground_truth, args.output,
-              args.max_error, args.threshold_fraction)
+    terminal = _redirect_output(args.log)
+    try:
+        score_run(args.scene, args.run, args.model, args.observations, args.ground_truth, args.output,
+                  args.max_error, args.threshold_fraction)
+    except InputError as err:
+        message = f"error: {err}\n"
+        sys.stderr.write(message)
+        sys.stderr.flush()
+        if args.log is not None:
+            os.write(terminal, message.encode())
+        return 2
     return 0
 
 
