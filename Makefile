@@ -11,6 +11,7 @@ CONFIG ?= config/config.yaml
 demo: system-deps $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
 	@$(BIN)/python -m semval.summary results
+	@$(BIN)/python -m semval.html_report --print-ranking --results results
 
 test: system-deps $(STAMP)
 	$(BIN)/python -m pytest

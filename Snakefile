@@ -11,8 +11,9 @@ from semval.config import config_error
 min_version("9.0")
 
 
-# The default run, only when no --configfile is given (Snakemake would merge the two).
-if not config:
+# The default run, only when no --configfile is given (Snakemake would merge the two);
+# --config overrides still apply on top of it.
+if not workflow.overwrite_configfiles:
 
     configfile: "config/config.yaml"
 
@@ -26,7 +27,9 @@ validate(config, "workflow/schemas/config.schema.yaml")
 include: "workflow/rules/common.smk"
 include: "workflow/rules/sfm.smk"
 include: "workflow/rules/semantics.smk"
+include: "workflow/rules/gating.smk"
 include: "workflow/rules/report.smk"
+include: "workflow/rules/evaluation.smk"
 
 
 rule all:
@@ -35,3 +38,4 @@ rule all:
         "results/statistics.parquet",
         "results/report/statistics.md",
         "results/report/statistics.html",
+        EVALUATION_TARGETS,

@@ -29,6 +29,9 @@ REPORT_ROWS: tuple[tuple[str, str], ...] = (
     ("Observations Removed", "observations_removed"),
     ("GT Median Camera Centre Error", "gt_median_centre_error"),
     ("GT Images Within Threshold", "gt_fraction_within"),
+    ("GT Erroneous Points Fraction", "gt_erroneous_fraction"),
+    ("Validator Precision (vs GT-erroneous points)", "precision"),
+    ("Validator Recall", "recall"),
     ("Other Models", "other_models"),
     ("Failure Reason", "reason"),
 )

@@ -82,14 +82,16 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
 
 
 def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
-                   ground_truth: Path | None = None, stage_tables: list[Path] = ()) -> pd.DataFrame:
+                   ground_truth: Path | None = None, stage_tables: list[Path] = (),
+                   gating: str = "none", scoring: Path | None = None) -> pd.DataFrame:
     """The statistics stage: the run's ``raw`` row (plus GT camera errors where GT exists)
-    followed by the rows of the validated stages (``stage_tables``)."""
+    followed by the rows of the validated stages (``stage_tables``); ``scoring`` (the run's
+    GT scoring table) adds the GT-erroneous fraction and each validator's precision/recall."""
     from semval.sfm import load_model, read_run_result
 
     result = read_run_result(result_path)
     rec = load_model(model_dir)
-    extra = {"reason": result.reason, "other_models": result.other_models,
+    extra = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
              "mapping_seconds": result.seconds}
     if ground_truth is not None and rec is not None:
         from semval.evaluation import camera_errors
@@ -105,7 +107,14 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
                      gt_fraction_within=summary["fraction_within"])
     row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
                          stage="raw", status=result.status, **extra)
-    rows = [row] + [r for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
+    rows = [row] + [{**r, "gating": gating}
+                    for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
+    if scoring is not None:
+        from semval.scoring import statistics_extra
+
+        by_stage = statistics_extra(scoring)
+        for r in rows:
+            r.update(by_stage.get(r["stage"], {}))
     frame = rows_to_frame(rows)
     write_table(frame, output)
     return frame

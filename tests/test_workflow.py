@@ -39,6 +39,7 @@ def test_dry_run_lists_one_job_per_stage_and_run(tmp_path):
                   if len(line.split()) == 2 and line.split()[1].isdigit())
     assert counts["reconstruct"] == "6" and counts["statistics"] == "6"
     assert counts["features"] == "1" and counts["ingest"] == "1" and counts["aggregate"] == "1"
+    assert counts["score_run"] == "6" and counts["compare_runs"] == "1" and counts["report"] == "1"
 
 
 def _job_counts(stdout):
@@ -88,7 +89,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     config = _config(tmp_path, {"tiny": {"synthetic": TINY_SYNTHETIC, "max_image_size": 320,
                                          "segmentation": {"chunk_size": 5}},
                                 "noise": {"images": str(noise)}},
-                     {"seeds": [0], "mappers": ["incremental", "global"]})
+                     {"seeds": [0], "mappers": ["incremental", "global"], "gating": ["none", "semantic"]})
     out = _snakemake(tmp_path, config)
     assert out.returncode == 0, out.stderr[-4000:]
     res = tmp_path / "results"
@@ -129,7 +130,22 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
         assert (failed.status == "failed").all() and failed.reason.iloc[0]
         assert (failed.registered_images == 0).all()
     everything = pd.read_parquet(res / "statistics.parquet")
-    assert len(everything[everything.stage == "raw"]) == 4 and len(everything) == 24
+    assert len(everything[everything.stage == "raw"]) == 8 and len(everything) == 48
+    assert set(everything.gating) == {"none", "semantic"}
+    gated = everything[(everything.scene == "tiny") & (everything.run == "incremental-seed0-semantic")
+                       & (everything.stage == "raw")]
+    assert gated.status.iloc[0] == "ok" and gated.registered_images.iloc[0] >= 10
+    gating = pd.read_parquet(res / "tiny" / "gating.parquet").iloc[0]
+    assert gating.matches_after <= gating.matches_before and gating.pairs_before > 0
+    # GT scoring, comparison and ranking, and the self-contained HTML report.
+    scored = everything[(everything.scene == "tiny") & (everything.stage == "raw")]
+    assert scored.gt_erroneous_fraction.notna().all()
+    index = (res / "report" / "index.html").read_text()
+    assert "data:image/png;base64," in index
+    from semval.html_report import SECTIONS
+
+    assert all(f"id='tiny-{key}'" in index for key in SECTIONS)
+    assert list((res / "report" / "figures").rglob("*.png"))
     # Segmentation of the synthetic scene imports its GT labels, in chunks of 5 images.
     assert len(list((res / "tiny" / "segmentation").glob("chunk-*.parquet"))) == 3
     labels = sorted((res / "tiny" / "labels").glob("*.png"))

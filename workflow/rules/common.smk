@@ -10,9 +10,10 @@ from semval.sfm import run_id
 
 SCENES = sorted(config["scenes"])
 RUNS = {
-    run_id(mapper, seed): {"mapper": mapper, "seed": seed}
+    run_id(mapper, seed, gating): {"mapper": mapper, "seed": seed, "gating": gating}
     for mapper in config["runs"]["mappers"]
     for seed in config["runs"]["seeds"]
+    for gating in config["runs"]["gating"]
 }
 
 # With --sdm conda every rule runs in envs/semval.yaml, so `python` is that env's; otherwise
@@ -31,6 +32,12 @@ wildcard_constraints:
     run="|".join(RUNS) if RUNS else "none",
 
 
+def run_database(wildcards):
+    """The database a run maps: the scene's, or its semantically gated copy."""
+    gated = RUNS[wildcards.run]["gating"] == "semantic"
+    return f"results/{wildcards.scene}/database{'-semantic' if gated else ''}.db"
+
+
 def scene_config(scene):
     return config["scenes"][scene]
 
@@ -46,6 +53,10 @@ def is_synthetic(scene):
 def synthetic_dir(wildcards):
     """The rendered square, an input only of synthetic scenes."""
     return f"results/{wildcards.scene}/synthetic" if is_synthetic(wildcards.scene) else []
+
+
+def has_ground_truth(scene):
+    return bool(is_synthetic(scene) or scene_config(scene).get("ground_truth"))
 
 
 def ground_truth_input(wildcards):

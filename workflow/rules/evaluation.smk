@@ -2,10 +2,6 @@
 # (include after common.smk, semantics.smk and report.smk; targets: EVALUATION_TARGETS)
 
 
-def has_ground_truth(scene):
-    return bool(is_synthetic(scene) or scene_config(scene).get("ground_truth"))
-
-
 GT_SCENES = [scene for scene in SCENES if has_ground_truth(scene)]
 EVALUATION_TARGETS = ["results/report/index.html"]
 

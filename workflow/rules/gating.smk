@@ -1,11 +1,10 @@
-# Semantic match gating: a gated copy of the scene's database, a run variant of mapping.
-# Needs from the lead's files: `include: "workflow/rules/gating.smk"` in the Snakefile, and
-# runs with gating "semantic" reading database-semantic.db (see semval/gating.py).
+# Semantic match gating: a gated copy of the scene's database, a run variant of mapping
+# (runs.gating: [none, semantic]; gated runs map database-semantic.db, see semval/gating.py).
 
 
 def gating_config():
-    """The config's `gating:` block (defaults until the schema fills them)."""
-    return {"mode": "exact", "min_num_inliers": None, **(config.get("gating") or {})}
+    """The config's `gating:` block (defaults filled by the schema)."""
+    return config["gating"]
 
 
 rule gate:

@@ -7,10 +7,13 @@ rule statistics:
         result="results/{scene}/runs/{run}/reconstruction.json",
         ground_truth=ground_truth_input,
         stages="results/{scene}/runs/{run}/validation.parquet",
+        scoring=lambda wc: f"results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else [],
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
     params:
         ground_truth=lambda wc: f"--ground-truth {ground_truth_model(wc)}" if ground_truth_model(wc) else "",
+        scoring=lambda wc, input: f"--scoring {input.scoring}" if input.scoring else "",
+        gating=lambda wc: RUNS[wc.run]["gating"],
     log:
         "results/{scene}/logs/statistics-{run}.log",
     benchmark:
@@ -23,7 +26,7 @@ rule statistics:
     shell:
         "{STAGE} --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --result {input.result} --output {output} {params.ground_truth}"
-        " {input.stages}"
+        " {params.scoring} --gating {params.gating} {input.stages}"
 
 
 rule aggregate:

@@ -72,7 +72,7 @@ rule features:
 
 rule reconstruct:
     input:
-        database="results/{scene}/database.db",
+        database=run_database,
         images="results/{scene}/images",
     output:
         model=directory("results/{scene}/runs/{run}/sparse"),

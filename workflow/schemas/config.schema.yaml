@@ -33,6 +33,33 @@ properties:
         minItems: 1
         uniqueItems: true
         default: [incremental, global]
+      gating:
+        description: >
+          mapping variants: none maps the scene's database, semantic its gated copy
+          (database-semantic.db); a gated run's id ends in -semantic
+        type: array
+        items: {type: string, enum: [none, semantic]}
+        minItems: 1
+        uniqueItems: true
+        default: [none]
+  gating:
+    description: semantic match gating before mapping (runs.gating semantic)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      mode:
+        description: >
+          exact: both keypoints' classes equal; group: same class group (opaque,
+          transparent, ground, ...); matches on dynamic classes are always dropped
+        type: string
+        enum: [exact, group]
+        default: exact
+      min_num_inliers:
+        description: pairs left with fewer inliers are dropped; null = COLMAP's minimum (15)
+        type: [integer, "null"]
+        minimum: 1
+        default: null
   validation:
     type: object
     additionalProperties: false
