@@ -27,7 +27,12 @@ import pandas as pd
 from semval.io import write_text
 from semval.report import STAGE_TITLES, _format, tables_by_scene
 
-SECTIONS = ("tables", "top-down", "matches", "classes", "ground-truth", "variability", "ranking")
+SECTIONS = ("tables", "top-down", "matches", "gating", "classes", "ground-truth", "variability",
+            "ranking")
+
+# Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
+GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "gt_fraction_within",
+                     "gt_erroneous_fraction")
 STYLE = ("body{font-family:sans-serif;margin:2em;max-width:90em}table{border-collapse:collapse;"
          "margin-bottom:1.5em}td,th{border-bottom:1px dashed #999;padding:.3em .8em;text-align:right}"
          "th:first-child,td:first-child{text-align:left}caption{font-weight:bold;padding:.5em}"
@@ -113,6 +118,13 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     else:
         parts.append(_note("no database"))
 
+    heading("gating", "Semantic match gating: matches before and after, gated vs ungated runs")
+    gating_pairs = _read(scene_dir / "gating_pairs.parquet")
+    if gating_pairs is not None and len(gating_pairs):
+        parts.append(gating_html(scene, gating_pairs, _read(scene_dir / "gating.parquet"), frame, out))
+    else:
+        parts.append(_note("no gated runs (runs.gating has no 'semantic')"))
+
     heading("classes", "Class histogram")
     fractions = _read(scene_dir / "class_fractions.parquet")
     if fractions is not None:
@@ -163,6 +175,35 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     else:
         parts.append(_note("no ranking"))
     parts.append("</section>")
+    return "\n".join(parts)
+
+
+def gating_comparison(statistics: pd.DataFrame) -> pd.DataFrame:
+    """Per mapper and seed: the raw figures of the ungated and the gated run side by side."""
+    raw = statistics[statistics.stage == "raw"]
+    cols = [c for c in GATING_COMPARISON if c in raw.columns]
+    table = raw.pivot_table(index=["mapper", "seed"], columns="gating", values=cols, aggfunc="first")
+    table.columns = [f"{value} ({gating})" for value, gating in table.columns]
+    ordered = [f"{c} ({g})" for c in cols for g in ("none", "semantic") if f"{c} ({g})" in table.columns]
+    return table[ordered].reset_index()
+
+
+def gating_html(scene: str, pairs: pd.DataFrame, stats: pd.DataFrame | None,
+                statistics: pd.DataFrame | None, out: Path) -> str:
+    """Match matrices before/after gating, the gating statistics and the run comparison."""
+    from semval import figures as fg
+    from semval.gating import match_matrices
+
+    before, after = match_matrices(pairs)
+    parts = []
+    for name, matrix in (("before", before), ("after", after)):
+        figure = fg.match_matrix_figure(list(matrix.index), matrix.to_numpy(), f"{scene}: inliers {name} gating")
+        parts.append(_img(fg.save_png(figure, out / f"matches-{name}-gating.png"), f"match matrix {name} gating"))
+    if stats is not None and len(stats):
+        parts.append(_table_html(stats.T.rename(columns=lambda c: "value"), "Gating statistics"))
+    if statistics is not None and "gating" in statistics.columns and statistics.gating.nunique() > 1:
+        parts.append(_table_html(gating_comparison(statistics), "Gated vs ungated runs (raw models)",
+                                 index=False))
     return "\n".join(parts)
 
 

@@ -145,6 +145,12 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     from semval.html_report import SECTIONS
 
     assert all(f"id='tiny-{key}'" in index for key in SECTIONS)
+    assert "Gated vs ungated runs" in index and "inliers after gating" not in index  # titles are in PNGs
+    assert (res / "report" / "figures" / "tiny" / "matches-after-gating.png").exists()
+    # Snakemake's own report collects the same figures.
+    smk = _snakemake(tmp_path, config, "--report", str(tmp_path / "smk-report.html"))
+    assert smk.returncode == 0, smk.stdout[-2000:]
+    assert (tmp_path / "smk-report.html").stat().st_size > 10000
     assert list((res / "report" / "figures").rglob("*.png"))
     # Segmentation of the synthetic scene imports its GT labels, in chunks of 5 images.
     assert len(list((res / "tiny" / "segmentation").glob("chunk-*.parquet"))) == 3
