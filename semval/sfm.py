@@ -39,7 +39,11 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
                    opts: FeatureOptions, threads: int) -> dict:
     """Extract SIFT features (one shared camera) and match them; write ``database`` atomically.
 
-    Matching is done once per scene and shared by every run of it.
+    Matching is done once per scene and shared by every run of it. Extraction runs on one
+    thread and two-view verification is seeded: measured here, multi-threaded CPU extraction
+    gave different keypoints for the same images and unseeded RANSAC different inlier counts
+    (3592-3616 on the tiny test scene), so two runs of one config gave different tables.
+    Matching itself keeps ``threads`` (seeded, it gave identical databases).
     """
     database = Path(database)
     database.parent.mkdir(parents=True, exist_ok=True)
@@ -51,7 +55,7 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
     reader.camera_params = opts.camera_params
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.max_image_size = opts.max_image_size
-    extraction.num_threads = threads
+    extraction.num_threads = 1
     extraction.use_gpu = False
     extraction.sift.max_num_features = opts.max_num_features
     pycolmap.extract_features(tmp, image_dir, image_names=image_names,
@@ -61,14 +65,17 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = threads
     matching.use_gpu = False
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = 0
     if opts.matching == "sequential":
         pairing = pycolmap.SequentialPairingOptions()
         pairing.overlap = opts.overlap
         pairing.num_threads = threads
         pycolmap.match_sequential(tmp, matching_options=matching, pairing_options=pairing,
-                                  device=pycolmap.Device.cpu)
+                                  verification_options=verification, device=pycolmap.Device.cpu)
     else:
-        pycolmap.match_exhaustive(tmp, matching_options=matching, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(tmp, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.cpu)
     db = pycolmap.Database.open(str(tmp))
     summary = {
         "images": int(db.num_images()),
