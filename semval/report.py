@@ -134,6 +134,17 @@ def aggregate(tables: list[Path], output: Path, markdown: Path, html_path: Path)
     frame = frame.sort_values(["scene", "run"], kind="stable", ignore_index=True)
     write_table(frame, output)
     Path(markdown).parent.mkdir(parents=True, exist_ok=True)
-    write_text(markdown, statistics_markdown(frame))
-    write_text(html_path, statistics_html(frame))
+    text, page = statistics_markdown(frame), statistics_html(frame)
+    # The provenance record the aggregate rule writes first (semval.provenance), if any.
+    record_path = Path(markdown).parent / "provenance.json"
+    if record_path.is_file():
+        import json
+
+        from semval.provenance import provenance_markdown
+
+        section = provenance_markdown(json.loads(record_path.read_text()))
+        text += "\n" + section
+        page = page.replace("</body></html>", f"<pre>{html.escape(section)}</pre></body></html>")
+    write_text(markdown, text)
+    write_text(html_path, page)
     return frame

@@ -36,8 +36,12 @@ rule aggregate:
         table="results/statistics.parquet",
         markdown="results/report/statistics.md",
         html="results/report/statistics.html",
+        provenance="results/report/provenance.json",
+    params:
+        config=lambda wc: json.dumps(config, sort_keys=True, default=str),
     log:
-        "results/logs/aggregate.log",
+        main="results/logs/aggregate.log",
+        provenance="results/logs/provenance.log",
     benchmark:
         "results/benchmarks/aggregate.tsv"
     resources:
@@ -46,5 +50,7 @@ rule aggregate:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} aggregate --output {output.table} --markdown {output.markdown}"
+        "{PYTHON} -m semval.provenance --log {log.provenance} --config {params.config:q}"
+        " --output {output.provenance} && "
+        "{STAGE} --log {log.main} aggregate --output {output.table} --markdown {output.markdown}"
         " --html {output.html} {input}"
