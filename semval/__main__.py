@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import semval  # noqa: F401  (import order: cv2 before pycolmap)
@@ -182,19 +183,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    terminal = _redirect_output(args.log)
+def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
+    """Run one stage with its output in ``log``; bad input is one line on the terminal too.
+
+    Every stage entry point (this module's and ``python -m semval.<module>``'s) goes through
+    here, so exit codes and error lines are the same everywhere: 0, or 2 for bad input.
+    """
+    terminal = _redirect_output(log)
     try:
-        args.func(args)
+        stage()
     except InputError as err:
         message = f"error: {err}\n"
         sys.stderr.write(message)
         sys.stderr.flush()
-        if args.log is not None:
+        if log is not None:
             os.write(terminal, message.encode())
         return 2
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_stage(args.log, lambda: args.func(args))
 
 
 if __name__ == "__main__":

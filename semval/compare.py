@@ -27,7 +27,6 @@ exists, the **GT-best** run has the highest ``gt_fraction_within``, then the low
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -37,7 +36,6 @@ import pandas as pd
 import pycolmap
 
 from semval.evaluation import align_to, camera_poses, scene_extent
-from semval.io import InputError
 from semval.statistics import write_table
 
 PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_relative_error",
@@ -190,7 +188,7 @@ def ranking_text(ranking: pd.DataFrame) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from semval.__main__ import _redirect_output
+    from semval.__main__ import run_stage
 
     parser = argparse.ArgumentParser(prog="python -m semval.compare", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -204,18 +202,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threshold-fraction", type=float, default=0.05)
     parser.add_argument("statistics", type=Path, nargs="*")
     args = parser.parse_args(argv)
-    terminal = _redirect_output(args.log)
-    try:
-        compare_scene(args.scene, {run: Path(m) for run, m in args.run}, args.statistics, args.pairs,
-                      args.ranking, args.manifest, args.threshold_fraction)
-    except InputError as err:
-        message = f"error: {err}\n"
-        sys.stderr.write(message)
-        sys.stderr.flush()
-        if args.log is not None:
-            os.write(terminal, message.encode())
-        return 2
-    return 0
+    return run_stage(args.log, lambda: compare_scene(
+        args.scene, {run: Path(m) for run, m in args.run}, args.statistics, args.pairs,
+        args.ranking, args.manifest, args.threshold_fraction))
 
 
 if __name__ == "__main__":

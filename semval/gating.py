@@ -437,25 +437,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from semval.__main__ import _redirect_output
-    from semval.segmentation.errors import SegmentationError
+    from semval.__main__ import run_stage
     from semval.validation import label_space
 
     args = build_parser().parse_args(argv)
-    terminal = _redirect_output(args.log)
-    try:
+
+    def stage() -> None:
         seg_cfg = json.loads(args.segmentation) if args.segmentation else {}
         classes, groups = label_space(seg_cfg)
         gate_stage(args.database, args.labels, classes, groups, args.mode, args.output, args.stats,
                    args.pairs, args.scene, args.min_num_inliers)
-    except (InputError, SegmentationError) as err:
-        message = f"error: {err}\n"
-        sys.stderr.write(message)
-        sys.stderr.flush()
-        if args.log is not None:
-            os.write(terminal, message.encode())
-        return 2
-    return 0
+
+    return run_stage(args.log, stage)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 
 import semval  # noqa: F401  (import order: cv2 before pycolmap)
-import numpy as np
 import pandas as pd
 
 from semval.io import write_text

@@ -25,7 +25,6 @@ recall and F1 are measured against the raw GT-erroneous points (evaluable points
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -34,7 +33,6 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from semval.io import InputError
 from semval.statistics import STAGES, write_table
 
 MAX_REPROJECTION_ERROR = 4.0
@@ -272,7 +270,7 @@ def merge_statistics(statistics: pd.DataFrame, scoring: pd.DataFrame) -> pd.Data
 
 
 def main(argv: list[str] | None = None) -> int:
-    from semval.__main__ import _redirect_output
+    from semval.__main__ import run_stage
 
     parser = argparse.ArgumentParser(prog="python -m semval.scoring", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -286,18 +284,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-error", type=float, default=MAX_REPROJECTION_ERROR)
     parser.add_argument("--threshold-fraction", type=float, default=0.05)
     args = parser.parse_args(argv)
-    terminal = _redirect_output(args.log)
-    try:
-        score_run(args.scene, args.run, args.model, args.observations, args.ground_truth, args.output,
-                  args.max_error, args.threshold_fraction)
-    except InputError as err:
-        message = f"error: {err}\n"
-        sys.stderr.write(message)
-        sys.stderr.flush()
-        if args.log is not None:
-            os.write(terminal, message.encode())
-        return 2
-    return 0
+    return run_stage(args.log, lambda: score_run(
+        args.scene, args.run, args.model, args.observations, args.ground_truth, args.output,
+        args.max_error, args.threshold_fraction))
 
 
 if __name__ == "__main__":

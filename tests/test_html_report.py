@@ -81,7 +81,9 @@ def test_report_renders_every_section(tmp_path):
     assert "Reconstruction Statistics for Raw Sparse Models" in page
     assert "Fraction of GT-erroneous points per stage" in page and "combined" in page
     assert "Top-ranked run is the GT-best run: <b>yes</b>" in page
-    assert "this scene has no ground truth" not in page and "class='note'" not in page
+    assert "this scene has no ground truth" not in page
+    # Every section has content except gating, which these inputs do not run.
+    assert page.count("class='note'") == 1 and "no gated runs" in page
     images = re.findall(r"src='data:image/png;base64,([^']+)'", page)
     assert len(images) == 2 + 4  # two top-down views, matches, classes, precision/recall, heatmap
     assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)

@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from hand_models import HEIGHT, WIDTH, hand_model, image_name
+from hand_models import HEIGHT, hand_model, image_name
 from semval.classes import CITYSCAPES_ID
 from semval.statistics import model_statistics
 from semval.validation import validate_run
