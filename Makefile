@@ -36,6 +36,7 @@ $(STAMP): envs/requirements.txt envs/requirements-test.txt pyproject.toml
 
 bench: system-deps $(STAMP)
 	$(BIN)/python bench/bench_workflow.py
+	$(BIN)/python bench/bench_cluster.py
 
 clean-results:
 	rm -rf results/* .snakemake

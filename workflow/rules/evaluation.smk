@@ -32,6 +32,7 @@ rule score_run:
         "results/{scene}/logs/score-{run}.log",
     benchmark:
         "results/{scene}/benchmarks/score-{run}.tsv"
+    threads: 1
     resources:
         mem_mb=scaled_mem(1500, 10),
         runtime=scaled_runtime(5, 0.02),
@@ -59,9 +60,10 @@ rule compare_runs:
         "results/{scene}/logs/compare_runs.log",
     benchmark:
         "results/{scene}/benchmarks/compare_runs.tsv"
+    threads: 1
     resources:
-        mem_mb=lambda wc, attempt: int((1000 + 4 * images_of(wc.scene) * len(RUNS)) * attempt),
-        runtime=10,
+        mem_mb=lambda wc, attempt: int((1000 + 0.25 * images_of(wc.scene) * len(RUNS)) * attempt),
+        runtime=lambda wc, attempt: int((5 + 0.005 * images_of(wc.scene) * len(RUNS)) * attempt),
     conda:
         CONDA_ENV
     shell:
@@ -95,6 +97,7 @@ rule report:
         "results/logs/report.log",
     benchmark:
         "results/benchmarks/report.tsv"
+    threads: 1
     resources:
         mem_mb=lambda wc, attempt: int((2000 + sum(images_of(s) for s in SCENES)) * attempt),
         runtime=lambda wc, attempt: int((10 + 0.01 * sum(images_of(s) for s in SCENES) * len(RUNS)) * attempt),

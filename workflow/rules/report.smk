@@ -18,6 +18,7 @@ rule statistics:
         "results/{scene}/logs/statistics-{run}.log",
     benchmark:
         "results/{scene}/benchmarks/statistics-{run}.tsv"
+    threads: 1
     resources:
         mem_mb=scaled_mem(1000, 2),
         runtime=10,
@@ -44,6 +45,7 @@ rule aggregate:
         provenance="results/logs/provenance.log",
     benchmark:
         "results/benchmarks/aggregate.tsv"
+    threads: 1
     resources:
         mem_mb=1000,
         runtime=10,

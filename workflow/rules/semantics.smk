@@ -37,6 +37,7 @@ rule class_fractions:
         "results/{scene}/class_fractions.parquet",
     log:
         "results/{scene}/logs/class_fractions.log",
+    threads: 1
     resources:
         mem_mb=1000,
         runtime=10,

@@ -33,6 +33,7 @@ rule ingest:
         "results/{scene}/logs/ingest.log",
     benchmark:
         "results/{scene}/benchmarks/ingest.tsv"
+    threads: 1
     resources:
         mem_mb=2000,
         runtime=scaled_runtime(5, 0.02),
