@@ -8,6 +8,7 @@ to FILE; a bad-input error is also printed as one line on the terminal.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import os
 import sys
@@ -183,6 +184,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# A full or read-only disk is the user's to fix, like bad input: one line, not a traceback.
+DISK_ERRORS = {errno.ENOSPC: "free space there or point the results elsewhere",
+               errno.EDQUOT: "free space there or point the results elsewhere",
+               errno.EROFS: "run the workflow in a writable directory"}
+
+
 def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
     """Run one stage with its output in ``log``; bad input is one line on the terminal too.
 
@@ -192,7 +199,11 @@ def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
     terminal = _redirect_output(log)
     try:
         stage()
-    except InputError as err:
+    except (InputError, OSError) as err:
+        if not isinstance(err, InputError):
+            if err.errno not in DISK_ERRORS:
+                raise
+            err = f"{err.filename2 or err.filename or 'output'}: {err.strerror}; {DISK_ERRORS[err.errno]}"
         message = f"error: {err}\n"
         sys.stderr.write(message)
         sys.stderr.flush()
