@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import importlib.metadata
 import json
-import os
 import platform
 import sys
 from pathlib import Path
@@ -95,7 +94,7 @@ def provenance_markdown(record: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from semval.__main__ import _redirect_output
+    from semval.__main__ import run_stage
 
     parser = argparse.ArgumentParser(prog="python -m semval.provenance", description=__doc__)
     parser.add_argument("--log", type=Path, default=None)
@@ -103,19 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--results", type=Path, default=Path("results"))
     parser.add_argument("--output", type=Path, required=True)
     args = parser.parse_args(argv)
-    terminal = _redirect_output(args.log)
-    from semval.io import InputError
-
-    try:
-        write_provenance(json.loads(args.config), args.output, args.results)
-    except InputError as err:
-        message = f"error: {err}\n"
-        sys.stderr.write(message)
-        sys.stderr.flush()
-        if args.log is not None:
-            os.write(terminal, message.encode())
-        return 2
-    return 0
+    return run_stage(args.log, lambda: write_provenance(json.loads(args.config), args.output, args.results))
 
 
 if __name__ == "__main__":
