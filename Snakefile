@@ -38,4 +38,5 @@ rule all:
         "results/statistics.parquet",
         "results/report/statistics.md",
         "results/report/statistics.html",
+        "results/report/provenance.json",
         EVALUATION_TARGETS,
