@@ -8,12 +8,12 @@ label id (uchar, 255 = unlabelled), readable by Open3D, MeshLab and CloudCompare
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from semval.io import write_bytes
 from semval.classes import UNLABELLED_ID
 from semval.correct import effective_drop
 from semval.validators import label_votes
@@ -66,7 +66,5 @@ def write_labelled_ply(
     ]).encode("ascii")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(header + vertices.tobytes())
-    tmp.replace(path)
+    write_bytes(path, header + vertices.tobytes())
     return len(vertices)

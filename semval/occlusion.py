@@ -25,7 +25,6 @@ georeferenced coordinates).
 
 from __future__ import annotations
 
-import os
 from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +35,7 @@ import open3d as o3d
 import pandas as pd
 import pycolmap
 
+from semval.io import write_bytes
 from semval.surfaces import Surfaces
 
 
@@ -241,7 +241,5 @@ def write_flagged_ply(obs: pd.DataFrame, drop: np.ndarray, path: Path,
     ]).encode("ascii")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(header + vertex.tobytes())
-    tmp.replace(path)
+    write_bytes(path, header + vertex.tobytes())
     return len(vertex)

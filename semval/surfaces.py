@@ -23,7 +23,6 @@ caller passes the median camera-to-point distance, or the spread of the points i
 
 from __future__ import annotations
 
-import os
 from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ import numpy as np
 import open3d as o3d
 import pandas as pd
 
+from semval.io import write_bytes
 from semval.classes import UNLABELLED_ID
 from semval.validators import label_votes
 
@@ -393,7 +393,5 @@ def write_surfaces_ply(surfaces: Surfaces, path: Path, palette: np.ndarray) -> i
     ]).encode("ascii")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(header + vertex.tobytes() + face.tobytes())
-    tmp.replace(path)
+    write_bytes(path, header + vertex.tobytes() + face.tobytes())
     return len(tri)
