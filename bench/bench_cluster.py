@@ -28,25 +28,14 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-import yaml
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_workflow import write_scale_config  # noqa: E402  (one generator for both benchmarks)
+
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
 JOB_HEADER = re.compile(r"^(?:local)?(?:rule|checkpoint) (\w+):$")
 PER_IMAGE_LIMIT = 50  # a rule with more jobs than this at 1,000 images scales per image
-
-
-def write_config(workdir: Path, images: int, seeds: int) -> Path:
-    folder = workdir / "many_images"
-    folder.mkdir(parents=True, exist_ok=True)
-    for i in range(images):
-        (folder / f"img_{i:05d}.jpg").write_bytes(b"")  # a dry run never opens them
-    config = workdir / "config.yaml"
-    config.write_text(yaml.safe_dump({
-        "scenes": {"big": {"images": str(folder), "matching": "sequential"}},
-        "runs": {"seeds": list(range(seeds)), "mappers": ["incremental", "global"]},
-    }))
-    return config
 
 
 def dry_run(workdir: Path, config: Path) -> tuple[float, str]:
@@ -107,7 +96,7 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         workdir = Path(tmp)
-        config = write_config(workdir, args.images, args.seeds)
+        config = write_scale_config(workdir, args.images, args.seeds)
         seconds, listing = dry_run(workdir, config)
     jobs = parse_jobs(listing)
     counts = Counter(job["rule"] for job in jobs)

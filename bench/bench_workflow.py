@@ -43,8 +43,8 @@ def run_demo(workdir: Path, cores: int) -> float:
     return time.perf_counter() - started
 
 
-def dag_at_scale(workdir: Path, images: int, seeds: int) -> tuple[float, dict[str, int]]:
-    """Time `snakemake -n` on an image folder of ``images`` files with 2 mappers x ``seeds`` seeds."""
+def write_scale_config(workdir: Path, images: int, seeds: int) -> Path:
+    """A config of one scene of ``images`` (empty) files with 2 mappers x ``seeds`` seeds."""
     folder = workdir / "many_images"
     folder.mkdir(parents=True, exist_ok=True)
     for i in range(images):
@@ -54,6 +54,12 @@ def dag_at_scale(workdir: Path, images: int, seeds: int) -> tuple[float, dict[st
         "scenes": {"big": {"images": str(folder), "matching": "sequential"}},
         "runs": {"seeds": list(range(seeds)), "mappers": ["incremental", "global"]},
     }))
+    return config
+
+
+def dag_at_scale(workdir: Path, images: int, seeds: int) -> tuple[float, dict[str, int]]:
+    """Time `snakemake -n` on an image folder of ``images`` files with 2 mappers x ``seeds`` seeds."""
+    config = write_scale_config(workdir, images, seeds)
     started = time.perf_counter()
     out = subprocess.run([*SNAKEMAKE, "--directory", str(workdir), "--configfile", str(config),
                           "-n", "--quiet", "rules"], capture_output=True, text=True, check=True)
