@@ -67,8 +67,8 @@ def cmd_reconstruct(args) -> None:
 def cmd_statistics(args) -> None:
     from semval.statistics import run_statistics
 
-    run_statistics(args.scene, args.run, args.model, args.result, args.output, args.ground_truth,
-                   args.stage_tables, args.gating, args.scoring)
+    run_statistics(args.scene, args.run, args.model, args.result, args.output, args.stage_tables,
+                   args.gating, args.scoring)
 
 
 def cmd_segment(args) -> None:
@@ -142,7 +142,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", type=Path, required=True)
     p.add_argument("--result", type=Path, required=True)
     p.add_argument("--output", type=Path, required=True)
-    p.add_argument("--ground-truth", type=Path, default=None)
     p.add_argument("--gating", default="none", help="the run's mapping variant")
     p.add_argument("--scoring", type=Path, default=None, help="the run's GT scoring table")
     p.add_argument("stage_tables", type=Path, nargs="*", help="rows of the validated stages")

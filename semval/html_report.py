@@ -209,18 +209,11 @@ def gating_html(scene: str, pairs: pd.DataFrame, stats: pd.DataFrame | None,
 def build_report(results: Path, output: Path, figures: Path, statistics: Path | None = None,
                  scenes: list[str] | None = None) -> Path:
     """Write the self-contained report and its PNG figures; return the report's path."""
-    from semval.scoring import merge_statistics
-
     results = Path(results)
     stats = _read(statistics or results / "statistics.parquet")
     if scenes is None:
         scenes = sorted(stats.scene.unique()) if stats is not None else sorted(
             p.name for p in results.iterdir() if (p / "runs").is_dir())
-    if stats is not None:  # GT scoring columns for the tables, where the statistics lack them
-        scoring = [pd.read_parquet(p) for scene in scenes
-                   for p in sorted((results / scene / "runs").glob("*/scoring.parquet"))]
-        if scoring:
-            stats = merge_statistics(stats, pd.concat(scoring, ignore_index=True))
     index = "".join(f"<li><a href='#scene-{html.escape(s)}'>{html.escape(s)}</a></li>" for s in scenes)
     body = [scene_section(results, scene, stats, Path(figures)) for scene in scenes]
     page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>semval report</title>"

@@ -46,6 +46,12 @@ VALIDATORS: dict[str, str] = {
     "combined": "validated",
 }
 
+# The run's camera errors against GT (semval.evaluation.camera_errors), one value per run.
+CAMERA_ERROR_COLUMNS: tuple[str, ...] = (
+    "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg",
+    "gt_fraction_within",
+)
+
 SCORING_COLUMNS: tuple[str, ...] = (
     "scene", "run", "stage", "validator", "points", "gt_evaluable_points", "gt_erroneous_points",
     "gt_erroneous_fraction", "flagged_points", "true_positives", "precision", "recall", "f1",
@@ -224,11 +230,13 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
               threshold_fraction: float = 0.05) -> pd.DataFrame:
     """The score_run stage: camera errors (semval.evaluation) and the per-stage scoring table."""
     from semval.evaluation import camera_errors
-    from semval.ground_truth import load_ground_truth
+    from semval.ground_truth import check_common_images, load_ground_truth
     from semval.sfm import load_model
 
     gt = load_ground_truth(ground_truth)
     rec = load_model(model_dir)
+    if rec is not None:
+        check_common_images(gt, [image.name for image in rec.images.values()], Path(ground_truth))
     obs = pd.read_parquet(observations)
     if rec is None or obs.empty:
         frame = pd.DataFrame([{"stage": "raw", "points": 0, "gt_evaluable_points": 0,
@@ -239,9 +247,8 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
         summary = camera_errors(rec, gt, threshold_fraction)[1]
     frame.insert(0, "scene", scene)
     frame.insert(1, "run", run)
-    for key in ("median_centre_error", "max_centre_error", "median_rotation_error_deg",
-                "fraction_within"):
-        frame[f"gt_{key}"] = summary.get(key, np.nan)
+    for column in CAMERA_ERROR_COLUMNS:
+        frame[column] = summary.get(column.removeprefix("gt_"), np.nan)
     frame = frame.reindex(columns=list(SCORING_COLUMNS))
     write_table(frame, output)
     raw = frame.iloc[0]
@@ -252,21 +259,19 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
     return frame
 
 
+def camera_error_columns(scoring: pd.DataFrame | Path) -> dict[str, float]:
+    """The run's GT camera errors (the raw statistics row's gt_* columns), computed once here."""
+    frame = pd.read_parquet(scoring) if not isinstance(scoring, pd.DataFrame) else scoring
+    raw = frame[frame["stage"] == "raw"]
+    return {c: float(raw[c].iloc[0]) for c in CAMERA_ERROR_COLUMNS} if len(raw) else {}
+
+
 def statistics_extra(scoring: pd.DataFrame | Path) -> dict[str, dict]:
     """Stage -> the scoring columns to add to that stage's statistics row (for the lead's
     ``run_statistics``: ``row.update(statistics_extra(path).get(row["stage"], {}))``)."""
     frame = pd.read_parquet(scoring) if not isinstance(scoring, pd.DataFrame) else scoring
     cols = [c for c in STATISTICS_COLUMNS if c in frame.columns]
     return {r["stage"]: {c: r[c] for c in cols} for r in frame.to_dict("records")}
-
-
-def merge_statistics(statistics: pd.DataFrame, scoring: pd.DataFrame) -> pd.DataFrame:
-    """``statistics`` with the scoring columns joined on (scene, run, stage), where missing."""
-    cols = [c for c in STATISTICS_COLUMNS if c not in statistics.columns and c in scoring.columns]
-    if not cols or scoring.empty:
-        return statistics
-    return statistics.merge(scoring[["scene", "run", "stage", *cols]], how="left",
-                            on=["scene", "run", "stage"])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -82,36 +82,27 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
 
 
 def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
-                   ground_truth: Path | None = None, stage_tables: list[Path] = (),
-                   gating: str = "none", scoring: Path | None = None) -> pd.DataFrame:
-    """The statistics stage: the run's ``raw`` row (plus GT camera errors where GT exists)
-    followed by the rows of the validated stages (``stage_tables``); ``scoring`` (the run's
-    GT scoring table) adds the GT-erroneous fraction and each validator's precision/recall."""
+                   stage_tables: list[Path] = (), gating: str = "none",
+                   scoring: Path | None = None) -> pd.DataFrame:
+    """The statistics stage: the run's ``raw`` row followed by the rows of the validated
+    stages (``stage_tables``). ``scoring`` (the run's GT scoring table, scenes with ground
+    truth) adds the GT camera errors to the raw row and, per stage, the GT-erroneous
+    fraction and each validator's precision/recall."""
     from semval.sfm import load_model, read_run_result
 
     result = read_run_result(result_path)
     rec = load_model(model_dir)
     extra = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
              "mapping_seconds": result.seconds}
-    if ground_truth is not None and rec is not None:
-        from semval.evaluation import camera_errors
-
-        from semval.ground_truth import check_common_images, load_ground_truth
-
-        gt = load_ground_truth(ground_truth)
-        check_common_images(gt, [im.name for im in rec.images.values()], ground_truth)
-        summary = camera_errors(rec, gt)[1]
-        extra.update(gt_median_centre_error=summary["median_centre_error"],
-                     gt_max_centre_error=summary["max_centre_error"],
-                     gt_median_rotation_error_deg=summary["median_rotation_error_deg"],
-                     gt_fraction_within=summary["fraction_within"])
     row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
                          stage="raw", status=result.status, **extra)
     rows = [row] + [{**r, "gating": gating}
                     for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
     if scoring is not None:
-        from semval.scoring import statistics_extra
+        from semval.scoring import camera_error_columns, statistics_extra
 
+        if rec is not None:
+            row.update(camera_error_columns(scoring))
         by_stage = statistics_extra(scoring)
         for r in rows:
             r.update(by_stage.get(r["stage"], {}))

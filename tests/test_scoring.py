@@ -160,3 +160,23 @@ def test_stage_fractions_and_validators(tmp_path):
         ["raw", "consistent", "static", "validated"]
     assert frame.gt_fraction_within.notna().all()
     assert statistics_extra(tmp_path / "scoring.parquet")["raw"]["gt_erroneous_points"] == 2
+
+
+def test_score_run_rejects_ground_truth_without_common_image_names(tmp_path):
+    from semval.io import InputError
+
+    def model(name, folder):
+        rec = pycolmap.Reconstruction()
+        rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=10, height=10,
+                                                        params=[10, 10, 5, 5], camera_id=1))
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=name, camera_id=1, image_id=1),
+                                         pycolmap.Rigid3d())
+        folder.mkdir()
+        rec.write_binary(str(folder))
+        return folder
+
+    run, gt = model("a.jpg", tmp_path / "run"), model("other.jpg", tmp_path / "gt")
+    pd.DataFrame({"point3D_id": []}).to_parquet(tmp_path / "obs.parquet")
+    with pytest.raises(InputError, match="no image names in common"):
+        score_run("s", "r", run, tmp_path / "obs.parquet", gt, tmp_path / "scoring.parquet")
+    assert not (tmp_path / "scoring.parquet").exists()

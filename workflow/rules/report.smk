@@ -5,13 +5,11 @@ rule statistics:
     input:
         model="results/{scene}/runs/{run}/sparse",
         result="results/{scene}/runs/{run}/reconstruction.json",
-        ground_truth=ground_truth_input,
         stages="results/{scene}/runs/{run}/validation.parquet",
         scoring=lambda wc: f"results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else [],
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
     params:
-        ground_truth=lambda wc: f"--ground-truth {ground_truth_model(wc)}" if ground_truth_model(wc) else "",
         scoring=lambda wc, input: f"--scoring {input.scoring}" if input.scoring else "",
         gating=lambda wc: RUNS[wc.run]["gating"],
     log:
@@ -26,8 +24,8 @@ rule statistics:
         CONDA_ENV
     shell:
         "{STAGE} --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
-        " --model {input.model} --result {input.result} --output {output} {params.ground_truth}"
-        " {params.scoring} --gating {params.gating} {input.stages}"
+        " --model {input.model} --result {input.result} --output {output} {params.scoring}"
+        " --gating {params.gating} {input.stages}"
 
 
 rule aggregate:
