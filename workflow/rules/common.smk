@@ -1,5 +1,6 @@
 # Helpers shared by the rules: scenes, runs, the Python that runs the stages, resources.
 
+import functools
 import json
 import sys
 
@@ -73,7 +74,10 @@ def ground_truth_model(wildcards):
     return scene_config(wildcards.scene).get("ground_truth", "")
 
 
+@functools.cache
 def images_of(scene):
+    """The scene's image count from config; cached, as every job's resources and the segment
+    chunks ask for it and a folder listing or video probe per call adds up at 1,000 images."""
     return max(image_count_hint(scene_config(scene)), 1)
 
 
