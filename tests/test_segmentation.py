@@ -28,7 +28,8 @@ from semval.segmentation import (PRESETS, InferenceOptions, MaskImporter, ModelE
                                  write_parquet_atomic)
 from semval.segmentation import model_file
 from semval.segmentation.geometry import AxisCover, canvas_size, cover_axis
-from semval.segmentation.outputs import class_palette, write_atomic
+from semval.segmentation.inference import winning_score
+from semval.segmentation.outputs import blend_labels, class_palette, write_atomic, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_CLASSES = 4
@@ -359,6 +360,41 @@ def write_mask(folder: Path, stem: str, mask: np.ndarray) -> Path:
     return path
 
 
+def test_blend_mixes_class_colours_and_keeps_unlabelled_pixels():
+    image = np.full((4, 6, 3), (200, 100, 0), np.uint8)
+    labels = np.zeros((4, 6), np.uint8)
+    labels[:, 3:] = 1
+    labels[0, 0] = 255
+    palette = np.array([[0, 0, 255], [255, 255, 255]], np.uint8)
+    blended = blend_labels(image, labels, palette).astype(int)
+    np.testing.assert_allclose(blended[1, 0], (100, 50, 128), atol=1)
+    np.testing.assert_allclose(blended[1, 4], (228, 178, 128), atol=1)
+    np.testing.assert_array_equal(blended[0, 0], (200, 100, 0))
+
+
+def test_written_visualisation_keeps_the_image_channel_order(tmp_path):
+    """The vis JPEG is the RGB blend saved for viewers: a red class must read back red."""
+    for name in ("labels", "confidence", "labels_vis"):
+        (tmp_path / name).mkdir()
+    image = np.zeros((16, 16, 3), np.uint8)
+    labels = np.zeros((16, 16), np.uint8)
+    fractions = write_outputs(tmp_path, "v", image, labels, None, np.array([[255, 0, 0], [0, 0, 255]], np.uint8))
+    blue, green, red = cv2.imread(str(tmp_path / "labels_vis" / "v.jpg")).reshape(-1, 3).mean(0)
+    assert red > 110 and blue < 20 and green < 20
+    np.testing.assert_array_equal(fractions, [1.0, 0.0])
+
+
+def test_winning_score_equals_take_along_axis_for_any_memory_layout():
+    rng = np.random.default_rng(3)
+    scores = rng.random((5, 7, 4), dtype=np.float32)
+    ids = rng.integers(0, 4, size=(5, 7))
+    expected = np.take_along_axis(scores, ids[..., None], -1)[..., 0]
+    np.testing.assert_array_equal(winning_score(scores, ids), expected)
+    transposed = np.ascontiguousarray(scores.transpose(2, 0, 1)).transpose(1, 2, 0)  # NCHW output seen as HWC
+    np.testing.assert_array_equal(winning_score(transposed, ids), expected)
+    np.testing.assert_array_equal(winning_score(scores[1:4, 2:], ids[1:4, 2:]), expected[1:4, 2:])
+
+
 def test_mask_import_good_and_mapped(tmp_path):
     mask = np.array([[0, 10, 255], [18, 2, 0]], np.uint8)
     write_mask(tmp_path / "m", "frame", mask)
@@ -435,7 +471,19 @@ def test_segment_chunk_outputs_and_fraction_table(tmp_path, colour_scene):
         assert labels.dtype == confidence.dtype == np.uint8
         keep = interior(expected[path.stem], 4)
         np.testing.assert_array_equal(labels[keep], expected[path.stem][keep])
+        rows = table[table["image_name"] == path.name].sort_values("class_id")
+        np.testing.assert_allclose(rows["fraction"], np.bincount(labels.ravel(), minlength=NUM_CLASSES) / labels.size)
     assert not [p for p in out.rglob(".*")], "temp files left behind"
+
+
+def test_confidence_output_can_be_switched_off(tmp_path, colour_scene):
+    paths, expected, config = colour_scene
+    out = tmp_path / "out"
+    segment_chunk(paths[:1], out, {**config, "confidence": False})
+    assert not list((out / "confidence").iterdir())
+    labels = cv2.imread(str(out / "labels" / f"{paths[0].stem}.png"), cv2.IMREAD_UNCHANGED)
+    keep = interior(expected[paths[0].stem], 4)
+    np.testing.assert_array_equal(labels[keep], expected[paths[0].stem][keep])
 
 
 def test_bad_image_stops_with_one_line_and_keeps_earlier_outputs(tmp_path, colour_scene):
@@ -452,6 +500,24 @@ def test_bad_image_stops_with_one_line_and_keeps_earlier_outputs(tmp_path, colou
     assert cv2.imread(str(out / "labels" / f"{paths[0].stem}.png")) is not None
     assert not (out / "labels" / f"{paths[1].stem}.png").exists()
     assert other.read_bytes() == b"written by another job"
+
+
+def test_bad_mask_mid_chunk_stops_with_one_line_and_keeps_earlier_outputs(tmp_path):
+    """Masks are read on the I/O thread: its error must still stop the chunk with the file's name."""
+    images = tmp_path / "images"
+    images.mkdir()
+    paths = []
+    for index in range(4):
+        image, labels = block_image(hw=(40, 60), block=10, seed=index)
+        paths.append(images / f"m{index}.png")
+        cv2.imwrite(str(paths[-1]), image[:, :, ::-1])
+        write_mask(tmp_path / "gt", f"m{index}", labels.astype(np.uint8)[: 30 if index == 2 else 40])
+    with pytest.raises(SegmentationError) as error:
+        segment_chunk(paths, tmp_path / "out", {"masks": str(tmp_path / "gt"), "classes": list(CLASS_NAMES)})
+    assert "m2.png is 60x30 but image" in str(error.value) and "\n" not in str(error.value)
+    for stem in ("m0", "m1"):
+        assert cv2.imread(str(tmp_path / "out" / "labels" / f"{stem}.png")) is not None
+    assert not (tmp_path / "out" / "labels" / "m2.png").exists()
 
 
 def test_missing_model_error_from_config(tmp_path, colour_scene):

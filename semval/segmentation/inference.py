@@ -54,6 +54,23 @@ class Prediction:
     confidence: np.ndarray | None
 
 
+@dataclass(frozen=True)
+class NetworkOutput:
+    """One image's network output before the argmax and the resize to the image.
+
+    ``scores`` is the (blended) per-class volume, or votes for an ids-only network;
+    ``ids`` the graph's own argmax where it was fetched; ``padding`` the (rows, cols)
+    cover whose padding is still on both arrays.
+    """
+
+    scores: np.ndarray | None
+    ids: np.ndarray | None
+    image_hw: tuple[int, int]
+    passes: int
+    has_scores: bool
+    padding: tuple[AxisCover, AxisCover] | None = None
+
+
 def resize(array: np.ndarray, hw: tuple[int, int], interpolation: int) -> np.ndarray:
     """cv2.resize for any channel count; a no-op when the size already matches."""
     if array.shape[:2] == tuple(hw):
@@ -171,6 +188,10 @@ class OnnxSegmenter:
     # ---- one image ----------------------------------------------------------------------
     def predict(self, image_rgb: np.ndarray) -> Prediction:
         """Class ids for an RGB uint8 image at its own resolution."""
+        return self.finish(self.infer(image_rgb))
+
+    def infer(self, image_rgb: np.ndarray) -> NetworkOutput:
+        """The network's part of ``predict``: every pass run and blended, nothing decided yet."""
         image_hw = image_rgb.shape[:2]
         options = self.options
         passes = [(scale, flipped) for scale in options.scales
@@ -179,7 +200,7 @@ class OnnxSegmenter:
         has_scores = self.entry.scores_output is not None
         nearest = not has_scores or options.upsample == "nearest"
         if len(passes) == 1 and nearest:
-            return self._predict_nearest(resize_image(image_rgb, canvases[options.scales[0]]), image_hw)
+            return self._infer_nearest(resize_image(image_rgb, canvases[options.scales[0]]), image_hw)
 
         largest = max(canvases.values(), key=lambda hw: hw[0] * hw[1])
         work_hw = image_hw if image_hw[0] * image_hw[1] <= largest[0] * largest[1] else largest
@@ -190,24 +211,37 @@ class OnnxSegmenter:
                             cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR)
             canvas = canvas[:, ::-1] if flipped else canvas
             total = canvas if total is None else np.add(total, canvas, out=total)
-        labels = total.argmax(-1)
-        confidence = np.take_along_axis(total, labels[..., None], -1)[..., 0] / len(passes) if has_scores else None
-        return self._finish(labels, confidence, image_hw)
+        return NetworkOutput(total, None, image_hw, len(passes), has_scores)
 
-    def _predict_nearest(self, canvas_image: np.ndarray, image_hw: tuple[int, int]) -> Prediction:
-        """One pass, enlarged nearest-neighbour: argmax at canvas resolution, no float volume when one window."""
+    def finish(self, output: NetworkOutput, with_confidence: bool = True) -> Prediction:
+        """Argmax, confidence and the nearest-neighbour resize to the image: no network involved,
+        so the stage runs this beside the next image's inference."""
+        ids = output.scores.argmax(-1) if output.ids is None else output.ids
+        confidence = None
+        if output.has_scores and with_confidence:
+            confidence = winning_score(output.scores, ids)
+            if output.passes > 1:
+                confidence = confidence / output.passes
+        if output.padding is not None:
+            rows, cols = output.padding
+            ids = _crop(ids, rows, cols)
+            confidence = None if confidence is None else _crop(confidence, rows, cols)
+        labels = resize(ids.astype(np.uint8), output.image_hw, cv2.INTER_NEAREST)
+        if confidence is not None:
+            if confidence.dtype != np.uint8:
+                confidence = np.clip(np.rint(confidence), 0, 255).astype(np.uint8)
+            confidence = resize(confidence, output.image_hw, cv2.INTER_NEAREST)
+        return Prediction(labels, confidence)
+
+    def _infer_nearest(self, canvas_image: np.ndarray, image_hw: tuple[int, int]) -> NetworkOutput:
+        """One pass, enlarged nearest-neighbour: decided at canvas resolution, no float volume when one window."""
         rows, cols, padded, windows = self._cover(canvas_image)
+        has_scores = self.entry.scores_output is not None
         if len(windows) == 1:
             scores, ids = self.run_window(padded, with_ids=True)
-            scores = None if scores is None else _crop(scores, rows, cols)
-            ids = scores.argmax(-1) if ids is None else _crop(ids, rows, cols)
-        else:
-            scores = _crop(self._blend_windows(padded, windows), rows, cols)
-            ids = scores.argmax(-1)
-        confidence = None
-        if self.entry.scores_output is not None:  # blended votes are no confidence
-            confidence = np.take_along_axis(scores, ids[..., None], -1)[..., 0]
-        return self._finish(ids, confidence, image_hw)
+            return NetworkOutput(scores, ids, image_hw, 1, has_scores, (rows, cols))
+        # Blended votes of an ids-only network are no confidence.
+        return NetworkOutput(self._blend_windows(padded, windows), None, image_hw, 1, has_scores, (rows, cols))
 
     def _cover(self, canvas_image: np.ndarray):
         """Padding per axis, the padded canvas and the (y, x) starts of its windows."""
@@ -244,13 +278,17 @@ class OnnxSegmenter:
                 np.put_along_axis(target, votes, np.take_along_axis(target, votes, -1) + share[..., None], -1)
         return blended
 
-    def _finish(self, labels: np.ndarray, confidence: np.ndarray | None, image_hw) -> Prediction:
-        labels = resize(labels.astype(np.uint8), image_hw, cv2.INTER_NEAREST)
-        if confidence is not None:
-            if confidence.dtype != np.uint8:
-                confidence = np.clip(np.rint(confidence), 0, 255).astype(np.uint8)
-            confidence = resize(confidence, image_hw, cv2.INTER_NEAREST)
-        return Prediction(labels, confidence)
+def winning_score(scores: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """scores[..., ids] per pixel.
+
+    On a contiguous volume one flat gather is about 3x faster than np.take_along_axis,
+    which matters on the one-pass path where this runs between two inferences.
+    """
+    if not scores.flags.c_contiguous:
+        return np.take_along_axis(scores, ids[..., None], -1)[..., 0]
+    channels = scores.shape[-1]
+    offsets = np.arange(0, ids.size * channels, channels, dtype=np.intp).reshape(ids.shape)
+    return scores.reshape(-1)[offsets + ids]
 
 
 def _crop(array: np.ndarray, rows: AxisCover, cols: AxisCover) -> np.ndarray:

@@ -12,6 +12,7 @@ import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
 from semval.classes import UNLABELLED_ID
 
 from .errors import SegmentationError
+from .inference import Prediction
 
 _UNKNOWN = -1
 
@@ -68,3 +69,7 @@ class MaskImporter:
             raise SegmentationError(f"mask {path} has unknown class ids {unknown[:10].tolist()}; "
                                     f"extend segmentation.mapping or segmentation.classes")
         return mapped.astype(np.uint8)
+
+    def prediction(self, image_path: Path, image_hw: tuple[int, int]) -> Prediction:
+        """The mask as a stage prediction: labels only, masks carry no confidence."""
+        return Prediction(self.load(image_path, image_hw), None)

@@ -42,26 +42,40 @@ def class_palette(classes: tuple[str, ...]) -> np.ndarray:
     return palette_for(len(classes), known)
 
 
+def colour_table(palette: np.ndarray) -> np.ndarray:
+    """cv2.LUT table (256 x 1 x 3, RGB) for a label image replicated to three channels."""
+    table = np.zeros((256, 1, 3), np.uint8)
+    table[:len(palette), 0] = palette
+    return table
+
+
 def blend_labels(image_rgb: np.ndarray, labels: np.ndarray, palette: np.ndarray) -> np.ndarray:
-    """Image with class colours blended in; unlabelled pixels keep the image."""
-    colours = np.zeros((256, 3), np.uint8)
-    colours[:len(palette)] = palette
-    coloured = colours[labels]
+    """Image with class colours blended in; unlabelled pixels keep the image.
+
+    cv2.LUT on the replicated label image is several times faster than NumPy fancy
+    indexing, which matters because this runs beside inference on every image.
+    """
+    coloured = cv2.LUT(cv2.merge([labels, labels, labels]), colour_table(palette))
     blended = cv2.addWeighted(image_rgb, 1.0 - VIS_ALPHA, coloured, VIS_ALPHA, 0.0)
     unlabelled = labels == UNLABELLED_ID
-    blended[unlabelled] = image_rgb[unlabelled]
+    if unlabelled.any():
+        blended[unlabelled] = image_rgb[unlabelled]
     return blended
 
 
 def write_outputs(out_dir: Path, stem: str, image_rgb: np.ndarray, labels: np.ndarray,
-                  confidence: np.ndarray | None, palette: np.ndarray) -> None:
-    """labels/{stem}.png, confidence/{stem}.png (when given) and labels_vis/{stem}.jpg."""
+                  confidence: np.ndarray | None, palette: np.ndarray) -> np.ndarray:
+    """labels/{stem}.png, confidence/{stem}.png (when given) and labels_vis/{stem}.jpg.
+
+    Returns the image's class fractions, so all per-image work after inference happens
+    on the caller's I/O thread.
+    """
     write_image_atomic(out_dir / "labels" / f"{stem}.png", labels)
     if confidence is not None:
         write_image_atomic(out_dir / "confidence" / f"{stem}.png", confidence)
-    vis = blend_labels(image_rgb, labels, palette)
-    write_image_atomic(out_dir / "labels_vis" / f"{stem}.jpg", vis[:, :, ::-1],
-                       (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY))
+    vis = cv2.cvtColor(blend_labels(image_rgb, labels, palette), cv2.COLOR_RGB2BGR)
+    write_image_atomic(out_dir / "labels_vis" / f"{stem}.jpg", vis, (cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY))
+    return class_fractions(labels, len(palette))
 
 
 def class_fractions(labels: np.ndarray, num_classes: int) -> np.ndarray:

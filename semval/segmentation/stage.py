@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence, TypeVar
+from typing import Any, Callable, Iterable, Mapping, Sequence, TypeVar
 
 import cv2
 import numpy as np
@@ -18,11 +20,12 @@ from .errors import SegmentationError
 from .inference import OnnxSegmenter, Prediction
 from .masks import MaskImporter
 from .model_file import PROJECT_ROOT
-from .outputs import class_fractions, class_palette, write_atomic, write_outputs
+from .outputs import class_palette, write_atomic, write_outputs
 from .presets import model_entry_from_config
 
 OUTPUT_DIRS = ("labels", "confidence", "labels_vis")
 FRACTION_COLUMNS = ("image_name", "class_id", "class_name", "fraction")
+MAX_PENDING_WRITES = 2
 
 T = TypeVar("T")
 
@@ -37,11 +40,11 @@ class LabelSource:
     masks: MaskImporter | None = None
     write_confidence: bool = True
 
-    def label(self, image_path: Path, image_rgb: np.ndarray) -> Prediction:
+    def start(self, image_path: Path, image_rgb: np.ndarray) -> Callable[[], Prediction]:
+        """Run the network's part now; return the rest (argmax and resize, or the mask read)."""
         if self.masks is not None:
-            return Prediction(self.masks.load(image_path, image_rgb.shape[:2]), None)
-        prediction = self.segmenter.predict(image_rgb)
-        return prediction if self.write_confidence else Prediction(prediction.labels, None)
+            return partial(self.masks.prediction, image_path, image_rgb.shape[:2])
+        return partial(self.segmenter.finish, self.segmenter.infer(image_rgb), self.write_confidence)
 
 
 def label_source(seg_config: Mapping[str, Any] | SegmentationConfig, threads: int = 1,
@@ -62,14 +65,16 @@ def read_image_rgb(path: Path) -> np.ndarray:
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise SegmentationError(f"cannot read image {path}: missing or not a decodable image; fix or remove it")
-    return np.ascontiguousarray(image[:, :, ::-1])
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def segment_images(image_paths: Sequence[Path], out_dir: Path, source: LabelSource) -> pd.DataFrame:
     """Label and write each image; a failure stops the chunk but keeps what earlier images wrote.
 
-    Reading the next image and writing the previous outputs run on one I/O thread while
-    the network works (cv2 releases the GIL), so the stage keeps pace with bare inference.
+    The main thread only runs the network. One I/O thread reads the next image and
+    finishes the previous ones (argmax, resize, blend, encode, write), which cv2 and
+    NumPy do without the GIL, so the stage keeps pace with bare inference. At most
+    ``MAX_PENDING_WRITES`` images wait for it, so a slow disk cannot pile score volumes up.
     Returns the long fraction table: one row per image and class id (all classes, zeros
     included) with columns image_name (file name), class_id, class_name, fraction of the
     image's pixels. Unlabelled pixels (255) appear in no row, so fractions may sum below 1.
@@ -78,21 +83,27 @@ def segment_images(image_paths: Sequence[Path], out_dir: Path, source: LabelSour
     for name in OUTPUT_DIRS:
         (out_dir / name).mkdir(parents=True, exist_ok=True)
     palette = class_palette(source.classes)
-    fractions = []
+    fractions: list[np.ndarray] = []
     with ThreadPoolExecutor(max_workers=1) as io_thread:
-        writes = []
+        pending: deque[Future] = deque()
         next_image = io_thread.submit(read_image_rgb, paths[0]) if paths else None
         for index, path in enumerate(paths):
             image = next_image.result()
             if index + 1 < len(paths):
                 next_image = io_thread.submit(read_image_rgb, paths[index + 1])
-            prediction = source.label(path, image)
-            writes.append(io_thread.submit(write_outputs, out_dir, path.stem, image, prediction.labels,
-                                           prediction.confidence, palette))
-            fractions.append(class_fractions(prediction.labels, len(source.classes)))
-        for write in writes:
-            write.result()
+            finish = source.start(path, image)
+            pending.append(io_thread.submit(finish_and_write, out_dir, path.stem, image, finish, palette))
+            if len(pending) > MAX_PENDING_WRITES:
+                fractions.append(pending.popleft().result())
+        fractions.extend(write.result() for write in pending)
     return fraction_table([p.name for p in paths], fractions, source.classes)
+
+
+def finish_and_write(out_dir: Path, stem: str, image_rgb: np.ndarray, finish: Callable[[], Prediction],
+                     palette: np.ndarray) -> np.ndarray:
+    """The I/O thread's share of one image; returns its class fractions."""
+    prediction = finish()
+    return write_outputs(out_dir, stem, image_rgb, prediction.labels, prediction.confidence, palette)
 
 
 def segment_chunk(image_paths: Sequence[Path], out_dir: Path, seg_config: Mapping[str, Any],
