@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -25,6 +26,7 @@ import numpy as np  # noqa: E402
 
 import semval  # noqa: E402,F401
 from semval.segmentation import SegmentationConfig, label_source, segment_images  # noqa: E402
+from semval.segmentation.stage import LabelSource, read_image_rgb  # noqa: E402
 from semval.segmentation.inference import resize_image  # noqa: E402
 
 CAMVID = ROOT.parent / "shared" / "data" / "camvid-0016E5"
@@ -71,36 +73,52 @@ def scores(matrix: np.ndarray, present_only: bool = False) -> dict:
             "iou": {name: round(float(v) * 100, 1) for name, v in zip(CAMVID_CLASSES, iou)}}
 
 
-def run_stage(frames: list[Path], config: dict, threads: int, to_camvid: np.ndarray) -> tuple[np.ndarray, float]:
-    """Confusion matrix over all frames and seconds per image, through segment_images."""
-    source = label_source(config, threads)
+def cpu_seconds() -> float:
+    times = os.times()
+    return times.user + times.system
+
+
+def run_stage(frames: list[Path], config: dict, threads: int, to_camvid: np.ndarray,
+              source: LabelSource | None = None) -> tuple[np.ndarray, float, float]:
+    """Confusion matrix over all frames, wall and CPU seconds per image, through segment_images.
+
+    Without ``source`` a fresh one is built, as a job does (its start-up is not timed).
+    """
+    source = source or label_source(config, threads)
     lut = np.full(256, CAMVID_IGNORE, np.uint8)
     lut[:len(to_camvid)] = to_camvid
     with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), cpu_seconds()
         segment_images(frames, Path(out), source)
         seconds = (time.perf_counter() - start) / len(frames)
+        cpu = (cpu_seconds() - cpu_start) / len(frames)
         matrix = np.zeros((len(CAMVID_CLASSES) + 1,) * 2, np.int64)
         for frame in frames:
             labels = cv2.imread(str(Path(out) / "labels" / f"{frame.stem}.png"), cv2.IMREAD_UNCHANGED)
             gt = cv2.imread(str(CAMVID / "labels" / frame.name), cv2.IMREAD_UNCHANGED)
             matrix += confusion(gt, lut[labels], len(CAMVID_CLASSES) + 1)
-    return matrix, seconds
+    return matrix, seconds, cpu
 
 
-def bare_loop_seconds(frames: list[Path], threads: int) -> float:
-    """session.run alone on images already resized to the network input (same outputs as the stage)."""
-    source = label_source({"strategy": "stretch"}, threads)
-    segmenter = source.segmenter
+def bare_loop_seconds(frames: list[Path], segmenter) -> tuple[float, float]:
+    """Wall and CPU seconds per image of session.run alone on images already resized to the
+    network input, fetching the same outputs as the stage."""
     entry = segmenter.entry
     batch = [np.ascontiguousarray(resize_image(cv2.imread(str(f))[:, :, ::-1], entry.input_size))[None]
              for f in frames]
     outputs = [entry.scores_output, entry.ids_output]
-    segmenter.session.run(outputs, {entry.input_name: batch[0]})
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), cpu_seconds()
     for tensor in batch:
         segmenter.session.run(outputs, {entry.input_name: tensor})
-    return (time.perf_counter() - start) / len(frames)
+    return (time.perf_counter() - start) / len(frames), (cpu_seconds() - cpu_start) / len(frames)
+
+
+def job_start_up_seconds(frame: Path, config: dict, threads: int) -> tuple[LabelSource, float]:
+    """A job's one-time cost before its steady state: model check and load, first inference."""
+    start = time.perf_counter()
+    source = label_source(config, threads)
+    source.start(frame, read_image_rgb(frame))()
+    return source, time.perf_counter() - start
 
 
 def main() -> None:
@@ -122,7 +140,7 @@ def main() -> None:
     header = f"{'variant':28s} {'mIoU':>5s} {'acc':>5s} " + " ".join(f"{c[:6]:>6s}" for c in CAMVID_CLASSES)
     print("\n(1) Cityscapes preset -> CamVid, per-class IoU\n" + header)
     for name in args.variants:
-        matrix, _ = run_stage(frames, VARIANTS[name], args.threads, CITYSCAPES_TO_CAMVID)
+        matrix, _, _ = run_stage(frames, VARIANTS[name], args.threads, CITYSCAPES_TO_CAMVID)
         row = scores(matrix) | {"config": VARIANTS[name]}
         results["strategies"][name] = row
         print(f"{name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} "
@@ -151,29 +169,43 @@ def main() -> None:
     print("\n(2) ADE20K preset -> CamVid (mIoU over the classes it can express)\n" + header)
     results["ade20k"] = {}
     for name in ("stretch", "tile"):
-        matrix, _ = run_stage(frames, {"model": "ade20k", **VARIANTS[name]}, args.threads, ade_lut)
+        matrix, _, _ = run_stage(frames, {"model": "ade20k", **VARIANTS[name]}, args.threads, ade_lut)
         row = scores(matrix, present_only=True)
         results["ade20k"][name] = row
         print(f"{'ade20k ' + name:28s} {row['miou']:5.1f} {row['pixel_acc']:5.1f} "
               + " ".join(f"{v:6.1f}" for v in row["iou"].values()), flush=True)
 
-    # Alternate the two loops on chunks of frames and compare each pair: the machine is
-    # shared, so only runs close in time see the same load.
+    # Steady state, as inside a job: one warm session serves both loops. Alternate the two
+    # loops on chunks of frames and compare each pair, since only runs close in time see
+    # the same load on a shared machine. CPU seconds per image are printed too: both loops
+    # keep the two cores busy, so their CPU ratio is the load-independent view of the overhead.
+    anchor_config = VARIANTS["stretch (anchor: nearest)"]
+    source, start_up = job_start_up_seconds(frames[0], anchor_config, args.threads)
     chunks = [frames[i:i + args.timing_frames] for i in range(0, len(frames), args.timing_frames)]
-    bare_rounds, stage_rounds = [], []
+    bare_rounds, stage_rounds, bare_cpu, stage_cpu = [], [], [], []
     for _ in range(args.rounds):
         for chunk in chunks:
-            bare_rounds.append(bare_loop_seconds(chunk, args.threads))
-            stage_rounds.append(run_stage(chunk, VARIANTS["stretch (anchor: nearest)"], args.threads,
-                                          CITYSCAPES_TO_CAMVID)[1])
+            wall, cpu = bare_loop_seconds(chunk, source.segmenter)
+            bare_rounds.append(wall)
+            bare_cpu.append(cpu)
+            _, wall, cpu = run_stage(chunk, anchor_config, args.threads, CITYSCAPES_TO_CAMVID, source)
+            stage_rounds.append(wall)
+            stage_cpu.append(cpu)
     paired = np.array(bare_rounds) / np.array(stage_rounds)
     bare, stage = min(bare_rounds), min(stage_rounds)
+    cpu_ratio = float(np.median(bare_cpu) / np.median(stage_cpu))
     results["throughput"] = {"bare_images_per_s": 1 / bare, "stage_images_per_s": 1 / stage,
                              "ratio_of_best": bare / stage, "ratio_median_paired": float(np.median(paired)),
+                             "bare_cpu_ms_per_image": float(np.median(bare_cpu) * 1000),
+                             "stage_cpu_ms_per_image": float(np.median(stage_cpu) * 1000),
+                             "cpu_ratio": cpu_ratio, "job_start_up_s": start_up,
                              "bare_rounds_s": bare_rounds, "stage_rounds_s": stage_rounds}
-    print(f"\n(3) throughput (stretch, one pass; {len(paired)} alternating rounds of {args.timing_frames} frames): "
-          f"bare session.run {1 / bare:.2f} img/s, stage {1 / stage:.2f} img/s (read, infer, write 3 files); "
-          f"ratio of best rounds {bare / stage:.2f}, median paired ratio {np.median(paired):.2f}")
+    print(f"\n(3) throughput (stretch, one pass, warm session; {len(paired)} alternating rounds of "
+          f"{args.timing_frames} frames)\n"
+          f"bare session.run {1 / bare:.2f} img/s, stage {1 / stage:.2f} img/s (read, infer, write 3 files): "
+          f"ratio of best rounds {bare / stage:.2f}, median paired ratio {np.median(paired):.2f}\n"
+          f"CPU per image: bare {np.median(bare_cpu) * 1000:.0f} ms, stage {np.median(stage_cpu) * 1000:.0f} ms "
+          f"(ratio {cpu_ratio:.2f}); a job's start-up (model check, load, first image) {start_up:.2f} s")
 
     out = ROOT / "bench" / "out"
     out.mkdir(parents=True, exist_ok=True)
