@@ -23,7 +23,8 @@ caller passes the median camera-to-point distance, or the spread of the points i
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -238,6 +239,19 @@ def bounded_plane(xyz: np.ndarray, plane: np.ndarray, label: int, cell: float,
                     np.array([len(xyz)], np.int64), "planes")
 
 
+@contextmanager
+def single_threaded_open3d() -> Iterator[None]:
+    """Open3D's ``segment_plane`` on several threads is not reproducible even when seeded
+    (measured here: 12 or 14 planes for the same run, so the unoccluded counts changed
+    between identical runs); on one thread it is. The validate rule asks for one thread."""
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(threads)
+
+
 def extract_planes(xyz: np.ndarray, labels: np.ndarray, scale: float | None = None,
                    options: PlaneOptions = PlaneOptions()) -> Surfaces:
     """Iterative RANSAC planes of ``xyz``, each bounded by its inliers and labelled by their majority."""
@@ -258,7 +272,8 @@ def extract_planes(xyz: np.ndarray, labels: np.ndarray, scale: float | None = No
         sample = remaining if len(remaining) <= options.ransac_sample else \
             np.sort(rng.choice(remaining, options.ransac_sample, replace=False))
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[sample]))
-        plane, _ = cloud.segment_plane(threshold, options.ransac_n, options.num_iterations)
+        with single_threaded_open3d():
+            plane, _ = cloud.segment_plane(threshold, options.ransac_n, options.num_iterations)
         plane = np.asarray(plane, dtype=np.float64) / np.linalg.norm(plane[:3])
         inliers = np.flatnonzero(np.abs(xyz[remaining] @ plane[:3] + plane[3]) <= threshold)
         if len(inliers) < options.min_inliers:

@@ -46,6 +46,28 @@ def test_planes_are_found_labelled_and_bounded_to_their_inliers():
     assert 0.8 * 60 < surfaces.select([BUILDING]).area() < 1.5 * 60
 
 
+def test_plane_ransac_runs_on_one_open3d_thread_and_restores_the_setting(monkeypatch):
+    """Multi-threaded segment_plane gave 12 or 14 planes for the same run: RANSAC must run on one thread."""
+    import semval.surfaces as surfaces_module
+
+    threads_seen = []
+
+    class RecordingCloud(o3d.geometry.PointCloud):
+        def segment_plane(self, *args):
+            threads_seen.append(o3d.utility.get_max_threads())
+            return super().segment_plane(*args)
+
+    monkeypatch.setattr(surfaces_module.o3d.geometry, "PointCloud", RecordingCloud)
+    before = o3d.utility.get_max_threads()
+    xyz, labels = two_walls(np.random.default_rng(0))
+    first = extract_planes(xyz, labels, scale=10.0)
+    assert threads_seen and set(threads_seen) == {1}
+    assert o3d.utility.get_max_threads() == before
+    second = extract_planes(xyz, labels, scale=10.0)
+    np.testing.assert_array_equal(first.planes, second.planes)
+    np.testing.assert_array_equal(first.vertices, second.vertices)
+
+
 def test_a_gap_between_two_inlier_clusters_stays_open():
     """Coplanar clusters 8 units apart: the plane must not span the empty space between them."""
     rng = np.random.default_rng(1)
