@@ -9,6 +9,7 @@ The semantic reprojection check is reported as a ``reprojection`` row (flags, no
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import semval  # noqa: F401  (import order: cv2 before pycolmap)
@@ -21,8 +22,8 @@ from semval.export import write_labelled_ply
 from semval.io import atomic_directory
 from semval.observations import (OBSERVATION_COLUMNS, build_observations, label_loader,
                                  write_labelled_points_csv, write_observations)
-from semval.occlusion import CameraCentres, OcclusionCheck, median_distance, write_flagged_ply
-from semval.reprojection import reprojection_check
+from semval.occlusion import CameraCentres, OcclusionCheck, OcclusionOptions, median_distance, write_flagged_ply
+from semval.reprojection import ReprojectionOptions, reprojection_check
 from semval.surfaces import build_surfaces, write_surfaces_ply
 from semval.segmentation import SegmentationConfig, model_entry_from_config
 from semval.sfm import load_model, read_run_result
@@ -49,8 +50,26 @@ def class_palette(classes: tuple[str, ...]) -> np.ndarray:
     return palette_for(len(classes), known)
 
 
+@dataclass(frozen=True)
+class ValidationOptions:
+    """The config's ``validation`` block: the thresholds a user may tune per scene."""
+
+    min_track_length: int = 2
+    occlusion_tolerance_fraction: float = 0.02  # of the median camera-to-point distance
+    reprojection_point_threshold: float = 0.5
+    outlier_z: float = 3.5
+
+    def occlusion(self) -> OcclusionOptions:
+        return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction)
+
+    def reprojection(self) -> ReprojectionOptions:
+        return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z,
+                                   tolerance_fraction=self.occlusion_tolerance_fraction)
+
+
 def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,
-                 seg_cfg: dict | None, run_dir: Path, min_track_length: int = 2) -> pd.DataFrame:
+                 seg_cfg: dict | None, run_dir: Path, options: ValidationOptions = ValidationOptions()
+                 ) -> pd.DataFrame:
     """Write the run's observation table, labelled CSV, corrected models, PLYs and stage rows."""
     run_dir = Path(run_dir)
     result = read_run_result(result_path)
@@ -84,8 +103,8 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     centres = CameraCentres.from_reconstruction(rec)
     surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres))
     write_surfaces_ply(surfaces, run_dir / "surfaces.ply", palette)
-    occlusion = OcclusionCheck(centres, surfaces, opaque)
-    steps = {**validation_steps(dynamic, min_track_length), "unoccluded": occlusion}
+    occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
+    steps = {**validation_steps(dynamic, options.min_track_length), "unoccluded": occlusion}
     masks = stage_masks(obs, steps)
     rows, _ = write_stage_models(rec, obs, run_dir, masks, **fields)
     for row in rows:
@@ -95,8 +114,8 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
 
     # People and cars hide what is behind them, so they are no evidence of a conflict.
     hiders = [i for i in dynamic if classes[i] != "sky"]
-    check = reprojection_check(obs, rec, labels, occlusion.scene, num_classes=len(classes),
-                               ignore_ids=hiders, active=~masks["validated"])
+    check = reprojection_check(obs, rec, labels, occlusion.scene, num_classes=len(classes), ignore_ids=hiders,
+                               options=options.reprojection(), active=~masks["validated"])
     write_table(check.images, run_dir / "reprojection_images.parquet")
     write_table(check.points, run_dir / "reprojection_points.parquet")
     summary = check.summary()

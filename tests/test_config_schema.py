@@ -24,6 +24,28 @@ def test_default_config_validates_and_gets_defaults():
     assert len(cfg["runs"]["seeds"]) * len(cfg["runs"]["mappers"]) == 4
 
 
+def test_validation_defaults_match_the_stage_and_reach_it_through_the_cli(monkeypatch):
+    from dataclasses import asdict
+
+    import semval.validation
+    from semval.__main__ import build_parser
+    from semval.validation import ValidationOptions
+
+    cfg = _valid(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
+    assert cfg["validation"] == asdict(ValidationOptions())
+    seen = {}
+    monkeypatch.setattr(semval.validation, "validate_run", lambda *args: seen.setdefault("options", args[-1]))
+    args = build_parser().parse_args([
+        "validate", "--scene", "s", "--run", "r", "--model", "m", "--result", "x.json", "--labels", "l",
+        "--run-dir", "d", "--min-track-length", "3", "--occlusion-tolerance-fraction", "0.05",
+        "--reprojection-point-threshold", "0.6", "--outlier-z", "5"])
+    args.func(args)
+    options = seen["options"]
+    assert options == ValidationOptions(3, 0.05, 0.6, 5.0)
+    assert options.occlusion().tolerance_fraction == options.reprojection().tolerance_fraction == 0.05
+    assert options.reprojection().image_z == 5.0 and options.reprojection().point_threshold == 0.6
+
+
 @pytest.mark.parametrize("path", sorted((ROOT / "config" / "examples").glob("*.yaml")))
 def test_example_configs_validate(path):
     _valid(yaml.safe_load(path.read_text()))

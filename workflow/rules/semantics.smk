@@ -69,6 +69,9 @@ rule validate:
     params:
         segmentation=segmentation_json,
         min_track_length=config["validation"]["min_track_length"],
+        tolerance=config["validation"]["occlusion_tolerance_fraction"],
+        point_threshold=config["validation"]["reprojection_point_threshold"],
+        outlier_z=config["validation"]["outlier_z"],
     log:
         "results/{scene}/logs/validate-{run}.log",
     benchmark:
@@ -83,4 +86,5 @@ rule validate:
         "{STAGE} --log {log} validate --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --result {input.result} --labels results/{wildcards.scene}/labels"
         " --segmentation {params.segmentation:q} --run-dir results/{wildcards.scene}/runs/{wildcards.run}"
-        " --min-track-length {params.min_track_length}"
+        " --min-track-length {params.min_track_length} --occlusion-tolerance-fraction {params.tolerance}"
+        " --reprojection-point-threshold {params.point_threshold} --outlier-z {params.outlier_z}"

@@ -70,6 +70,31 @@ properties:
         type: integer
         minimum: 2
         default: 2
+      occlusion_tolerance_fraction:
+        description: >
+          an opaque surface occludes an observation only if the camera-to-point ray meets it
+          farther than this from the point, as a fraction of the run's median camera-to-point
+          distance (surfaces fitted to a sparse cloud have a thickness); also used for the
+          reprojection check's visibility test
+        type: number
+        exclusiveMinimum: 0
+        maximum: 0.5
+        default: 0.02
+      reprojection_point_threshold:
+        description: >
+          a point is flagged by the reprojection check when more than this share of the
+          images that should see it show a conflicting class there
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+      outlier_z:
+        description: >
+          an image is an outlier (suspected mis-registration) when the robust z-score of its
+          reprojection conflict score exceeds this
+        type: number
+        exclusiveMinimum: 0
+        default: 3.5
   threads:
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object
