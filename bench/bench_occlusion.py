@@ -46,6 +46,7 @@ from semval.observations import build_observations, label_loader  # noqa: E402
 from semval.occlusion import (CameraCentres, OcclusionCheck, OcclusionOptions, median_distance,  # noqa: E402
                               occluded_observations)
 from semval.reprojection import reprojection_check  # noqa: E402
+from semval.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
 from semval.surfaces import (MeshOptions, build_surfaces, extract_planes, majority_points,  # noqa: E402
                              mesh_surface, surface_precision)
 from semval.synthetic import SyntheticOptions, _rays, build_scene, camera_intrinsics, camera_path  # noqa: E402
@@ -257,6 +258,7 @@ def doppelganger_part(args) -> dict:
             "outlier_images_misregistered": sum(n in bad_images for n in outliers),
             "misregistered_images": len(bad_images),
         }
+        row["tolerance_sweep"] = tolerance_sweep(obs, rec, gt, centres, surfaces, args.tolerance_fractions)
         out[run_dir.name] = row
         print(f"  {run_dir.name}: {row['points']:,} points, {row['gt_erroneous']:,} GT-erroneous "
               f"({row['gt_erroneous'] / max(row['points'], 1):.0%}); {row['aligned_inlier_cameras']} of "
@@ -268,7 +270,36 @@ def doppelganger_part(args) -> dict:
               f"({row['reprojection_flagged_erroneous'] / max(row['reprojection_flagged'], 1):.0%}); "
               f"outlier images {len(outliers)} ({row['outlier_images_misregistered']} of them among the "
               f"{len(bad_images)} cameras off their GT position)")
+        print("    occlusion tolerance sweep (score_run's GT): fraction of median distance (m) -> "
+              "flagged, precision, recall, F1")
+        for r in row["tolerance_sweep"]:
+            print(f"      {r['fraction']:<6g} ({r['tolerance']:.3f} m): {r['flagged_points']:6,} flagged, "
+                  f"P {r['precision']:.2f}  R {r['recall']:.2f}  F1 {r['f1']:.2f}")
+    if out:
+        print("  tolerance sweep, mean over runs: " + "; ".join(
+            f"{f:g}: P {np.mean([r['tolerance_sweep'][i]['precision'] for r in out.values()]):.2f} "
+            f"R {np.mean([r['tolerance_sweep'][i]['recall'] for r in out.values()]):.2f}"
+            for i, f in enumerate(args.tolerance_fractions)))
     return out
+
+
+def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
+                    centres: CameraCentres, surfaces, fractions: list[float]) -> list[dict]:
+    """Occlusion flags for each ``validation.occlusion_tolerance_fraction``, scored as the
+    workflow's score_run scores them (GT-erroneous: GT-camera triangulation off by > 4 px),
+    so the 0.02 row reproduces the unoccluded row of statistics.parquet."""
+    truth = gt_point_errors(obs, gt, run_image_sizes(rec))
+    codes, ids = pd.factorize(obs["point3D_id"].to_numpy(), sort=False)
+    truth = truth.reindex(ids)
+    evaluable = truth["gt_evaluable"].to_numpy(dtype=bool)
+    erroneous = truth["gt_erroneous"].to_numpy(dtype=bool)
+    rows = []
+    for fraction in fractions:
+        check = OcclusionCheck(centres, surfaces, OPAQUE, OcclusionOptions(tolerance_fraction=fraction))
+        flagged = np.bincount(codes[check(obs)], minlength=len(ids)) > 0
+        rows.append({"fraction": fraction, "tolerance": check.tolerance,
+                     **precision_recall(flagged[evaluable], erroneous[evaluable])})
+    return rows
 
 
 def main() -> None:
@@ -283,6 +314,8 @@ def main() -> None:
     parser.add_argument("--precision-distances", type=float, nargs="+", default=[0.05, 0.1, 0.2])
     parser.add_argument("--square", type=Path, default=ROOT / "results" / "square")
     parser.add_argument("--gt-distance", type=float, default=0.5, help="metres from the GT mesh")
+    parser.add_argument("--tolerance-fractions", type=float, nargs="+", default=[0.005, 0.01, 0.02, 0.04, 0.08],
+                        help="occlusion tolerances to sweep, as fractions of the median camera-point distance")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "bench_occlusion.json")
     args = parser.parse_args()
     result = {}
