@@ -20,6 +20,9 @@ Three parts, each printed:
    reprojection flags against ground truth: a point is GT-erroneous when, after aligning the
    run to the GT cameras (``semval.evaluation.align_to``), it lies farther than ``--gt-distance``
    metres from the GT static mesh.
+4. ``tolerance``: ``validation.occlusion_tolerance_fraction`` swept on the finished runs of
+   every scene with ground truth in ``--config`` (the synthetic square, the Strecha sets),
+   scored as score_run scores the workflow's validators.
 
     .venv/bin/python bench/bench_occlusion.py
 """
@@ -30,6 +33,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Collection
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -258,7 +262,6 @@ def doppelganger_part(args) -> dict:
             "outlier_images_misregistered": sum(n in bad_images for n in outliers),
             "misregistered_images": len(bad_images),
         }
-        row["tolerance_sweep"] = tolerance_sweep(obs, rec, gt, centres, surfaces, args.tolerance_fractions)
         out[run_dir.name] = row
         print(f"  {run_dir.name}: {row['points']:,} points, {row['gt_erroneous']:,} GT-erroneous "
               f"({row['gt_erroneous'] / max(row['points'], 1):.0%}); {row['aligned_inlier_cameras']} of "
@@ -270,24 +273,60 @@ def doppelganger_part(args) -> dict:
               f"({row['reprojection_flagged_erroneous'] / max(row['reprojection_flagged'], 1):.0%}); "
               f"outlier images {len(outliers)} ({row['outlier_images_misregistered']} of them among the "
               f"{len(bad_images)} cameras off their GT position)")
-        print("    occlusion tolerance sweep (score_run's GT): fraction of median distance (m) -> "
-              "flagged, precision, recall, F1")
-        for r in row["tolerance_sweep"]:
-            print(f"      {r['fraction']:<6g} ({r['tolerance']:.3f} m): {r['flagged_points']:6,} flagged, "
-                  f"P {r['precision']:.2f}  R {r['recall']:.2f}  F1 {r['f1']:.2f}")
-    if out:
-        print("  tolerance sweep, mean over runs: " + "; ".join(
-            f"{f:g}: P {np.mean([r['tolerance_sweep'][i]['precision'] for r in out.values()]):.2f} "
-            f"R {np.mean([r['tolerance_sweep'][i]['recall'] for r in out.values()]):.2f}"
-            for i, f in enumerate(args.tolerance_fractions)))
+    return out
+
+
+def tolerance_part(args) -> dict:
+    """validation.occlusion_tolerance_fraction swept on every finished run of every scene with
+    ground truth in ``--config``: surfaces and label groups as the validate rule builds them,
+    flags scored as score_run scores them (GT-erroneous: GT-camera triangulation > 4 px), so
+    the 0.02 row reproduces the run's unoccluded row in statistics.parquet."""
+    import yaml
+
+    from semval.ground_truth import load_ground_truth
+    from semval.labels import scene_segmentation
+    from semval.sfm import load_model
+    from semval.validation import label_space
+
+    config = yaml.safe_load(args.config.read_text())
+    out = {}
+    print(f"\n== tolerance: occlusion flags per tolerance fraction, runs under {args.results}")
+    for scene, scene_cfg in config["scenes"].items():
+        scene_dir = args.results / scene
+        synthetic = scene_dir / "synthetic" if "synthetic" in scene_cfg else None
+        gt_path = synthetic / "gt_sparse" if synthetic else scene_cfg.get("ground_truth")
+        runs = sorted(scene_dir.glob("runs/*/observations.parquet"))
+        if not gt_path or not runs:
+            print(f"  {scene}: no ground truth or no validated runs; skipped")
+            continue
+        gt_path = Path(gt_path) if Path(gt_path).is_absolute() else args.config_root / gt_path
+        gt = load_ground_truth(gt_path)
+        classes, groups = label_space(scene_segmentation(scene_cfg, synthetic))
+        opaque = group_label_ids(classes, groups, "opaque")
+        for observations in runs:
+            rec = load_model(observations.parent / "sparse")
+            obs = pd.read_parquet(observations)
+            if rec is None or obs.empty:
+                continue
+            rows = tolerance_sweep(obs, rec, gt, opaque, args.tolerance_fractions, args.min_fractions)
+            out[f"{scene}/{observations.parent.name}"] = rows
+            print(f"  {scene}/{observations.parent.name}: {obs.point3D_id.nunique():,} points")
+            for r in rows:
+                rule = "any occluded" if r["min_fraction"] is None else f">= {r['min_fraction']:g} occluded"
+                print(f"    {r['fraction']:<6g} ({r['tolerance']:.3f}), {rule:16s}: {r['flagged_points']:6,} flagged, "
+                      f"P {r['precision']:.2f}  R {r['recall']:.2f}  F1 {r['f1']:.2f}")
     return out
 
 
 def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
-                    centres: CameraCentres, surfaces, fractions: list[float]) -> list[dict]:
-    """Occlusion flags for each ``validation.occlusion_tolerance_fraction``, scored as the
-    workflow's score_run scores them (GT-erroneous: GT-camera triangulation off by > 4 px),
-    so the 0.02 row reproduces the unoccluded row of statistics.parquet."""
+                    opaque: Collection[int], fractions: list[float],
+                    min_fractions: list[float | None] = (None,)) -> list[dict]:
+    """Flagged points, precision, recall and F1 of the occlusion check per tolerance fraction
+    and flagging rule (``validation.occlusion_min_fraction``; None: any occluded observation)."""
+    from semval.validation import ValidationOptions
+
+    centres = CameraCentres.from_reconstruction(rec)
+    surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres))
     truth = gt_point_errors(obs, gt, run_image_sizes(rec))
     codes, ids = pd.factorize(obs["point3D_id"].to_numpy(), sort=False)
     truth = truth.reindex(ids)
@@ -295,16 +334,18 @@ def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolma
     erroneous = truth["gt_erroneous"].to_numpy(dtype=bool)
     rows = []
     for fraction in fractions:
-        check = OcclusionCheck(centres, surfaces, OPAQUE, OcclusionOptions(tolerance_fraction=fraction))
-        flagged = np.bincount(codes[check(obs)], minlength=len(ids)) > 0
-        rows.append({"fraction": fraction, "tolerance": check.tolerance,
-                     **precision_recall(flagged[evaluable], erroneous[evaluable])})
+        for min_fraction in min_fractions:
+            options = ValidationOptions(occlusion_tolerance_fraction=fraction, occlusion_min_fraction=min_fraction)
+            check = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
+            flagged = np.bincount(codes[check(obs)], minlength=len(ids)) > 0
+            rows.append({"fraction": fraction, "min_fraction": min_fraction, "tolerance": check.tolerance,
+                         **precision_recall(flagged[evaluable], erroneous[evaluable])})
     return rows
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--parts", nargs="+", default=["precision", "speed", "doppelganger"])
+    parser.add_argument("--parts", nargs="+", default=["precision", "speed", "doppelganger", "tolerance"])
     parser.add_argument("--images", type=int, default=1100)
     parser.add_argument("--points", type=int, default=340_000)
     parser.add_argument("--mean-track", type=float, default=5.6)
@@ -316,6 +357,14 @@ def main() -> None:
     parser.add_argument("--gt-distance", type=float, default=0.5, help="metres from the GT mesh")
     parser.add_argument("--tolerance-fractions", type=float, nargs="+", default=[0.005, 0.01, 0.02, 0.04, 0.08],
                         help="occlusion tolerances to sweep, as fractions of the median camera-point distance")
+    parser.add_argument("--min-fractions", nargs="+", default=[None, 0.5],
+                        type=lambda v: None if v.lower() == "none" else float(v),
+                        help="validation.occlusion_min_fraction values to sweep ('none': any occluded observation)")
+    parser.add_argument("--config", type=Path, default=ROOT / "config" / "config.yaml",
+                        help="workflow config whose scenes with ground truth the tolerance part sweeps")
+    parser.add_argument("--results", type=Path, default=ROOT / "results")
+    parser.add_argument("--config-root", type=Path, default=ROOT,
+                        help="the workflow directory relative paths in --config are resolved against")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "bench_occlusion.json")
     args = parser.parse_args()
     result = {}
@@ -325,6 +374,8 @@ def main() -> None:
         result["speed"] = speed_part(args)
     if "doppelganger" in args.parts:
         result["doppelganger"] = doppelganger_part(args)
+    if "tolerance" in args.parts:
+        result["tolerance"] = tolerance_part(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2, default=str))
     print(f"\nwrote {args.out}")

@@ -88,7 +88,7 @@ def cmd_validate(args) -> None:
     from semval.validation import ValidationOptions, validate_run
 
     options = ValidationOptions(args.min_track_length, args.occlusion_tolerance_fraction,
-                                args.reprojection_point_threshold, args.outlier_z)
+                                args.reprojection_point_threshold, args.outlier_z, args.occlusion_min_fraction)
     validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
                  args.run_dir, options)
 
@@ -174,9 +174,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segmentation", default="{}")
     p.add_argument("--run-dir", type=Path, required=True)
     p.add_argument("--min-track-length", type=int, default=2)
-    p.add_argument("--occlusion-tolerance-fraction", type=float, default=0.02)
+    p.add_argument("--occlusion-tolerance-fraction", type=float, default=0.05)
     p.add_argument("--reprojection-point-threshold", type=float, default=0.5)
     p.add_argument("--outlier-z", type=float, default=3.5)
+    p.add_argument("--occlusion-min-fraction", type=float, default=0.5,
+                   help="flag a point when this share of its observations is occluded")
+    p.add_argument("--any-occluded-observation", dest="occlusion_min_fraction", action="store_const",
+                   const=None, help="the seed's rule: one occluded observation flags the point")
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("aggregate", help="all runs' tables and the statistics report")

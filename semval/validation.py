@@ -52,19 +52,29 @@ def class_palette(classes: tuple[str, ...]) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ValidationOptions:
-    """The config's ``validation`` block: the thresholds a user may tune per scene."""
+    """The config's ``validation`` block: the thresholds a user may tune per scene.
+
+    The occlusion defaults are measured, not the seed's rule (any observation behind a
+    surface at 2% of the median distance): on the real Strecha scenes, whose runs are
+    correct, that rule removed 13-30% of the points; a tolerance of 5% and at least half
+    of a point's observations occluded removes 1-8% there and keeps precision 0.90 on the
+    folded synthetic square (README, Validation; bench/bench_occlusion.py, tolerance part).
+    """
 
     min_track_length: int = 2
-    occlusion_tolerance_fraction: float = 0.02  # of the median camera-to-point distance
+    occlusion_tolerance_fraction: float = 0.05  # of the median camera-to-point distance
     reprojection_point_threshold: float = 0.5
     outlier_z: float = 3.5
+    occlusion_min_fraction: float | None = 0.5  # None: one occluded observation flags the point
 
     def occlusion(self) -> OcclusionOptions:
-        return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction)
+        if self.occlusion_min_fraction is None:
+            return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction)
+        return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction, min_occluded=None,
+                                min_fraction=self.occlusion_min_fraction)
 
     def reprojection(self) -> ReprojectionOptions:
-        return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z,
-                                   tolerance_fraction=self.occlusion_tolerance_fraction)
+        return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z)
 
 
 def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,

@@ -74,12 +74,12 @@ properties:
         description: >
           an opaque surface occludes an observation only if the camera-to-point ray meets it
           farther than this from the point, as a fraction of the run's median camera-to-point
-          distance (surfaces fitted to a sparse cloud have a thickness); also used for the
-          reprojection check's visibility test
+          distance (surfaces fitted to a sparse cloud have a thickness). The seed's 0.02
+          removed 13-30% of the points of correct real runs (Strecha); see README, Validation
         type: number
         exclusiveMinimum: 0
         maximum: 0.5
-        default: 0.02
+        default: 0.05
       reprojection_point_threshold:
         description: >
           a point is flagged by the reprojection check when more than this share of the
@@ -95,6 +95,16 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 3.5
+      occlusion_min_fraction:
+        description: >
+          flag a point as occluded only when at least this share of its observations are;
+          null (the seed's rule) flags a point with any occluded observation. With the 0.05
+          tolerance, 0.5 removed 1-8% of the points of correct real runs (Strecha) instead of
+          13-30%; see README, Validation
+        type: [number, "null"]
+        minimum: 0
+        maximum: 1
+        default: 0.5
   threads:
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object
