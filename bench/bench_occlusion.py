@@ -53,6 +53,7 @@ from semval.reprojection import reprojection_check  # noqa: E402
 from semval.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
 from semval.surfaces import (MeshOptions, build_surfaces, extract_planes, majority_points,  # noqa: E402
                              mesh_surface, surface_precision)
+from semval.validation import ValidationOptions  # noqa: E402
 from semval.synthetic import SyntheticOptions, _rays, build_scene, camera_intrinsics, camera_path  # noqa: E402
 from semval.validators import group_label_ids  # noqa: E402
 
@@ -175,7 +176,7 @@ def speed_part(args) -> dict:
         surfaces = build_surfaces(obs, OPAQUE, scale=scale)
         best["surfaces"] = min(best["surfaces"], time.perf_counter() - start)
         start = time.perf_counter()
-        check = OcclusionCheck(centres, surfaces, OPAQUE)  # scene building
+        check = OcclusionCheck(centres, surfaces, OPAQUE, ValidationOptions().occlusion())  # the workflow's defaults
         drop = check(obs)  # rays (one cast) + point flags
         best["stage"] = min(best["stage"], time.perf_counter() - start)
         start = time.perf_counter()
