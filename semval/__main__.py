@@ -88,7 +88,8 @@ def cmd_validate(args) -> None:
     from semval.validation import ValidationOptions, validate_run
 
     options = ValidationOptions(args.min_track_length, args.occlusion_tolerance_fraction,
-                                args.reprojection_point_threshold, args.outlier_z, args.occlusion_min_fraction)
+                                args.reprojection_point_threshold, args.outlier_z, args.occlusion_min_fraction,
+                                args.surface_cell_fraction)
     validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
                  args.run_dir, options)
 
@@ -179,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--outlier-z", type=float, default=3.5)
     p.add_argument("--occlusion-min-fraction", type=float, default=0.5,
                    help="flag a point when this share of its observations is occluded")
+    p.add_argument("--surface-cell-fraction", type=float, default=0.05)
     p.add_argument("--any-occluded-observation", dest="occlusion_min_fraction", action="store_const",
                    const=None, help="the seed's rule: one occluded observation flags the point")
     p.set_defaults(func=cmd_validate)

@@ -24,7 +24,7 @@ from semval.observations import (OBSERVATION_COLUMNS, build_observations, label_
                                  write_labelled_points_csv, write_observations)
 from semval.occlusion import CameraCentres, OcclusionCheck, OcclusionOptions, median_distance, write_flagged_ply
 from semval.reprojection import ReprojectionOptions, reprojection_check
-from semval.surfaces import build_surfaces, write_surfaces_ply
+from semval.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
 from semval.segmentation import SegmentationConfig, model_entry_from_config
 from semval.sfm import load_model, read_run_result
 from semval.statistics import rows_to_frame, statistics_row, write_table
@@ -66,12 +66,16 @@ class ValidationOptions:
     reprojection_point_threshold: float = 0.5
     outlier_z: float = 3.5
     occlusion_min_fraction: float | None = 0.5  # None: one occluded observation flags the point
+    surface_cell_fraction: float = PlaneOptions.cell_fraction  # plane occupancy cell, of the median distance
 
     def occlusion(self) -> OcclusionOptions:
         if self.occlusion_min_fraction is None:
             return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction)
         return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction, min_occluded=None,
                                 min_fraction=self.occlusion_min_fraction)
+
+    def planes(self) -> PlaneOptions:
+        return PlaneOptions(cell_fraction=self.surface_cell_fraction)
 
     def reprojection(self) -> ReprojectionOptions:
         return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z)
@@ -111,7 +115,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     palette = class_palette(classes)
 
     centres = CameraCentres.from_reconstruction(rec)
-    surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres))
+    surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres), plane_options=options.planes())
     write_surfaces_ply(surfaces, run_dir / "surfaces.ply", palette)
     occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
     steps = {**validation_steps(dynamic, options.min_track_length), "unoccluded": occlusion}

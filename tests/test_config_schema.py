@@ -38,10 +38,12 @@ def test_validation_defaults_match_the_stage_and_reach_it_through_the_cli(monkey
     args = build_parser().parse_args([
         "validate", "--scene", "s", "--run", "r", "--model", "m", "--result", "x.json", "--labels", "l",
         "--run-dir", "d", "--min-track-length", "3", "--occlusion-tolerance-fraction", "0.05",
-        "--reprojection-point-threshold", "0.6", "--outlier-z", "5", "--occlusion-min-fraction", "0.5"])
+        "--reprojection-point-threshold", "0.6", "--outlier-z", "5", "--occlusion-min-fraction", "0.5",
+        "--surface-cell-fraction", "0.025"])
     args.func(args)
     options = seen["options"]
-    assert options == ValidationOptions(3, 0.05, 0.6, 5.0, 0.5)
+    assert options == ValidationOptions(3, 0.05, 0.6, 5.0, 0.5, 0.025)
+    assert options.planes().cell_fraction == 0.025
     assert options.occlusion().min_fraction == 0.5 and options.occlusion().min_occluded is None
     seed_rule = build_parser().parse_args(["validate", "--scene", "s", "--run", "r", "--model", "m", "--result",
                                            "x.json", "--labels", "l", "--run-dir", "d", "--any-occluded-observation"])

@@ -72,6 +72,7 @@ rule validate:
         tolerance=config["validation"]["occlusion_tolerance_fraction"],
         point_threshold=config["validation"]["reprojection_point_threshold"],
         outlier_z=config["validation"]["outlier_z"],
+        cell=config["validation"]["surface_cell_fraction"],
         min_fraction=("--any-occluded-observation"
                       if config["validation"]["occlusion_min_fraction"] is None
                       else f"--occlusion-min-fraction {config['validation']['occlusion_min_fraction']}"),
@@ -91,4 +92,4 @@ rule validate:
         " --segmentation {params.segmentation:q} --run-dir results/{wildcards.scene}/runs/{wildcards.run}"
         " --min-track-length {params.min_track_length} --occlusion-tolerance-fraction {params.tolerance}"
         " --reprojection-point-threshold {params.point_threshold} --outlier-z {params.outlier_z}"
-        " {params.min_fraction}"
+        " {params.min_fraction} --surface-cell-fraction {params.cell}"
