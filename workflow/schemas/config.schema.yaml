@@ -108,8 +108,8 @@ properties:
       surface_cell_fraction:
         description: >
           side of the occupancy cells that bound each fitted plane, as a fraction of the median
-          camera-to-point distance; smaller cells span fewer recesses and gaps (on Strecha,
-          0.025 removed 0-85 points per run instead of 55-1,258) but leave holes in sparse walls
+          camera-to-point distance; smaller cells span fewer recesses and gaps (on the Strecha
+          seed-0 runs, 0.025 removed 0-85 points per run instead of 55-1,258) but leave holes in sparse walls
           (fold recall on the square 0.31 instead of 0.36)
         type: number
         exclusiveMinimum: 0
