@@ -50,21 +50,45 @@ def write_labelled_ply(
     """Write the kept points coloured by ``palette[label_id]`` atomically; return how many."""
     points = labelled_points(obs, drop)
     label_id = points["label_id"].to_numpy()
-    colours = np.vstack([np.asarray(palette, dtype=np.uint8), np.uint8(unlabelled_colour)])
-    colour_row = np.where(label_id < len(palette), label_id, len(palette))
     vertices = np.empty(len(points), dtype=_VERTEX)
     vertices["x"], vertices["y"], vertices["z"] = points["X"], points["Y"], points["Z"]
-    vertices["red"], vertices["green"], vertices["blue"] = colours[colour_row].T
+    vertices["red"], vertices["green"], vertices["blue"] = label_colours(label_id, palette, unlabelled_colour).T
     vertices["label"] = label_id
-    header = "\n".join([
-        "ply", "format binary_little_endian 1.0",
-        f"comment semval points coloured by label; label {UNLABELLED_ID} = unlabelled",
-        f"element vertex {len(vertices)}",
-        "property double x", "property double y", "property double z",
-        "property uchar red", "property uchar green", "property uchar blue",
-        "property uchar label", "end_header\n",
-    ]).encode("ascii")
+    write_ply(path, f"semval points coloured by label; label {UNLABELLED_ID} = unlabelled", vertices)
+    return len(vertices)
+
+
+def label_colours(labels: np.ndarray, palette: np.ndarray, fallback=(0, 0, 0)) -> np.ndarray:
+    """RGB rows of ``palette`` per label id; ids beyond it (unlabelled) get ``fallback``."""
+    colours = np.vstack([np.asarray(palette, dtype=np.uint8), np.uint8(fallback)])
+    return colours[np.where(labels < len(palette), labels, len(palette))]
+
+
+_PLY_TYPES = {"f8": "double", "f4": "float", "u1": "uchar", "i4": "int"}
+
+
+def _ply_properties(dtype: np.dtype) -> list[str]:
+    """PLY property lines of a structured dtype. A sub-array field is a list whose length is
+    stored in the field just before it (``n: u1, vertex_indices: 3 x i4``)."""
+    lines: list[str] = []
+    for name in dtype.names:
+        field = dtype.fields[name][0]
+        if field.subdtype is None:
+            lines.append(f"property {_PLY_TYPES[field.str[1:]]} {name}")
+        else:
+            length_type = lines.pop().split()[1]
+            lines.append(f"property list {length_type} {_PLY_TYPES[field.subdtype[0].str[1:]]} {name}")
+    return lines
+
+
+def write_ply(path: Path, comment: str, vertex: np.ndarray, face: np.ndarray | None = None) -> None:
+    """Binary little-endian PLY of structured arrays, atomically; the header is derived from
+    their dtypes, so it cannot disagree with the data."""
+    elements = [("vertex", vertex)] + ([("face", face)] if face is not None else [])
+    header = ["ply", "format binary_little_endian 1.0", f"comment {comment}"]
+    for name, array in elements:
+        header += [f"element {name} {len(array)}", *_ply_properties(array.dtype)]
+    header.append("end_header\n")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes(path, header + vertices.tobytes())
-    return len(vertices)
+    write_bytes(path, "\n".join(header).encode("ascii") + b"".join(array.tobytes() for _, array in elements))

@@ -35,7 +35,7 @@ import open3d as o3d
 import pandas as pd
 import pycolmap
 
-from semval.io import write_bytes
+from semval.export import write_ply
 from semval.surfaces import Surfaces
 
 
@@ -234,12 +234,5 @@ def write_flagged_ply(obs: pd.DataFrame, drop: np.ndarray, path: Path,
     vertex["x"], vertex["y"], vertex["z"] = xyz.T
     colour = np.where(flagged[:, None], np.uint8(flagged_colour), np.uint8(other_colour)).astype(np.uint8)
     vertex["red"], vertex["green"], vertex["blue"] = colour.T
-    header = "\n".join([
-        "ply", "format binary_little_endian 1.0", "comment semval points, occlusion-flagged in red",
-        f"element vertex {len(vertex)}", "property double x", "property double y", "property double z",
-        "property uchar red", "property uchar green", "property uchar blue", "end_header\n",
-    ]).encode("ascii")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes(path, header + vertex.tobytes())
+    write_ply(path, "semval points, occlusion-flagged in red", vertex)
     return len(vertex)

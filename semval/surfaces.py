@@ -34,7 +34,7 @@ import numpy as np
 import open3d as o3d
 import pandas as pd
 
-from semval.io import write_bytes
+from semval.export import label_colours, write_ply
 from semval.classes import UNLABELLED_ID
 from semval.validators import label_votes
 
@@ -385,28 +385,16 @@ def write_surfaces_ply(surfaces: Surfaces, path: Path, palette: np.ndarray) -> i
     """
     tri = surfaces.triangles
     label = surfaces.triangle_label
-    colours = np.vstack([np.asarray(palette, np.uint8), np.zeros((1, 3), np.uint8)])
-    colour = colours[np.where(label < len(palette), label, len(palette))]
+    colour = label_colours(label, palette)
     vertex = np.empty(3 * len(tri), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
                                            ("red", "u1"), ("green", "u1"), ("blue", "u1")])
     xyz = surfaces.vertices[tri.reshape(-1)] if len(tri) else np.zeros((0, 3))
     vertex["x"], vertex["y"], vertex["z"] = xyz.T
     rgb = np.repeat(colour, 3, axis=0)
     vertex["red"], vertex["green"], vertex["blue"] = rgb.T if len(rgb) else np.zeros((3, 0))
-    face = np.empty(len(tri), dtype=[("n", "u1"), ("v", "<i4", (3,)), ("label", "u1")])
+    face = np.empty(len(tri), dtype=[("n", "u1"), ("vertex_indices", "<i4", (3,)), ("label", "u1")])
     face["n"] = 3
-    face["v"] = np.arange(3 * len(tri), dtype=np.int32).reshape(-1, 3)
+    face["vertex_indices"] = np.arange(3 * len(tri), dtype=np.int32).reshape(-1, 3)
     face["label"] = label
-    header = "\n".join([
-        "ply", "format binary_little_endian 1.0",
-        f"comment semval {surfaces.kind} surfaces coloured by class",
-        f"element vertex {len(vertex)}",
-        "property float x", "property float y", "property float z",
-        "property uchar red", "property uchar green", "property uchar blue",
-        f"element face {len(face)}", "property list uchar int vertex_indices", "property uchar label",
-        "end_header\n",
-    ]).encode("ascii")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes(path, header + vertex.tobytes() + face.tobytes())
+    write_ply(path, f"semval {surfaces.kind} surfaces coloured by class", vertex, face)
     return len(tri)
