@@ -53,10 +53,15 @@ def write_image(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
 
 
 def write_bytes(path: Path, data: bytes) -> None:
+    """Write a hidden temp file beside ``path`` and rename it over ``path`` (atomic on POSIX);
+    an interrupted or failed write (full disk, signal) leaves the old file and no temp file."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_bytes(data)
-    tmp.replace(path)
+    try:
+        tmp.write_bytes(data)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_text(path: Path, text: str) -> None:

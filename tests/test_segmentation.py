@@ -29,7 +29,8 @@ from semval.segmentation import (PRESETS, InferenceOptions, MaskImporter, ModelE
 from semval.segmentation import model_file
 from semval.segmentation.geometry import AxisCover, canvas_size, cover_axis
 from semval.segmentation.inference import winning_score
-from semval.segmentation.outputs import blend_labels, class_palette, write_atomic, write_outputs
+from semval.io import write_bytes
+from semval.segmentation.outputs import blend_labels, class_palette, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_CLASSES = 4
@@ -536,7 +537,7 @@ def test_atomic_write_keeps_old_file_when_interrupted(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "replace", killed)
     with pytest.raises(KeyboardInterrupt):
-        write_atomic(target, b"new contents")
+        write_bytes(target, b"new contents")
     assert target.read_bytes() == b"old"
     assert list(tmp_path.iterdir()) == [target]
 

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
+from semval.io import write_bytes
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for
 
 from .errors import SegmentationError
@@ -17,23 +17,12 @@ VIS_ALPHA = 0.5
 JPEG_QUALITY = 90
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write to a hidden temp file beside ``path``, then rename over it (atomic on POSIX)."""
-    temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(temp, "wb") as stream:
-            stream.write(data)
-        os.replace(temp, path)
-    finally:
-        temp.unlink(missing_ok=True)
-
-
 def write_image_atomic(path: Path, image: np.ndarray, params: tuple[int, ...] = ()) -> None:
     """Encode by ``path``'s extension (image in OpenCV channel order) and write atomically."""
     ok, encoded = cv2.imencode(path.suffix, image, list(params))
     if not ok:
         raise SegmentationError(f"cannot encode {path}; check the output format")
-    write_atomic(path, encoded.tobytes())
+    write_bytes(path, encoded.tobytes())
 
 
 def class_palette(classes: tuple[str, ...]) -> np.ndarray:

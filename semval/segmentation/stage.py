@@ -14,13 +14,14 @@ import numpy as np
 import pandas as pd
 
 import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
+from semval.io import write_bytes
 
 from .config import SegmentationConfig, resolve_path
 from .errors import SegmentationError
 from .inference import OnnxSegmenter, Prediction
 from .masks import MaskImporter
 from .model_file import PROJECT_ROOT
-from .outputs import class_palette, write_atomic, write_outputs
+from .outputs import class_palette, write_outputs
 from .presets import model_entry_from_config
 
 OUTPUT_DIRS = ("labels", "confidence", "labels_vis")
@@ -144,4 +145,4 @@ def merge_fraction_tables(tables: Iterable[pd.DataFrame | Path]) -> pd.DataFrame
 def write_parquet_atomic(table: pd.DataFrame, path: Path) -> None:
     """Parquet written like the images: complete or not at all."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, table.to_parquet(index=False))
+    write_bytes(path, table.to_parquet(index=False))
