@@ -85,11 +85,13 @@ def cmd_class_fractions(args) -> None:
 
 
 def cmd_validate(args) -> None:
+    from dataclasses import fields
+
     from semval.validation import ValidationOptions, validate_run
 
-    options = ValidationOptions(args.min_track_length, args.occlusion_tolerance_fraction,
-                                args.reprojection_point_threshold, args.outlier_z, args.occlusion_min_fraction,
-                                args.surface_cell_fraction)
+    # Thresholds not given on the command line keep ValidationOptions' defaults (one source).
+    options = ValidationOptions(**{f.name: getattr(args, f.name) for f in fields(ValidationOptions)
+                                   if hasattr(args, f.name)})
     validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
                  args.run_dir, options)
 
@@ -174,15 +176,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", type=Path, required=True)
     p.add_argument("--segmentation", default="{}")
     p.add_argument("--run-dir", type=Path, required=True)
-    p.add_argument("--min-track-length", type=int, default=2)
-    p.add_argument("--occlusion-tolerance-fraction", type=float, default=0.05)
-    p.add_argument("--reprojection-point-threshold", type=float, default=0.5)
-    p.add_argument("--outlier-z", type=float, default=3.5)
-    p.add_argument("--occlusion-min-fraction", type=float, default=0.5,
+    unset = argparse.SUPPRESS  # the config's validation block; defaults are ValidationOptions'
+    p.add_argument("--min-track-length", type=int, default=unset)
+    p.add_argument("--occlusion-tolerance-fraction", type=float, default=unset)
+    p.add_argument("--reprojection-point-threshold", type=float, default=unset)
+    p.add_argument("--outlier-z", type=float, default=unset)
+    p.add_argument("--occlusion-min-fraction", type=float, default=unset,
                    help="flag a point when this share of its observations is occluded")
-    p.add_argument("--surface-cell-fraction", type=float, default=0.05)
+    p.add_argument("--surface-cell-fraction", type=float, default=unset)
     p.add_argument("--any-occluded-observation", dest="occlusion_min_fraction", action="store_const",
-                   const=None, help="the seed's rule: one occluded observation flags the point")
+                   const=None, default=unset, help="the seed's rule: one occluded observation flags the point")
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("aggregate", help="all runs' tables and the statistics report")

@@ -45,9 +45,14 @@ def test_validation_defaults_match_the_stage_and_reach_it_through_the_cli(monkey
     assert options == ValidationOptions(3, 0.05, 0.6, 5.0, 0.5, 0.025)
     assert options.planes().cell_fraction == 0.025
     assert options.occlusion().min_fraction == 0.5 and options.occlusion().min_occluded is None
-    seed_rule = build_parser().parse_args(["validate", "--scene", "s", "--run", "r", "--model", "m", "--result",
-                                           "x.json", "--labels", "l", "--run-dir", "d", "--any-occluded-observation"])
+    required = ["validate", "--scene", "s", "--run", "r", "--model", "m", "--result", "x.json", "--labels", "l",
+                "--run-dir", "d"]
+    seed_rule = build_parser().parse_args([*required, "--any-occluded-observation"])
     assert seed_rule.occlusion_min_fraction is None
+    seen.clear()
+    defaults = build_parser().parse_args(required)
+    defaults.func(defaults)
+    assert seen["options"] == ValidationOptions()
     assert ValidationOptions(occlusion_min_fraction=None).occlusion().min_occluded == 1
     assert options.occlusion().tolerance_fraction == 0.05
     assert options.reprojection().image_z == 5.0 and options.reprojection().point_threshold == 0.6
