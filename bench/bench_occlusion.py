@@ -324,7 +324,6 @@ def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolma
                     min_fractions: list[float | None] = (None,)) -> list[dict]:
     """Flagged points, precision, recall and F1 of the occlusion check per tolerance fraction
     and flagging rule (``validation.occlusion_min_fraction``; None: any occluded observation)."""
-    from semval.validation import ValidationOptions
 
     centres = CameraCentres.from_reconstruction(rec)
     surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres))
