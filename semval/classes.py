@@ -42,3 +42,9 @@ def palette_for(num_classes: int, known: np.ndarray | None = None) -> np.ndarray
         n = min(len(known), num_classes)
         colours[:n] = known[:n]
     return colours
+
+
+def class_palette(classes: tuple[str, ...]) -> np.ndarray:
+    """RGB rows per class id: the Cityscapes colours for Cityscapes classes, a fixed palette otherwise."""
+    known = CITYSCAPES_PALETTE if tuple(classes) == CITYSCAPES_CLASSES else None
+    return palette_for(len(classes), known)

@@ -16,7 +16,7 @@ import semval  # noqa: F401  (import order: cv2 before pycolmap)
 import numpy as np
 import pandas as pd
 
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, palette_for
+from semval.classes import class_palette
 from semval.correct import stage_masks, validation_steps, write_stage_models
 from semval.export import write_labelled_ply
 from semval.io import atomic_directory
@@ -43,11 +43,6 @@ def label_space(seg_cfg: dict | None) -> tuple[tuple[str, ...], dict[str, tuple[
         entry = model_entry_from_config(config.model)
         classes, defaults = entry.classes, entry.groups
     return classes, config.resolve_groups(classes, defaults)
-
-
-def class_palette(classes: tuple[str, ...]) -> np.ndarray:
-    known = CITYSCAPES_PALETTE if tuple(classes) == CITYSCAPES_CLASSES else None
-    return palette_for(len(classes), known)
 
 
 @dataclass(frozen=True)

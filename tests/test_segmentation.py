@@ -21,7 +21,7 @@ import yaml
 from onnx import TensorProto, helper
 
 import semval
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_PALETTE
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_PALETTE, class_palette
 from semval.segmentation import (PRESETS, InferenceOptions, MaskImporter, ModelEntry, OnnxSegmenter,
                                  SegmentationConfig, SegmentationError, chunk_items, label_source,
                                  merge_fraction_tables, model_entry_from_config, segment_chunk,
@@ -30,7 +30,7 @@ from semval.segmentation import model_file
 from semval.segmentation.geometry import AxisCover, canvas_size, cover_axis
 from semval.segmentation.inference import winning_score
 from semval.io import write_bytes
-from semval.segmentation.outputs import blend_labels, class_palette, write_outputs
+from semval.segmentation.outputs import blend_labels, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_CLASSES = 4

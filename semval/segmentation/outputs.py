@@ -9,7 +9,7 @@ import numpy as np
 
 import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
 from semval.io import write_bytes
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for
+from semval.classes import UNLABELLED_ID
 
 from .errors import SegmentationError
 
@@ -23,12 +23,6 @@ def write_image_atomic(path: Path, image: np.ndarray, params: tuple[int, ...] = 
     if not ok:
         raise SegmentationError(f"cannot encode {path}; check the output format")
     write_bytes(path, encoded.tobytes())
-
-
-def class_palette(classes: tuple[str, ...]) -> np.ndarray:
-    """RGB rows per class id: the Cityscapes colours for Cityscapes classes, a fixed palette otherwise."""
-    known = CITYSCAPES_PALETTE if tuple(classes) == CITYSCAPES_CLASSES else None
-    return palette_for(len(classes), known)
 
 
 def colour_table(palette: np.ndarray) -> np.ndarray:

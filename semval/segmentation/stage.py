@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
+from semval.classes import class_palette
 from semval.io import write_bytes
 
 from .config import SegmentationConfig, resolve_path
@@ -21,7 +22,7 @@ from .errors import SegmentationError
 from .inference import OnnxSegmenter, Prediction
 from .masks import MaskImporter
 from .model_file import PROJECT_ROOT
-from .outputs import class_palette, write_outputs
+from .outputs import write_outputs
 from .presets import model_entry_from_config
 
 OUTPUT_DIRS = ("labels", "confidence", "labels_vis")
