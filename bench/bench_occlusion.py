@@ -287,7 +287,7 @@ def tolerance_part(args) -> dict:
     from semval.ground_truth import load_ground_truth
     from semval.labels import scene_segmentation
     from semval.sfm import load_model
-    from semval.validation import label_space
+    from semval.segmentation import SegmentationConfig
 
     config = yaml.safe_load(args.config.read_text())
     out = {}
@@ -302,7 +302,7 @@ def tolerance_part(args) -> dict:
             continue
         gt_path = Path(gt_path) if Path(gt_path).is_absolute() else args.config_root / gt_path
         gt = load_ground_truth(gt_path)
-        classes, groups = label_space(scene_segmentation(scene_cfg, synthetic))
+        classes, groups = SegmentationConfig.from_mapping(scene_segmentation(scene_cfg, synthetic)).label_space()
         opaque = group_label_ids(classes, groups, "opaque")
         for observations in runs:
             rec = load_model(observations.parent / "sparse")

@@ -438,13 +438,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from semval.__main__ import run_stage
-    from semval.validation import label_space
+    from semval.segmentation import SegmentationConfig
 
     args = build_parser().parse_args(argv)
 
     def stage() -> None:
         seg_cfg = json.loads(args.segmentation) if args.segmentation else {}
-        classes, groups = label_space(seg_cfg)
+        classes, groups = SegmentationConfig.from_mapping(seg_cfg).label_space()
         gate_stage(args.database, args.labels, classes, groups, args.mode, args.output, args.stats,
                    args.pairs, args.scene, args.min_num_inliers)
 

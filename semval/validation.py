@@ -25,24 +25,13 @@ from semval.observations import (OBSERVATION_COLUMNS, build_observations, label_
 from semval.occlusion import CameraCentres, OcclusionCheck, OcclusionOptions, median_distance, write_flagged_ply
 from semval.reprojection import ReprojectionOptions, reprojection_check
 from semval.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
-from semval.segmentation import SegmentationConfig, model_entry_from_config
+from semval.segmentation import SegmentationConfig
 from semval.sfm import load_model, read_run_result
 from semval.statistics import rows_to_frame, statistics_row, write_table
 from semval.validators import group_label_ids
 
 VALIDATED_STAGES = ("consistent", "static", "unoccluded", "validated")
 EXTRA_OUTPUTS = ("points_occluded.ply", "surfaces.ply")
-
-
-def label_space(seg_cfg: dict | None) -> tuple[tuple[str, ...], dict[str, tuple[str, ...]]]:
-    """Class names (in id order) and class groups of a scene's label images."""
-    config = SegmentationConfig.from_mapping(seg_cfg or {})
-    if config.masks is not None:
-        classes, defaults = config.mask_classes()
-    else:
-        entry = model_entry_from_config(config.model)
-        classes, defaults = entry.classes, entry.groups
-    return classes, config.resolve_groups(classes, defaults)
 
 
 @dataclass(frozen=True)
@@ -101,7 +90,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
         write_table(frame, run_dir / "validation.parquet")
         return frame
 
-    classes, groups = label_space(seg_cfg)
+    classes, groups = SegmentationConfig.from_mapping(seg_cfg or {}).label_space()
     labels = label_loader(Path(labels_dir))
     table = build_observations(rec, labels, classes)
     obs = table.frame

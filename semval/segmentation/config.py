@@ -11,7 +11,7 @@ import semval  # noqa: F401  (cv2 before any pycolmap; see semval/__init__.py)
 
 from .errors import SegmentationError
 from .inference import InferenceOptions
-from .presets import preset, validate_groups
+from .presets import model_entry_from_config, preset, validate_groups
 
 DEFAULT_CHUNK_SIZE = 50
 
@@ -67,6 +67,15 @@ class SegmentationConfig:
             entry = preset(self.classes)
             return entry.classes, entry.groups
         return tuple(self.classes), {}
+
+    def label_space(self) -> tuple[tuple[str, ...], dict[str, tuple[str, ...]]]:
+        """Class names (in id order) and class groups of the label images, without loading a model."""
+        if self.masks is not None:
+            classes, defaults = self.mask_classes()
+        else:
+            entry = model_entry_from_config(self.model)
+            classes, defaults = entry.classes, entry.groups
+        return classes, self.resolve_groups(classes, defaults)
 
     def resolve_groups(self, classes: tuple[str, ...], defaults: Mapping[str, tuple[str, ...]],
                        ) -> dict[str, tuple[str, ...]]:

@@ -53,14 +53,12 @@ def label_source(seg_config: Mapping[str, Any] | SegmentationConfig, threads: in
                  project_root: Path = PROJECT_ROOT) -> LabelSource:
     """Build the job's one label source (loads and verifies the model once)."""
     config = seg_config if isinstance(seg_config, SegmentationConfig) else SegmentationConfig.from_mapping(seg_config)
+    classes, groups = config.label_space()
     if config.masks is not None:
-        classes, defaults = config.mask_classes()
         importer = MaskImporter(resolve_path(config.masks, project_root), classes, config.mapping)
-        return LabelSource(classes, config.resolve_groups(classes, defaults), masks=importer)
-    entry = model_entry_from_config(config.model)
-    segmenter = OnnxSegmenter(entry, config.inference, threads, project_root)
-    return LabelSource(entry.classes, config.resolve_groups(entry.classes, entry.groups),
-                       segmenter=segmenter, write_confidence=config.confidence)
+        return LabelSource(classes, groups, masks=importer)
+    segmenter = OnnxSegmenter(model_entry_from_config(config.model), config.inference, threads, project_root)
+    return LabelSource(classes, groups, segmenter=segmenter, write_confidence=config.confidence)
 
 
 def read_image_rgb(path: Path) -> np.ndarray:
