@@ -6,15 +6,21 @@ STAMP  := $(VENV)/.installed
 CORES  ?= $(shell nproc)
 CONFIG ?= config/config.yaml
 
-.PHONY: demo test venv system-deps bench clean-results
+.PHONY: demo test lint venv system-deps bench clean-results
 
 demo: system-deps $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
-	@$(BIN)/python -m semval.summary results
-	@$(BIN)/python -m semval.html_report --print-ranking --results results
+	@$(BIN)/semval summary --results results
 
-test: system-deps $(STAMP)
+test: system-deps $(STAMP) lint
 	$(BIN)/python -m pytest
+
+# ruff (config in pyproject.toml) and Snakemake's linter, both clean; `make test` runs them.
+lint: $(STAMP)
+	$(BIN)/ruff check semval tests bench
+	$(BIN)/snakemake --lint --configfile $(CONFIG) > .lint.log 2>&1 || { cat .lint.log; exit 1; }
+	@if grep -q "Lints for" .lint.log; then cat .lint.log; exit 1; fi
+	@rm -f .lint.log
 
 venv: $(STAMP)
 

@@ -35,13 +35,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import semval  # noqa: E402,F401  (import order: cv2 before pycolmap)
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pycolmap  # noqa: E402
 
-from semval import gating  # noqa: E402
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID  # noqa: E402
+from semval.sfm import gating  # noqa: E402
 
 TARGET = 5e6  # matches per second, the filtering itself
 WIDTH, HEIGHT, CELL = 640, 480, 16

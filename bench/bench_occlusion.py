@@ -38,24 +38,35 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import semval  # noqa: E402,F401  (import order: cv2 before pycolmap)
 import numpy as np  # noqa: E402
 import open3d as o3d  # noqa: E402
 import pandas as pd  # noqa: E402
 import pycolmap  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
-from semval.evaluation import align_to, camera_poses, scene_extent  # noqa: E402
-from semval.observations import build_observations, label_loader  # noqa: E402
-from semval.occlusion import (CameraCentres, OcclusionCheck, OcclusionOptions, median_distance,  # noqa: E402
-                              occluded_observations)
-from semval.reprojection import reprojection_check  # noqa: E402
-from semval.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
-from semval.surfaces import (MeshOptions, build_surfaces, extract_planes, majority_points,  # noqa: E402
-                             mesh_surface, surface_precision)
-from semval.validation import ValidationOptions  # noqa: E402
-from semval.synthetic import SyntheticOptions, _rays, build_scene, camera_intrinsics, camera_path  # noqa: E402
-from semval.validators import group_label_ids  # noqa: E402
+from semval.evaluation.cameras import align_to, camera_poses, scene_extent  # noqa: E402
+from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
+from semval.synthetic.render import _rays, camera_intrinsics, camera_path  # noqa: E402
+from semval.synthetic.scene import SyntheticOptions, build_scene  # noqa: E402
+from semval.validation.observations import build_observations, label_loader  # noqa: E402
+from semval.validation.occlusion import (
+    CameraCentres,
+    OcclusionCheck,
+    OcclusionOptions,
+    median_distance,
+    occluded_observations,
+)
+from semval.validation.reprojection import reprojection_check  # noqa: E402
+from semval.validation.stage import ValidationOptions  # noqa: E402
+from semval.validation.surfaces import (
+    MeshOptions,
+    build_surfaces,
+    extract_planes,
+    majority_points,
+    mesh_surface,
+    surface_precision,
+)
+from semval.validation.validators import group_label_ids  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OPAQUE = group_label_ids(CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, "opaque")
@@ -114,7 +125,7 @@ def precision_part(args) -> dict:
         out["synthetic"][name] = figures
         print(f"  {name:<20} " + "  ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
                                          for k, v in figures.items()))
-    for run_dir, rec, obs, gt, alignment in square_runs(args):
+    for run_dir, rec, obs, _gt, alignment in square_runs(args):
         if alignment is None:
             continue
         scale = median_distance(obs, CameraCentres.from_reconstruction(rec))
@@ -284,10 +295,10 @@ def tolerance_part(args) -> dict:
     the 0.02 row reproduces the run's unoccluded row in statistics.parquet."""
     import yaml
 
-    from semval.ground_truth import load_ground_truth
-    from semval.labels import scene_segmentation
-    from semval.sfm import load_model
-    from semval.segmentation import SegmentationConfig
+    from semval.evaluation.ground_truth import load_ground_truth
+    from semval.semantics import SegmentationConfig
+    from semval.semantics.chunks import scene_segmentation
+    from semval.sfm.mapping import load_model
 
     config = yaml.safe_load(args.config.read_text())
     out = {}

@@ -30,20 +30,28 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import semval  # noqa: E402,F401  (import order: cv2 before pycolmap)
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pycolmap  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
-from semval.correct import apply_drop, stage_masks, validation_steps, write_model  # noqa: E402
-from semval.export import write_labelled_ply  # noqa: E402
-from semval.observations import (  # noqa: E402
-    build_observations, label_loader, read_model_observations, write_labelled_points_csv,
+from semval.io import write_table  # noqa: E402
+from semval.statistics import rows_to_frame, statistics_row  # noqa: E402
+from semval.validation.observations import (
+    build_observations,
+    label_loader,
+    read_model_observations,
+    write_labelled_points_csv,
     write_observations,
 )
-from semval.statistics import rows_to_frame, statistics_row, write_table  # noqa: E402
-from semval.validators import group_label_ids, motion_removal, semantic_consistency, violation_points  # noqa: E402
+from semval.validation.ply import write_labelled_ply  # noqa: E402
+from semval.validation.validators import (
+    group_label_ids,
+    motion_removal,
+    semantic_consistency,
+    violation_points,
+)  # noqa: E402
+from semval.validation.writer import apply_drop, stage_masks, validation_steps, write_model  # noqa: E402
 
 WIDTH, HEIGHT, CELL = 640, 480, 16  # label maps are 40 x 30 cells of one label each
 # Label frequencies of an urban facade scene (the rest spread evenly over the other classes).

@@ -15,12 +15,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import semval  # noqa: F401,E402
 import pycolmap  # noqa: E402
 
-from semval.evaluation import camera_errors  # noqa: E402
-from semval.sfm import FeatureOptions, build_database, load_model, reconstruct  # noqa: E402
-from semval.synthetic import SyntheticOptions, camera_prior, image_names, render_scene  # noqa: E402
+from semval.evaluation.cameras import camera_errors  # noqa: E402
+from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
+from semval.sfm.mapping import load_model, reconstruct  # noqa: E402
+from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
+from semval.synthetic.scene import SyntheticOptions  # noqa: E402
 
 
 def study(images: int, objects: list[int], seeds: list[int], mappers: list[str], threads: int,

@@ -6,6 +6,11 @@ wheels). Every module of this package imports ``semval`` first, so any process t
 the package gets the safe order. ``tests/test_import_order.py`` guards it.
 """
 
+import logging
+
 import cv2  # noqa: F401  (must precede pycolmap; see module docstring)
 
 __version__ = "0.1.0"
+
+# The package's one logger; semval.runner gives it a handler for each stage's log.
+logger = logging.getLogger("semval")

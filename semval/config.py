@@ -1,13 +1,28 @@
-"""Config validation messages that name the offending key in one line."""
+"""The config schema: one-line messages naming the offending key, and its defaults.
+
+``workflow/schemas/config.schema.yaml`` is the one place where defaults live. The Snakefile
+validates the config against it (Snakemake fills the defaults); the stages' options
+classes take the filled blocks, and code that builds options without Snakemake (tests,
+benchmarks) fills a block here from the same schema, so no second default exists.
+"""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import functools
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import yaml
 from referencing import Registry, Resource
 from referencing.jsonschema import DRAFT202012
+
+SCHEMA_DIR = Path(__file__).resolve().parents[1] / "workflow" / "schemas"
+CONFIG_SCHEMA = SCHEMA_DIR / "config.schema.yaml"
+SEGMENTATION_SCHEMA = SCHEMA_DIR / "segmentation.schema.yaml"
 
 
 def _registry(schema_dir: Path) -> Registry:
@@ -19,7 +34,7 @@ def _registry(schema_dir: Path) -> Registry:
     return Registry().with_resources(resources)
 
 
-def config_error(config: dict, schema_path: Path) -> str | None:
+def config_error(config: dict, schema_path: Path = CONFIG_SCHEMA) -> str | None:
     """One line naming the first (most relevant) schema violation of ``config``, or None."""
     schema_path = Path(schema_path)
     schema = yaml.safe_load(schema_path.read_text())
@@ -30,3 +45,60 @@ def config_error(config: dict, schema_path: Path) -> str | None:
     key = ".".join(str(p) for p in error.absolute_path) or "(top level)"
     message = error.message if len(error.message) < 300 else error.message[:300] + "..."
     return f"config error at '{key}': {message} (allowed keys and types: workflow/schemas/{schema_path.name})"
+
+
+@functools.cache
+def _filling_validator(schema_path: Path) -> jsonschema.protocols.Validator:
+    """A validator that also sets every ``default`` of an object's properties, as Snakemake's
+    ``validate(set_default=True)`` does."""
+    base = jsonschema.Draft202012Validator
+    check_properties = base.VALIDATORS["properties"]
+
+    def properties_with_defaults(validator, properties, instance, schema):
+        if validator.is_type(instance, "object"):
+            for name, sub in properties.items():
+                if isinstance(sub, dict) and "default" in sub:
+                    instance.setdefault(name, copy.deepcopy(sub["default"]))
+        yield from check_properties(validator, properties, instance, schema)
+
+    filling = jsonschema.validators.extend(base, {"properties": properties_with_defaults})
+    return filling(yaml.safe_load(schema_path.read_text()), registry=_registry(schema_path.parent))
+
+
+def with_defaults(config: Mapping[str, Any], schema_path: Path = CONFIG_SCHEMA) -> dict:
+    """A copy of ``config`` with the schema's defaults filled in; a schema violation is an error."""
+    filled = copy.deepcopy(dict(config))
+    if (problem := config_error(filled, schema_path)) is not None:
+        raise ValueError(problem)
+    _filling_validator(Path(schema_path)).validate(filled)
+    return filled
+
+
+# Where each block sits in a config: the path of keys from the top.
+_PLACEHOLDER_SCENE = {"images": "."}
+BLOCKS = ("runs", "gating", "validation", "evaluation", "threads", "scene", "synthetic", "segmentation")
+
+
+def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:
+    """The config block ``block`` with ``values`` set and every other key at its schema default."""
+    values = dict(values or {})
+    if block == "scene":
+        scene = values or dict(_PLACEHOLDER_SCENE)
+        return with_defaults({"scenes": {"scene": scene}})["scenes"]["scene"]
+    if block == "synthetic":
+        return with_defaults({"scenes": {"scene": {"synthetic": values}}})["scenes"]["scene"]["synthetic"]
+    if block == "segmentation":  # its own schema file, which Snakemake's validate does not fill
+        filled = copy.deepcopy(values)
+        _filling_validator(SEGMENTATION_SCHEMA).validate(filled)
+        return filled
+    if block not in BLOCKS:
+        raise KeyError(f"no config block '{block}' (blocks: {', '.join(BLOCKS)})")
+    return with_defaults({"scenes": {"scene": dict(_PLACEHOLDER_SCENE)}, block: values})[block]
+
+
+def options_from_config(cls: type, block: str, values: Mapping[str, Any] | None = None):
+    """An options dataclass from config block ``block``: the given ``values``, the schema's
+    defaults for the rest; keys the class has no field for are left to other stages."""
+    filled = block_defaults(block, values)
+    names = {field.name for field in dataclasses.fields(cls)}
+    return cls(**{key: value for key, value in filled.items() if key in names})

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 from pathlib import Path
 
-import semval  # noqa: F401  (import order: cv2 before pycolmap)
 import cv2
 import numpy as np
+import pandas as pd
 
 
 class InputError(ValueError):
@@ -52,17 +53,40 @@ def write_image(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:
     write_bytes(path, buf.tobytes())
 
 
-def write_bytes(path: Path, data: bytes) -> None:
-    """Write a hidden temp file beside ``path`` and rename it over ``path`` (atomic on POSIX);
-    an interrupted or failed write (full disk, signal) leaves the old file and no temp file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+@contextlib.contextmanager
+def atomic_file(final: Path):
+    """Yield a hidden temporary path beside ``final``; rename it over ``final`` only if the
+    block succeeds (atomic on POSIX). A failed or interrupted write (full disk, signal)
+    leaves the old file, or none, and no temporary file."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
     try:
-        tmp.write_bytes(data)
-        tmp.replace(path)
+        yield tmp
+        tmp.replace(final)
     finally:
         tmp.unlink(missing_ok=True)
 
 
+def write_bytes(path: Path, data: bytes) -> None:
+    with atomic_file(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def link_or_copy(source: Path, target: Path) -> None:
+    """Hard-link ``source`` as ``target`` (no second copy on disk), or copy it across devices."""
+    try:
+        os.link(source, target)
+    except OSError as err:
+        if err.errno not in (errno.EXDEV, errno.EPERM, errno.EMLINK, errno.ENOTSUP):
+            raise
+        shutil.copy2(source, target)
+
+
 def write_text(path: Path, text: str) -> None:
     write_bytes(path, text.encode())
+
+
+def write_table(frame: pd.DataFrame, path: Path) -> None:
+    """Write a Parquet table atomically (categorical columns stay categorical)."""
+    write_bytes(path, frame.to_parquet(index=False))

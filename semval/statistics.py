@@ -1,10 +1,6 @@
 """Per-run statistics rows, equal to COLMAP's model_analyzer summary of a Reconstruction."""
-
 from __future__ import annotations
 
-from pathlib import Path
-
-import semval  # noqa: F401  (import order: cv2 before pycolmap)
 import pandas as pd
 import pycolmap
 
@@ -15,6 +11,7 @@ COLUMNS: tuple[str, ...] = (
     "mean_observations_per_image", "mean_reprojection_error", "points_removed",
     "observations_removed",
 )
+
 
 # Stages in report order; later issues append rows for the validated stages.
 STAGES: tuple[str, ...] = ("raw", "consistent", "static", "unoccluded", "reprojection", "validated")
@@ -70,42 +67,3 @@ def rows_to_frame(rows: list[dict]) -> pd.DataFrame:
     frame = pd.DataFrame(rows)
     extra = [c for c in frame.columns if c not in COLUMNS]
     return frame.reindex(columns=[*COLUMNS, *extra])
-
-
-def write_table(frame: pd.DataFrame, path: Path) -> None:
-    """Write a Parquet table atomically (temp file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    frame.to_parquet(tmp, index=False)
-    tmp.replace(path)
-
-
-def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
-                   stage_tables: list[Path] = (), gating: str = "none",
-                   scoring: Path | None = None) -> pd.DataFrame:
-    """The statistics stage: the run's ``raw`` row followed by the rows of the validated
-    stages (``stage_tables``). ``scoring`` (the run's GT scoring table, scenes with ground
-    truth) adds the GT camera errors to the raw row and, per stage, the GT-erroneous
-    fraction and each validator's precision/recall."""
-    from semval.sfm import load_model, read_run_result
-
-    result = read_run_result(result_path)
-    rec = load_model(model_dir)
-    extra = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
-             "mapping_seconds": result.seconds}
-    row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
-                         stage="raw", status=result.status, **extra)
-    rows = [row] + [{**r, "gating": gating}
-                    for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
-    if scoring is not None:
-        from semval.scoring import camera_error_columns, statistics_extra
-
-        if rec is not None:
-            row.update(camera_error_columns(scoring))
-        by_stage = statistics_extra(scoring)
-        for r in rows:
-            r.update(by_stage.get(r["stage"], {}))
-    frame = rows_to_frame(rows)
-    write_table(frame, output)
-    return frame

@@ -7,8 +7,6 @@ from pathlib import Path
 
 import pytest
 
-import semval  # noqa: F401  (cv2 before pycolmap)
-
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
 SCHEMA = ROOT / "workflow" / "schemas" / "config.schema.yaml"
@@ -23,7 +21,8 @@ TINY_SYNTHETIC = {
 
 @pytest.fixture(scope="session")
 def tiny_scene(tmp_path_factory) -> Path:
-    from semval.synthetic import SyntheticOptions, render_scene
+    from semval.synthetic.render import render_scene
+    from semval.synthetic.scene import SyntheticOptions
 
     out = tmp_path_factory.mktemp("synthetic") / "scene"
     render_scene(SyntheticOptions.from_config(TINY_SYNTHETIC), out)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import semval  # noqa: F401  (import order: cv2 before pycolmap)
 import numpy as np
 import pandas as pd
 import pycolmap

@@ -5,8 +5,14 @@ import pandas as pd
 import pycolmap
 import pytest
 
-import semval  # noqa: F401
-from semval.compare import compare_pair, pairwise, rank_runs, ranking_text, variability_matrix, variability_table
+from semval.evaluation.compare import (
+    compare_pair,
+    pairwise,
+    rank_runs,
+    ranking_text,
+    variability_matrix,
+    variability_table,
+)
 
 
 def _model(centres, names=None):
@@ -29,22 +35,22 @@ def test_a_similar_run_agrees_and_a_folded_image_is_measured():
     centres = _ring()
     rot = pycolmap.Rotation3d(np.array([0.1, -0.2, 0.7])).matrix()
     other = 3.0 * centres @ rot.T + [5, 1, -2]
-    same = compare_pair(_model(centres), _model(other))
+    same = compare_pair(_model(centres), _model(other), 0.05)
     assert same["shared_images"] == 12 and same["median_relative_error"] < 1e-6
     folded = other.copy()
     folded[2] = folded[8]
-    result = compare_pair(_model(centres), _model(folded))
+    result = compare_pair(_model(centres), _model(folded), 0.05)
     assert result["fraction_within"] == pytest.approx(11 / 12)
     assert result["max_relative_error"] > 0.5 and result["median_relative_error"] < 1e-6
-    partial = compare_pair(_model(centres[:5]), _model(other))
+    partial = compare_pair(_model(centres[:5]), _model(other), 0.05)
     assert partial["shared_images"] == 5
-    assert compare_pair(None, _model(other))["shared_images"] == 0
+    assert compare_pair(None, _model(other), 0.05)["shared_images"] == 0
 
 
 def test_pairwise_table_and_heatmap_matrix():
     centres = _ring()
     models = {"a": _model(centres), "b": _model(2 * centres), "c": None}
-    pairs = pairwise("s", models)
+    pairs = pairwise("s", models, 0.05)
     assert len(pairs) == 6
     matrix = variability_matrix(pairs)
     assert list(matrix.index) == ["a", "b", "c"] and matrix.loc["a", "b"] < 1e-6

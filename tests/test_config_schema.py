@@ -1,12 +1,13 @@
 """The config schema: defaults, and rejection of typos and wrong types naming the key."""
 
 import copy
+from pathlib import Path
 
 import pytest
 import yaml
-from snakemake.utils import validate
-
 from conftest import ROOT, SCHEMA
+from snakemake.exceptions import WorkflowError
+from snakemake.utils import validate
 
 
 def _valid(cfg):
@@ -24,38 +25,86 @@ def test_default_config_validates_and_gets_defaults():
     assert len(cfg["runs"]["seeds"]) * len(cfg["runs"]["mappers"]) == 4
 
 
-def test_validation_defaults_match_the_stage_and_reach_it_through_the_cli(monkeypatch):
-    from dataclasses import asdict
+def test_validation_block_reaches_the_stage_whole_through_the_cli(monkeypatch):
+    import json
 
-    import semval.validation
-    from semval.__main__ import build_parser
-    from semval.validation import ValidationOptions
+    import semval.validation.stage as stage
+    from semval.cli import build_parser
 
     cfg = _valid(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
-    assert cfg["validation"] == asdict(ValidationOptions())
+    block = {**cfg["validation"], "min_track_length": 3, "outlier_z": 5.0, "surface_cell_fraction": 0.025}
     seen = {}
-    monkeypatch.setattr(semval.validation, "validate_run", lambda *args: seen.setdefault("options", args[-1]))
+    monkeypatch.setattr(stage, "validate_run", lambda *args: seen.setdefault("args", args))
+    outputs = [arg for name in stage.ValidationOutputs.names() for arg in (f"--{name.replace('_', '-')}", name)]
     args = build_parser().parse_args([
         "validate", "--scene", "s", "--run", "r", "--model", "m", "--result", "x.json", "--labels", "l",
-        "--run-dir", "d", "--min-track-length", "3", "--occlusion-tolerance-fraction", "0.05",
-        "--reprojection-point-threshold", "0.6", "--outlier-z", "5", "--occlusion-min-fraction", "0.5",
-        "--surface-cell-fraction", "0.025"])
+        "--options", json.dumps(block), *outputs])
     args.func(args)
-    options = seen["options"]
-    assert options == ValidationOptions(3, 0.05, 0.6, 5.0, 0.5, 0.025)
+    *_, written, options = seen["args"]
+    assert options == stage.ValidationOptions(**block)
+    assert written.ply_validated.name == "ply_validated" and written.model("static").name == "static"
     assert options.planes().cell_fraction == 0.025
-    assert options.occlusion().min_fraction == 0.5 and options.occlusion().min_occluded is None
-    required = ["validate", "--scene", "s", "--run", "r", "--model", "m", "--result", "x.json", "--labels", "l",
-                "--run-dir", "d"]
-    seed_rule = build_parser().parse_args([*required, "--any-occluded-observation"])
-    assert seed_rule.occlusion_min_fraction is None
-    seen.clear()
-    defaults = build_parser().parse_args(required)
-    defaults.func(defaults)
-    assert seen["options"] == ValidationOptions()
-    assert ValidationOptions(occlusion_min_fraction=None).occlusion().min_occluded == 1
-    assert options.occlusion().tolerance_fraction == 0.05
-    assert options.reprojection().image_z == 5.0 and options.reprojection().point_threshold == 0.6
+    assert options.occlusion().min_fraction == cfg["validation"]["occlusion_min_fraction"]
+    assert options.reprojection().image_z == 5.0
+    # a block the rule did not fill (tests, benchmarks) takes the schema's defaults, the same as Snakemake's
+    assert stage.ValidationOptions.from_config({}) == stage.ValidationOptions(**cfg["validation"])
+    seed_rule = stage.ValidationOptions.from_config({"occlusion_min_fraction": None})
+    assert seed_rule.occlusion().min_fraction is None
+
+
+def test_defaults_live_only_in_the_schema():
+    """No options class repeats a default of its config block, and semval.config fills a
+    block exactly as Snakemake's validate does."""
+    from dataclasses import MISSING, fields
+
+    from semval.config import block_defaults
+    from semval.evaluation.options import EvaluationOptions
+    from semval.semantics import SegmentationConfig
+    from semval.sfm.features import FeatureOptions
+    from semval.sfm.gating import GatingOptions
+    from semval.synthetic.scene import SyntheticOptions
+    from semval.validation.occlusion import OcclusionOptions
+    from semval.validation.reprojection import ReprojectionOptions
+    from semval.validation.stage import ValidationOptions
+    from semval.validation.surfaces import PlaneOptions
+
+    blocks = {ValidationOptions: "validation", FeatureOptions: "scene", SyntheticOptions: "synthetic",
+              GatingOptions: "gating", EvaluationOptions: "evaluation", SegmentationConfig: "segmentation"}
+    for cls, block in blocks.items():
+        defaulted = [f.name for f in fields(cls) if f.default is not MISSING or f.default_factory is not MISSING]
+        assert not defaulted, f"{cls.__name__} repeats schema defaults: {defaulted}"
+        assert {f.name for f in fields(cls)} <= set(block_defaults(block)) | {"classes", "mapping", "groups",
+                                                                                "masks"}
+    # the validators' options: the fields fed by config keys have no default of their own
+    for cls, keyed in {OcclusionOptions: ("tolerance_fraction", "min_fraction"),
+                       ReprojectionOptions: ("point_threshold", "image_z"), PlaneOptions: ("cell_fraction",)}.items():
+        for field in fields(cls):
+            if field.name in keyed:
+                assert field.default is MISSING, f"{cls.__name__}.{field.name} has a default"
+    assert not any(f.name == "tolerance_fraction" for f in fields(ReprojectionOptions)), \
+        "the reprojection check takes the occlusion check's tolerance"
+
+    cfg = {"scenes": {"a": {"synthetic": {"num_images": 5}}, "b": {"images": "x"}}}
+    snakemake_filled = _valid(cfg)
+    for block in ("runs", "gating", "validation", "evaluation", "threads"):
+        assert block_defaults(block) == snakemake_filled[block]
+    assert block_defaults("synthetic", {"num_images": 5}) == snakemake_filled["scenes"]["a"]["synthetic"]
+    assert block_defaults("scene", {"images": "x"}) == snakemake_filled["scenes"]["b"]
+
+
+def test_cli_gives_no_setting_a_default():
+    """Settings reach a stage only as config blocks; its flags are paths, ids and threads."""
+    from semval.cli import build_parser
+
+    parser = build_parser()
+    subparsers = next(a for a in parser._actions if a.dest == "command").choices
+    for name, sub in subparsers.items():
+        for action in sub._actions:
+            flag = action.dest
+            if flag in ("help", "options", "scene_config", "segmentation", "config", "results", "log"):
+                continue
+            assert action.default in (None, [], False) or action.required or isinstance(action.default, Path), \
+                f"semval {name} --{flag} has a default {action.default!r}"
 
 
 @pytest.mark.parametrize("path", sorted((ROOT / "config" / "examples").glob("*.yaml")))
@@ -75,19 +124,19 @@ def test_example_configs_validate(path):
     ],
 )
 def test_schema_rejects_typo_or_wrong_type_naming_the_key(cfg, key):
-    with pytest.raises(Exception) as err:
+    with pytest.raises(WorkflowError) as err:
         validate(cfg, str(SCHEMA))
     assert key in str(err.value)
 
 
 @pytest.mark.parametrize("name", ["../evil", "a/b", ".hidden", "x..y", "with space"])
 def test_scene_names_that_break_paths_are_rejected(name):
-    with pytest.raises(Exception):
+    with pytest.raises(WorkflowError):
         validate({"scenes": {name: {"images": "x"}}}, str(SCHEMA))
 
 
 def test_a_scene_needs_exactly_one_source():
-    with pytest.raises(Exception):
+    with pytest.raises(WorkflowError):
         validate({"scenes": {"a": {"images": "x", "video": "y.mp4"}}}, str(SCHEMA))
-    with pytest.raises(Exception):
+    with pytest.raises(WorkflowError):
         validate({"scenes": {"a": {"camera_model": "PINHOLE"}}}, str(SCHEMA))

@@ -2,22 +2,26 @@
 
 from __future__ import annotations
 
-import semval  # noqa: F401  (import order: cv2 before pycolmap)
 import numpy as np
 import open3d as o3d
 import pycolmap
 import pytest
-
 from hand_models import BUILDING, CAR, CLASS_NAMES, GROUPS, ROAD, SKY, WIDTH, hand_model, image_name
+
 from semval.classes import CITYSCAPES_PALETTE
-from semval.correct import (
-    apply_drop, correct_model, effective_drop, stage_masks, table_statistics, validation_steps,
+from semval.statistics import COLUMNS, model_statistics, rows_to_frame
+from semval.validation.observations import build_observations
+from semval.validation.ply import labelled_points, write_labelled_ply
+from semval.validation.points import effective_drop
+from semval.validation.validators import group_label_ids
+from semval.validation.writer import (
+    apply_drop,
+    correct_model,
+    stage_masks,
+    table_statistics,
+    validation_steps,
     write_stage_models,
 )
-from semval.export import labelled_points, write_labelled_ply
-from semval.observations import build_observations
-from semval.statistics import COLUMNS, model_statistics, rows_to_frame
-from semval.validators import group_label_ids
 
 # Pixel column c of every image is labelled LABEL_OF_COLUMN[c]; a keypoint's label is chosen
 # by its x. Image i observes at most one keypoint of each point.
@@ -52,7 +56,7 @@ def test_stage_models_have_the_known_answers(model_and_table, tmp_path):
     rec, obs = model_and_table
     masks = stage_masks(obs, validation_steps(DYNAMIC))
     assert list(masks) == ["consistent", "static", "validated"]
-    rows, models = write_stage_models(rec, obs, tmp_path, masks, **ROW_FIELDS)
+    rows, models = write_stage_models(rec, obs, {s: tmp_path / s for s in masks}, masks, **ROW_FIELDS)
     assert kept_tracks(models["consistent"]) == {1: [1, 2], 3: [1, 2], 4: [1, 2, 3, 4], 5: [3, 4, 5]}
     assert kept_tracks(models["static"]) == {1: [1, 2, 3], 2: [1, 2], 4: [1, 2, 3, 4], 5: [1, 2, 3, 4, 5]}
     assert kept_tracks(models["validated"]) == {1: [1, 2], 4: [1, 2, 3, 4], 5: [3, 4, 5]}
@@ -70,7 +74,7 @@ def test_stage_models_have_the_known_answers(model_and_table, tmp_path):
 def test_written_models_open_in_pycolmap_and_equal_the_table(model_and_table, tmp_path):
     rec, obs = model_and_table
     masks = stage_masks(obs, validation_steps(DYNAMIC))
-    rows, _ = write_stage_models(rec, obs, tmp_path, masks, **ROW_FIELDS)
+    rows, _ = write_stage_models(rec, obs, {s: tmp_path / s for s in masks}, masks, **ROW_FIELDS)
     for row in rows:
         reopened = pycolmap.Reconstruction(tmp_path / row["stage"])
         figures = model_statistics(reopened)

@@ -3,7 +3,7 @@
 import numpy as np
 import pycolmap
 
-from semval.evaluation import align_to, camera_errors
+from semval.evaluation.cameras import align_to, camera_errors
 
 
 def _rot(axis, degrees):
@@ -44,7 +44,7 @@ def test_a_misregistered_image_is_flagged_and_does_not_spoil_the_rest():
     run_centres = 0.5 * gt_centres @ rot.T + 3.0
     run_centres[4] = run_centres[10]  # image 5 folded onto the opposite side of the ring
     run_rotations = [r @ rot.T for r in rotations]
-    per_image, summary = camera_errors(_model(run_centres, run_rotations), gt)
+    per_image, summary = camera_errors(_model(run_centres, run_rotations), gt, 0.05)
     errors = per_image.set_index("image_name").centre_error
     assert errors["005.jpg"] > 5.0
     assert errors.drop("005.jpg").max() < 1e-6
@@ -57,5 +57,5 @@ def test_missing_images_count_as_not_within():
     rotations = [np.eye(3)] * 12
     gt = _model(gt_centres, rotations)
     partial = _model(gt_centres[:6], rotations[:6])
-    _, summary = camera_errors(partial, gt)
+    _, summary = camera_errors(partial, gt, 0.05)
     assert summary["common_images"] == 6 and np.isclose(summary["fraction_within"], 0.5)

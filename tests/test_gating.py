@@ -7,20 +7,27 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pandas as pd
 import pycolmap
 import pytest
-
-import semval.gating as gating
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID
-from semval.gating import (gate_matches, gate_stage, keypoint_labels, label_codes, match_matrices,
-                           match_matrix)
-
 from conftest import ROOT, TINY_SYNTHETIC
 
+import semval.sfm.gating as gating
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID
+from semval.sfm.gating import (
+    gate_matches,
+    gate_stage,
+    keypoint_labels,
+    label_codes,
+    match_matrices,
+    match_matrix,
+)
+
+SEMVAL = Path(sys.executable).with_name("semval")
 W, H = 64, 48
 UNDEFINED = pycolmap.TwoViewGeometryConfiguration.UNDEFINED
 UNCALIBRATED = pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED
@@ -107,9 +114,9 @@ def _digest(path):
 def _gate(hand_scene, tmp_path, mode):
     db_path, labels_dir = hand_scene
     out = tmp_path / f"gated-{mode}.db"
-    stats = gate_stage(db_path, labels_dir, CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, mode, out,
-                       tmp_path / f"gating-{mode}.parquet", tmp_path / f"pairs-{mode}.parquet",
-                       scene="hand")
+    segmentation = {"masks": str(labels_dir), "classes": "cityscapes"}
+    stats = gate_stage(db_path, labels_dir, segmentation, gating.GatingOptions(mode, None), out,
+                       tmp_path / f"gating-{mode}.parquet", tmp_path / f"pairs-{mode}.parquet", scene="hand")
     return out, stats.iloc[0], pd.read_parquet(tmp_path / f"pairs-{mode}.parquet")
 
 
@@ -221,16 +228,17 @@ def test_command_line_writes_the_outputs_and_the_log(hand_scene, tmp_path):
     db_path, labels_dir = hand_scene
     segmentation = json.dumps({"masks": str(labels_dir), "classes": "cityscapes"})
     log = tmp_path / "logs" / "gate.log"
-    subprocess.run([sys.executable, "-m", "semval.gating", "--log", str(log), "--scene", "hand",
-                    "--database", str(db_path), "--labels", str(labels_dir),
-                    "--segmentation", segmentation, "--mode", "group", "--output",
+    subprocess.run([str(SEMVAL), "--log", str(log), "gate", "--scene", "hand",
+                    "--database", str(db_path), "--labels", str(labels_dir), "--segmentation", segmentation,
+                    "--options", json.dumps({"mode": "group"}), "--output",
                     str(tmp_path / "out.db"), "--stats", str(tmp_path / "stats.parquet"),
                     "--pairs", str(tmp_path / "pairs.parquet")], check=True, cwd=ROOT)
     assert pd.read_parquet(tmp_path / "stats.parquet")["matches_after"].tolist() == [50]
-    assert "[gate] hand (group)" in log.read_text()
-    bad = subprocess.run([sys.executable, "-m", "semval.gating", "--database", str(tmp_path / "no.db"),
+    assert "[gating] hand (group)" in log.read_text()
+    bad = subprocess.run([str(SEMVAL), "gate", "--scene", "hand", "--database", str(tmp_path / "no.db"),
                           "--labels", str(labels_dir), "--segmentation", segmentation,
-                          "--output", str(tmp_path / "x.db"), "--stats", str(tmp_path / "x.parquet")],
+                          "--output", str(tmp_path / "x.db"), "--stats", str(tmp_path / "x.parquet"),
+                          "--pairs", str(tmp_path / "y.parquet")],
                          capture_output=True, text=True, cwd=ROOT)
     assert bad.returncode == 2 and "database missing" in bad.stderr
 
@@ -239,8 +247,10 @@ def test_command_line_writes_the_outputs_and_the_log(hand_scene, tmp_path):
 def test_the_gated_tiny_scene_maps(tiny_scene, tmp_path):
     """Gated with COLMAP's minimum, and with a minimum high enough to drop weak pairs (written
     as pairs that failed verification): both mappers read the result and register the scene."""
-    from semval.sfm import FeatureOptions, build_database, reconstruct
-    from semval.synthetic import SyntheticOptions, camera_prior, image_names
+    from semval.sfm.features import FeatureOptions, build_database
+    from semval.sfm.mapping import reconstruct
+    from semval.synthetic.render import camera_prior, image_names
+    from semval.synthetic.scene import SyntheticOptions
 
     opts = SyntheticOptions.from_config(TINY_SYNTHETIC)
     db = tmp_path / "database.db"

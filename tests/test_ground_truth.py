@@ -3,9 +3,9 @@
 import numpy as np
 import pycolmap
 import pytest
-
 from conftest import SHARED
-from semval.ground_truth import check_common_images, load_ground_truth, read_strecha_cameras
+
+from semval.evaluation.ground_truth import check_common_images, load_ground_truth, read_strecha_cameras
 from semval.io import InputError
 
 STRECHA = SHARED / "data" / "strecha-herzjesu-p8" / "gt_dense_cameras"

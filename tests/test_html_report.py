@@ -7,14 +7,13 @@ import re
 import numpy as np
 import pandas as pd
 import pycolmap
-
-import semval  # noqa: F401
-from semval.compare import compare_scene
-from semval.html_report import SECTIONS, build_report, print_ranking
-from semval.scoring import score_run
-from semval.statistics import rows_to_frame, statistics_row
-
 from test_scoring import _gt_and_points, _obs, _run
+
+from semval.evaluation.compare import compare_scene
+from semval.evaluation.options import EvaluationOptions
+from semval.evaluation.scoring import score_run
+from semval.report.html import SECTIONS, build_report, print_ranking
+from semval.statistics import rows_to_frame, statistics_row
 
 
 def _database(path, names):
@@ -54,7 +53,7 @@ def _scene(results):
         obs["drop_validated"] = obs.drop_consistent | obs.drop_static
         obs.to_parquet(run_dir / "observations.parquet")
         score_run("tiny", run, run_dir / "sparse", run_dir / "observations.parquet", scene / "gt",
-                  run_dir / "scoring.parquet")
+                  run_dir / "scoring.parquet", EvaluationOptions.from_config())
         fields = dict(scene="tiny", run=run, mapper=run.split("-")[0], seed=0)
         rows = [statistics_row(rec, stage="raw", gt_fraction_within=1.0 if swap is None else 0.8,
                                gt_median_centre_error=0.0, **fields)]
@@ -68,13 +67,14 @@ def _scene(results):
     pd.concat(stats, ignore_index=True).to_parquet(results / "statistics.parquet")
     compare_scene("tiny", models, [scene / "runs" / r / "statistics.parquet" for r in models],
                   scene / "comparison" / "pairs.parquet", scene / "comparison" / "ranking.parquet",
-                  scene / "manifest.csv")
+                  scene / "manifest.csv", EvaluationOptions.from_config())
 
 
 def test_report_renders_every_section(tmp_path):
     results = tmp_path / "results"
     _scene(results)
-    index = build_report(results, results / "report" / "index.html", results / "report" / "figures")
+    index = build_report(results, results / "report" / "index.html", results / "report" / "figures",
+                         results / "statistics.parquet", ["tiny"])
     page = index.read_text()
     for key in SECTIONS:
         assert f"id='tiny-{key}'" in page, key
@@ -98,7 +98,8 @@ def test_report_renders_every_section(tmp_path):
 def test_report_of_a_scene_without_inputs_still_has_every_section(tmp_path):
     results = tmp_path / "results"
     (results / "empty" / "runs").mkdir(parents=True)
-    page = build_report(results, tmp_path / "index.html", tmp_path / "figures").read_text()
+    page = build_report(results, tmp_path / "index.html", tmp_path / "figures", results / "statistics.parquet",
+                        ["empty"]).read_text()
     for key in SECTIONS:
         assert f"id='empty-{key}'" in page, key
     assert "this scene has no ground truth" in page

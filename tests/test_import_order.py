@@ -20,16 +20,18 @@ def test_png_encoding_survives_pycolmap_after_semval():
     assert "png ok" in out.stdout
 
 
-def test_every_stage_module_imports_semval_before_pycolmap():
-    """Each module that imports pycolmap imports semval first (the safe order)."""
+def test_every_module_is_inside_the_package_whose_init_imports_cv2_first():
+    """Python runs semval/__init__.py before any module of the package, and it imports cv2
+    before anything that could load pycolmap, so every process that uses semval is safe."""
+    import ast
     import pathlib
 
     package = pathlib.Path(__file__).resolve().parents[1] / "semval"
+    body = ast.parse((package / "__init__.py").read_text()).body
+    imports = [node for node in body if isinstance(node, (ast.Import, ast.ImportFrom))]
+    names = [alias.name for node in imports for alias in node.names]
+    assert "cv2" in names and "pycolmap" not in names
+    third_party = [n for n in names if n not in ("logging",)]
+    assert third_party[0] == "cv2"
     for module in package.rglob("*.py"):
-        lines = [line.strip() for line in module.read_text().splitlines()]
-        imports = [i for i, line in enumerate(lines) if line.startswith(("import pycolmap", "from pycolmap"))]
-        if not imports:
-            continue
-        first_semval = next((i for i, line in enumerate(lines)
-                             if line.startswith("import semval") or line.startswith("from semval")), None)
-        assert first_semval is not None and first_semval < imports[0], module
+        assert (module.parent / "__init__.py").exists(), f"{module} is outside a package"

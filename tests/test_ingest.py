@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from semval.ingest import ingest_folder, ingest_scene, ingest_video, read_manifest
 from semval.io import InputError
+from semval.sfm.ingest import ingest_folder, ingest_scene, ingest_video, read_manifest
 
 
 def _images(folder, n=3, size=(64, 48)):
@@ -43,7 +43,7 @@ def test_missing_and_empty_folders_name_the_folder(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_corrupt_image_fails_or_is_skipped_as_configured(tmp_path, capsys):
+def test_corrupt_image_fails_or_is_skipped_as_configured(tmp_path, caplog):
     src = _images(tmp_path / "src")
     (src / "broken.jpg").write_bytes(b"\xff\xd8 not really a jpeg")
     with pytest.raises(InputError, match="broken.jpg.*on_corrupt: skip"):
@@ -51,7 +51,7 @@ def test_corrupt_image_fails_or_is_skipped_as_configured(tmp_path, capsys):
     assert not (tmp_path / "out").exists(), "a failed ingest leaves no partial output"
     manifest = ingest_folder(src, tmp_path / "out", True, on_corrupt="skip")
     assert "broken.jpg" not in manifest.name.tolist() and len(manifest) == 3
-    assert "broken.jpg" in capsys.readouterr().err
+    assert "broken.jpg" in caplog.text
 
 
 def test_mixed_sizes_with_one_camera_is_an_error(tmp_path):
@@ -79,10 +79,10 @@ def test_video_frames_by_fps_and_max_frames(tmp_path):
     assert (manifest.width == 64).all()
 
 
-def test_short_video_warns_and_bad_video_fails(tmp_path, capsys):
+def test_short_video_warns_and_bad_video_fails(tmp_path, caplog):
     video = _video(tmp_path / "clip.avi", frames=3)
     manifest = ingest_video(video, tmp_path / "out", fps=None, max_frames=10)
-    assert len(manifest) == 3 and "fewer than max_frames" in capsys.readouterr().err
+    assert len(manifest) == 3 and "fewer than max_frames" in caplog.text
     bad = tmp_path / "bad.mp4"
     bad.write_bytes(b"nope")
     with pytest.raises(InputError, match="bad.mp4"):

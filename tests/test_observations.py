@@ -2,21 +2,33 @@
 
 from __future__ import annotations
 
-import semval  # noqa: F401  (import order: cv2 before pycolmap)
 import cv2
 import numpy as np
 import pandas as pd
 import pycolmap
 import pytest
-
 from hand_models import (
-    BUILDING, CAR, CLASS_NAMES, HEIGHT, ROAD, SKY, WIDTH, column_label_maps, hand_model, image_name,
+    BUILDING,
+    CAR,
+    CLASS_NAMES,
+    HEIGHT,
+    ROAD,
+    SKY,
+    WIDTH,
+    column_label_maps,
+    hand_model,
+    image_name,
 )
+
 from semval.classes import UNLABELLED_ID
 from semval.io import InputError
-from semval.observations import (
-    OBSERVATION_COLUMNS, build_observations, label_loader, read_observations,
-    write_labelled_points_csv, write_observations,
+from semval.validation.observations import (
+    OBSERVATION_COLUMNS,
+    build_observations,
+    label_loader,
+    read_observations,
+    write_labelled_points_csv,
+    write_observations,
 )
 
 # Column c of every label map has label COLUMN_LABELS[c]; 200 is no class of the table.

@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
-import semval  # noqa: F401  (cv2 before pycolmap)
 import numpy as np
 import open3d as o3d
 import pandas as pd
 
 from semval.classes import CITYSCAPES_ID
-from semval.occlusion import (CameraCentres, OccluderScene, OcclusionCheck, OcclusionOptions,
-                              flag_points, occluded_observations, occlusion, write_flagged_ply)
-from semval.surfaces import Surfaces, rectangle
-
+from semval.validation.occlusion import (
+    CameraCentres,
+    OccluderScene,
+    OcclusionCheck,
+    OcclusionOptions,
+    flag_points,
+    occluded_observations,
+    occlusion,
+    write_flagged_ply,
+)
+from semval.validation.surfaces import Surfaces, rectangle
 from tests.hand_models import hand_model
 
 BUILDING, VEGETATION = CITYSCAPES_ID["building"], CITYSCAPES_ID["vegetation"]
@@ -20,7 +26,7 @@ OPAQUE = [BUILDING, CITYSCAPES_ID["wall"], CITYSCAPES_ID["fence"]]
 # Cameras on the x axis at y = 0; a building wall in y = 5 spanning x in [-5, 5], z in [-5, 5].
 CENTRES = CameraCentres(np.array([1, 2, 3]), np.array([[0.0, 0, 0], [20.0, 0, 0], [-20.0, 0, 0]]))
 WALL = rectangle([-5, 5, -5], [10, 0, 0], [0, 0, 10], BUILDING)
-OPTIONS = OcclusionOptions(tolerance=0.1)
+OPTIONS = OcclusionOptions(tolerance_fraction=0.02, min_fraction=None, tolerance=0.1)  # the seed's rule
 
 
 def table(tracks: list[tuple[tuple[float, float, float], list[int]]]) -> pd.DataFrame:
@@ -38,10 +44,9 @@ def test_a_wall_between_camera_and_point_flags_the_point():
     assert occluded.tolist() == [True, False, False, False]
     assert occlusion(obs, CENTRES, WALL, OPAQUE, OPTIONS).tolist() == [True, True, False, False]
     # With a fraction rule instead, one of two occluded observations is not enough for 0.75.
-    by_fraction = OcclusionOptions(tolerance=0.1, min_occluded=None, min_fraction=0.75)
+    by_fraction = OcclusionOptions(tolerance_fraction=0.02, min_fraction=0.75, tolerance=0.1)
     assert not occlusion(obs, CENTRES, WALL, OPAQUE, by_fraction).any()
-    assert occlusion(obs, CENTRES, WALL, OPAQUE, OcclusionOptions(0.1, min_occluded=None,
-                                                                   min_fraction=0.5)).sum() == 2
+    assert occlusion(obs, CENTRES, WALL, OPAQUE, OcclusionOptions(0.02, 0.5, tolerance=0.1)).sum() == 2
 
 
 def test_transparent_surfaces_never_occlude():
@@ -77,7 +82,7 @@ def test_the_ray_continues_behind_the_points_own_surface():
     both = Surfaces.concatenate([WALL, crossing], "planes")
     obs = table([((2, 5.05, 1), [4])])
     assert occluded_observations(obs, centres, OccluderScene(both, OPAQUE), OPTIONS)[0].all()
-    no_skip = OcclusionOptions(tolerance=0.1, max_skips=0)
+    no_skip = OcclusionOptions(0.02, None, tolerance=0.1, max_skips=0)
     assert not occluded_observations(obs, centres, OccluderScene(both, OPAQUE), no_skip)[0].any()
 
 
@@ -115,7 +120,8 @@ def test_default_tolerance_scales_with_the_model():
         scaled = obs.assign(X=obs.X * factor, Y=obs.Y * factor, Z=obs.Z * factor)
         centres = CameraCentres(CENTRES.image_ids, CENTRES.centres * factor)
         wall = rectangle([-5 * factor, 5 * factor, -5 * factor], [10 * factor, 0, 0], [0, 0, 10 * factor], BUILDING)
-        occluded, tolerance = occluded_observations(scaled, centres, OccluderScene(wall, OPAQUE))
+        occluded, tolerance = occluded_observations(scaled, centres, OccluderScene(wall, OPAQUE),
+                                                    OcclusionOptions(tolerance_fraction=0.02, min_fraction=None))
         assert np.isclose(tolerance, 0.02 * 10.0 * factor)
         assert occluded.tolist() == [False, True, True]
     tight = occluded_observations(obs, CENTRES, OccluderScene(WALL, OPAQUE), OPTIONS)[0]

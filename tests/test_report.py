@@ -2,7 +2,7 @@
 
 import pandas as pd
 
-from semval.report import aggregate, stage_table
+from semval.report.tables import aggregate, stage_table
 from semval.statistics import rows_to_frame, statistics_row
 
 
@@ -31,8 +31,11 @@ def test_aggregate_writes_all_rows_and_both_documents(tmp_path):
     for i, row in enumerate(_rows()):
         paths.append(tmp_path / f"{i}.parquet")
         rows_to_frame([row]).to_parquet(paths[-1])
-    frame = aggregate(paths, tmp_path / "all.parquet", tmp_path / "r" / "s.md", tmp_path / "r" / "s.html")
+    provenance = tmp_path / "provenance.json"
+    provenance.write_text('{"software": {"pycolmap": "4.2.1"}, "models": {}, "config": {}}')
+    frame = aggregate(paths, tmp_path / "all.parquet", tmp_path / "r" / "s.md", tmp_path / "r" / "s.html", provenance)
     assert len(pd.read_parquet(tmp_path / "all.parquet")) == 2 == len(frame)
     md = (tmp_path / "r" / "s.md").read_text()
     assert "## Scene `sq`" in md and "| Statistic | global-seed0 | incremental-seed0 |" in md
     assert "<caption>" in (tmp_path / "r" / "s.html").read_text()
+    assert "| pycolmap | 4.2.1 |" in md

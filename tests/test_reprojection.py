@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import semval  # noqa: F401  (cv2 before pycolmap)
 import numpy as np
 import pycolmap
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_ID
-from semval.observations import build_observations
-from semval.occlusion import OccluderScene
-from semval.reprojection import ReprojectionOptions, reprojection_check, robust_z
-from semval.surfaces import rectangle
+from semval.validation.observations import build_observations
+from semval.validation.occlusion import OccluderScene
+from semval.validation.reprojection import ReprojectionOptions, reprojection_check, robust_z
+from semval.validation.surfaces import rectangle
 
 BUILDING, SKY, PERSON = CITYSCAPES_ID["building"], CITYSCAPES_ID["sky"], CITYSCAPES_ID["person"]
 W, H, F = 200, 150, 100.0
@@ -18,7 +17,8 @@ W, H, F = 200, 150, 100.0
 FACADE = rectangle([-3, -2, 10], [6, 0, 0], [0, 4, 0], BUILDING)
 NUM_IMAGES = 8
 BAD = 5  # image index whose model pose is wrong
-OPTIONS = ReprojectionOptions(tolerance=0.05, min_image_points=5)
+OPTIONS = ReprojectionOptions(point_threshold=0.5, image_z=3.5, min_image_points=5)
+TOLERANCE = 0.05
 
 
 def true_centre(i: int) -> np.ndarray:
@@ -33,7 +33,7 @@ def label_map(centre: np.ndarray) -> np.ndarray:
     return np.where((np.abs(x) <= 3) & (np.abs(y) <= 2), BUILDING, SKY).astype(np.uint8)
 
 
-def scene(points: np.ndarray, bad_offset=np.array([2.5, 0.0, 0.0])):
+def scene(points: np.ndarray, bad_offset=(2.5, 0.0, 0.0)):
     """Reconstruction (image BAD registered at a shifted pose), label maps from the true poses.
 
     Keypoints are the points' projections in the true images, where the features really are.
@@ -68,7 +68,7 @@ def facade_points() -> np.ndarray:
 def test_a_misregistered_image_is_an_outlier():
     rec, maps = scene(facade_points())
     obs = build_observations(rec, maps, CITYSCAPES_CLASSES).frame
-    result = reprojection_check(obs, rec, maps, num_classes=len(CITYSCAPES_CLASSES), options=OPTIONS)
+    result = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=len(CITYSCAPES_CLASSES))
     images = result.images.set_index("image_name")
     assert images["outlier"].tolist() == [i == BAD for i in range(NUM_IMAGES)]
     assert images.loc[f"im{BAD}.png", "conflict_score"] > 0.3
@@ -76,7 +76,7 @@ def test_a_misregistered_image_is_an_outlier():
     # With the pose right, no image stands out.
     rec_ok, _ = scene(facade_points(), bad_offset=np.zeros(3))
     obs_ok = build_observations(rec_ok, maps, CITYSCAPES_CLASSES).frame
-    assert not reprojection_check(obs_ok, rec_ok, maps, num_classes=19, options=OPTIONS).images["outlier"].any()
+    assert not reprojection_check(obs_ok, rec_ok, maps, None, TOLERANCE, OPTIONS, num_classes=19).images["outlier"].any()
 
 
 def test_a_point_whose_label_conflicts_elsewhere_gets_a_high_ratio():
@@ -87,7 +87,7 @@ def test_a_point_whose_label_conflicts_elsewhere_gets_a_high_ratio():
     first = np.flatnonzero(odd)[:2]
     obs.loc[first, "label_id"] = BUILDING  # two images mislabel it building: majority building
     obs.loc[np.flatnonzero(odd)[2:], "label_id"] = 255
-    result = reprojection_check(obs, rec, maps, num_classes=19, options=OPTIONS)
+    result = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=19)
     points_table = result.points.set_index("point3D_id")
     odd_id = int(obs["point3D_id"].max())
     assert points_table.loc[odd_id, "conflict_ratio"] == 1.0
@@ -106,15 +106,15 @@ def test_occluded_and_ignored_pixels_are_not_evidence():
     hidden = obs["point3D_id"].to_numpy() == obs["point3D_id"].max()
     obs.loc[hidden, "label_id"] = SKY
     hidden_id = int(obs["point3D_id"].max())
-    blind = reprojection_check(obs, rec, maps, num_classes=19, options=OPTIONS).points.set_index("point3D_id")
+    blind = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=19).points.set_index("point3D_id")
     assert blind.loc[hidden_id, "conflict_ratio"] == 1.0
-    with_surfaces = reprojection_check(obs, rec, maps, scene=OccluderScene(FACADE, [BUILDING]),
-                                       num_classes=19, options=OPTIONS).points.set_index("point3D_id")
+    with_surfaces = reprojection_check(obs, rec, maps, OccluderScene(FACADE, [BUILDING]), TOLERANCE, OPTIONS,
+                                       num_classes=19).points.set_index("point3D_id")
     assert with_surfaces.loc[hidden_id, "expected"] == 0 and not with_surfaces.loc[hidden_id, "flagged"]
     assert with_surfaces.drop(index=hidden_id)["expected"].min() > 0  # facade points stay visible
     # Pixels of ignored classes (a person in front) count neither way.
     people = {name: np.full_like(m, PERSON) for name, m in maps.items()}
-    ignored = reprojection_check(obs, rec, people, num_classes=19, ignore_ids=[PERSON], options=OPTIONS)
+    ignored = reprojection_check(obs, rec, people, None, TOLERANCE, OPTIONS, num_classes=19, ignore_ids=[PERSON])
     assert ignored.points["expected"].max() == 0 and not ignored.images["outlier"].any()
 
 

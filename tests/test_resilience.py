@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -20,7 +21,6 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
-
 from conftest import ROOT, TINY_SYNTHETIC
 
 SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
@@ -103,7 +103,7 @@ def test_provenance_records_versions_models_and_config(finished):
 
 
 def test_provenance_names_model_checksums(tmp_path):
-    from semval.provenance import model_checksums
+    from semval.report.provenance import model_checksums
 
     model = tmp_path / "m.onnx"
     model.write_bytes(b"not a network")
@@ -251,11 +251,17 @@ def test_a_run_with_no_points_left_after_validation(finished, tmp_path):
         cv2.imwrite(str(labels / label.name), np.full(shape, 10, np.uint8))  # 10 = sky
     run_dir = tmp_path / "run"
     seg = json.dumps({"masks": str(labels), "classes": "cityscapes"})
+    from semval.validation.stage import ValidationOutputs
+
+    outputs = ValidationOutputs.in_folder(run_dir)
     base = [sys.executable, "-m", "semval", "--log", str(tmp_path / "validate.log")]
     out = subprocess.run([*base, "validate", "--scene", "tiny", "--run", RUN,
                           "--model", str(src / "runs" / RUN / "sparse"),
                           "--result", str(src / "runs" / RUN / "reconstruction.json"), "--labels", str(labels),
-                          "--segmentation", seg, "--run-dir", str(run_dir)], capture_output=True, text=True)
+                          "--segmentation", seg,
+                          *[arg for name in outputs.names()
+                            for arg in (f"--{name.replace('_', '-')}", str(getattr(outputs, name)))]],
+                         capture_output=True, text=True)
     assert out.returncode == 0, (tmp_path / "validate.log").read_text()[-3000:]
     rows = pd.read_parquet(run_dir / "validation.parquet").set_index("stage")
     assert rows.loc["static", "points"] == 0 and rows.loc["validated", "points"] == 0
@@ -263,7 +269,7 @@ def test_a_run_with_no_points_left_after_validation(finished, tmp_path):
     out = subprocess.run([sys.executable, "-m", "semval", "statistics", "--scene", "tiny", "--run", RUN,
                           "--model", str(src / "runs" / RUN / "sparse"),
                           "--result", str(src / "runs" / RUN / "reconstruction.json"),
-                          "--output", str(stats), str(run_dir / "validation.parquet")],
+                          "--output", str(stats), "--gating", "none", str(run_dir / "validation.parquet")],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-3000:]
     table = pd.read_parquet(stats).set_index("stage")
@@ -324,7 +330,8 @@ def test_read_only_results_folder_fails_without_writing(finished, tmp_path):
         terminal = out.stdout + out.stderr
         assert out.returncode != 0
         assert "Write-protected output files" in terminal or "Read-only file system" in terminal, terminal[-1500:]
-        assert "statistics.parquet" in terminal
+        # the first job Snakemake finds with a write-protected output is named with its files
+        assert re.search(r"affected files:\n\s+results/", terminal), terminal[-1500:]
     finally:
         subprocess.run(["umount", str(target / "results")], check=False)
     assert _tree_digest(target / "results") == before

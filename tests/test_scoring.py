@@ -5,9 +5,15 @@ import pandas as pd
 import pycolmap
 import pytest
 
-import semval  # noqa: F401
-from semval.observations import build_observations
-from semval.scoring import gt_point_errors, precision_recall, score_observations, score_run, statistics_extra
+from semval.evaluation.options import EvaluationOptions
+from semval.evaluation.scoring import (
+    gt_point_errors,
+    precision_recall,
+    score_observations,
+    score_run,
+    statistics_extra,
+)
+from semval.validation.observations import build_observations
 
 W, H = 200, 150
 
@@ -80,7 +86,7 @@ def test_a_swapped_observation_makes_both_tracks_erroneous():
     gt, points = _gt_and_points()
     run = _run(gt, points, swap=(3, 4, 17))
     obs = _obs(run)
-    verdict = gt_point_errors(obs, gt, _sizes(run))
+    verdict = gt_point_errors(obs, gt, 4.0, _sizes(run))
     wrong = set(verdict.index[verdict.gt_erroneous])
     ids = sorted(verdict.index)
     assert wrong == {ids[4], ids[17]}
@@ -91,7 +97,7 @@ def test_a_swapped_observation_makes_both_tracks_erroneous():
 def test_keypoints_at_another_resolution_are_rescaled_to_the_gt_camera():
     gt, points = _gt_and_points()
     run = _run(gt, points, scale=0.5)
-    verdict = gt_point_errors(_obs(run), gt, _sizes(run))
+    verdict = gt_point_errors(_obs(run), gt, 4.0, _sizes(run))
     assert not verdict.gt_erroneous.any() and verdict.gt_max_error.max() < 1e-6
 
 
@@ -100,10 +106,10 @@ def test_threshold_is_configurable_and_images_not_in_gt_are_not_judged():
     run = _run(gt, points)
     obs = _obs(run)
     obs.loc[obs.image_name == "im2.jpg", "x"] += 8.0  # 8 px off in one image
-    assert gt_point_errors(obs, gt).gt_erroneous.all()
+    assert gt_point_errors(obs, gt, 4.0).gt_erroneous.all()
     assert not gt_point_errors(obs, gt, max_error=20.0).gt_erroneous.any()
     only_one = obs[obs.image_name.isin(["im1.jpg"])]
-    verdict = gt_point_errors(only_one, gt)
+    verdict = gt_point_errors(only_one, gt, 4.0)
     assert not verdict.gt_evaluable.any() and not verdict.gt_erroneous.any()
 
 
@@ -112,7 +118,7 @@ def test_a_point_behind_the_gt_cameras_fails():
     points[0] = [0.0, -30.0, 0.0]  # behind every camera: its projections fit exactly
     run = _run(gt, points)
     obs = _obs(run)
-    verdict = gt_point_errors(obs, gt)
+    verdict = gt_point_errors(obs, gt, 4.0)
     assert verdict.gt_erroneous.tolist() == [True, False, False]
     assert np.isinf(verdict.gt_max_error.iloc[0])
 
@@ -138,7 +144,7 @@ def test_stage_fractions_and_validators(tmp_path):
     obs["drop_consistent"] = swapped.to_numpy()
     obs["drop_static"] = obs.point3D_id.isin([ids[4], ids[9]]).to_numpy()
     obs["drop_validated"] = obs.drop_consistent | obs.drop_static
-    table = score_observations(obs, gt, _sizes(run)).set_index("stage")
+    table = score_observations(obs, gt, 4.0, _sizes(run)).set_index("stage")
     assert table.loc["raw", "gt_erroneous_points"] == 2
     assert table.loc["raw", "gt_erroneous_fraction"] == pytest.approx(2 / 30)
     assert table.loc["consistent", "gt_erroneous_points"] == 0  # the wrong observations are gone
@@ -155,7 +161,7 @@ def test_stage_fractions_and_validators(tmp_path):
     gt.write_binary(str(tmp_path / "gt"))
     obs.to_parquet(tmp_path / "observations.parquet")
     frame = score_run("s", "r", tmp_path / "sparse", tmp_path / "observations.parquet", tmp_path / "gt",
-                      tmp_path / "scoring.parquet")
+                      tmp_path / "scoring.parquet", EvaluationOptions.from_config())
     assert pd.read_parquet(tmp_path / "scoring.parquet").stage.tolist() == \
         ["raw", "consistent", "static", "validated"]
     assert frame.gt_fraction_within.notna().all()
@@ -178,5 +184,6 @@ def test_score_run_rejects_ground_truth_without_common_image_names(tmp_path):
     run, gt = model("a.jpg", tmp_path / "run"), model("other.jpg", tmp_path / "gt")
     pd.DataFrame({"point3D_id": []}).to_parquet(tmp_path / "obs.parquet")
     with pytest.raises(InputError, match="no image names in common"):
-        score_run("s", "r", run, tmp_path / "obs.parquet", gt, tmp_path / "scoring.parquet")
+        score_run("s", "r", run, tmp_path / "obs.parquet", gt, tmp_path / "scoring.parquet",
+                  EvaluationOptions.from_config())
     assert not (tmp_path / "scoring.parquet").exists()

@@ -22,15 +22,25 @@ from onnx import TensorProto, helper
 
 import semval
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_PALETTE, class_palette
-from semval.segmentation import (PRESETS, InferenceOptions, MaskImporter, ModelEntry, OnnxSegmenter,
-                                 SegmentationConfig, SegmentationError, chunk_items, label_source,
-                                 merge_fraction_tables, model_entry_from_config, segment_chunk,
-                                 write_parquet_atomic)
-from semval.segmentation import model_file
-from semval.segmentation.geometry import AxisCover, canvas_size, cover_axis
-from semval.segmentation.inference import winning_score
-from semval.io import write_bytes
-from semval.segmentation.outputs import blend_labels, write_outputs
+from semval.io import write_bytes, write_table
+from semval.semantics import (
+    PRESETS,
+    InferenceOptions,
+    MaskImporter,
+    ModelEntry,
+    OnnxSegmenter,
+    SegmentationConfig,
+    SegmentationError,
+    chunk_items,
+    label_source,
+    merge_fraction_tables,
+    model_entry_from_config,
+    model_file,
+    segment_chunk,
+)
+from semval.semantics.geometry import AxisCover, canvas_size, cover_axis
+from semval.semantics.inference import winning_score
+from semval.semantics.outputs import blend_labels, write_outputs
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_CLASSES = 4
@@ -329,7 +339,7 @@ def test_schema_defaults_match_the_dataclass_and_examples_validate():
     schema = yaml.safe_load((ROOT / "workflow" / "schemas" / "segmentation.schema.yaml").read_text())
     defaults = {key: spec["default"] for key, spec in schema["properties"].items()}
     parsed = SegmentationConfig.from_mapping(defaults)
-    assert parsed == SegmentationConfig()
+    assert parsed == SegmentationConfig.from_mapping({})
     examples = sorted((ROOT / "config" / "examples").glob("*.yaml"))
     assert {p.stem for p in examples} >= {"camvid", "sceaux", "strecha-herzjesu", "strecha-fountain"}
     for path in examples:
@@ -474,7 +484,7 @@ def test_segment_chunk_outputs_and_fraction_table(tmp_path, colour_scene):
         np.testing.assert_array_equal(labels[keep], expected[path.stem][keep])
         rows = table[table["image_name"] == path.name].sort_values("class_id")
         np.testing.assert_allclose(rows["fraction"], np.bincount(labels.ravel(), minlength=NUM_CLASSES) / labels.size)
-    assert not [p for p in out.rglob(".*")], "temp files left behind"
+    assert not list(out.rglob(".*")), "temp files left behind"
 
 
 def test_confidence_output_can_be_switched_off(tmp_path, colour_scene):
@@ -549,7 +559,7 @@ def test_chunks_and_merged_tables(tmp_path):
         chunk_items(["a"], 0)
     first = pd.DataFrame({"image_name": ["b", "b"], "class_id": [0, 1], "class_name": ["x", "y"], "fraction": [.5, .5]})
     second = first.assign(image_name="a")
-    write_parquet_atomic(second, tmp_path / "chunk1.parquet")
+    write_table(second, tmp_path / "chunk1.parquet")
     merged = merge_fraction_tables([first, tmp_path / "chunk1.parquet"])
     assert merged["image_name"].tolist() == ["a", "a", "b", "b"]
     with pytest.raises(SegmentationError, match=r"images \['b'\] appear in more than one chunk table"):
@@ -569,7 +579,7 @@ def test_png_writing_survives_pycolmap_imported_after_semval(tmp_path):
         "import semval\n"
         "import pycolmap\n"
         "from pathlib import Path\n"
-        "from semval.segmentation.outputs import write_image_atomic\n"
+        "from semval.semantics.outputs import write_image_atomic\n"
         "write_image_atomic(Path(sys.argv[1]), np.arange(64, dtype=np.uint8).reshape(8, 8))\n"
     )
     target = tmp_path / "labels.png"
@@ -579,3 +589,30 @@ def test_png_writing_survives_pycolmap_imported_after_semval(tmp_path):
     np.testing.assert_array_equal(cv2.imread(str(target), cv2.IMREAD_UNCHANGED),
                                   np.arange(64, dtype=np.uint8).reshape(8, 8))
     assert semval.__version__
+
+
+def test_more_images_than_the_planned_chunks_is_one_line_naming_the_fix(tmp_path):
+    """Chunks are planned from the config before ingest; a manifest that needs more (a video
+    header that undercounted) fails on the last planned chunk, and a chunk past the end of a
+    shorter manifest is an empty table."""
+    from semval.io import InputError
+    from semval.semantics.chunks import segment_stage
+
+    images = tmp_path / "images"
+    images.mkdir()
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    names = [f"{i:04d}.png" for i in range(5)]
+    for name in names:
+        cv2.imwrite(str(images / name), np.zeros((8, 8, 3), np.uint8))
+        cv2.imwrite(str(masks / name), np.zeros((8, 8), np.uint8))
+    manifest = tmp_path / "manifest.csv"
+    pd.DataFrame({"name": names, "width": 8, "height": 8, "sha1": ""}).to_csv(manifest, index=False)
+    seg = {"masks": str(masks), "classes": "cityscapes", "chunk_size": 2}
+    with pytest.raises(InputError, match=r"5 images need 3 chunks, 2 were planned.*set max_frames"):
+        segment_stage(seg, images, manifest, 1, 2, tmp_path / "c1", tmp_path / "c1.parquet", 1)
+    table = segment_stage(seg, images, manifest, 3, 4, tmp_path / "c3", tmp_path / "c3.parquet", 1)
+    assert table.empty and pd.read_parquet(tmp_path / "c3.parquet").empty
+    first = segment_stage(seg, images, manifest, 0, 3, tmp_path / "c0", tmp_path / "c0.parquet", 1)
+    assert sorted(first.image_name.unique()) == names[:2]
+    assert sorted(p.name for p in (tmp_path / "c0" / "labels").iterdir()) == names[:2]

@@ -8,9 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-import semval  # noqa: F401
 from semval.classes import CITYSCAPES_ID
-from semval.segmentation import PRESETS, segment_chunk
+from semval.semantics import PRESETS, segment_chunk
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CAMVID = SHARED / "data" / "camvid-0016E5"

@@ -3,13 +3,14 @@
 import numpy as np
 import pycolmap
 import pytest
-
-from semval.evaluation import camera_errors
-from semval.sfm import FeatureOptions, build_database, load_model, reconstruct, run_id
-from semval.statistics import statistics_row
-from semval.synthetic import SyntheticOptions, camera_prior, image_names
-
 from conftest import TINY_SYNTHETIC
+
+from semval.evaluation.cameras import camera_errors
+from semval.sfm.features import FeatureOptions, build_database
+from semval.sfm.mapping import load_model, reconstruct, run_id
+from semval.statistics import statistics_row
+from semval.synthetic.render import camera_prior, image_names
+from semval.synthetic.scene import SyntheticOptions
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,6 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
-
 from conftest import ROOT, TINY_SYNTHETIC
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "slurm"))

@@ -34,8 +34,8 @@ def test_model_statistics_equal_pycolmap_summary():
     assert stats["points"] == 6 and stats["observations"] == 3 * 3 + 3 * 2
     assert np.isclose(stats["mean_track_length"], 2.5)
     assert np.isclose(stats["mean_observations_per_image"], 15 / 3)
-    assert np.isclose(stats["mean_reprojection_error"], rec.compute_mean_reprojection_error())
-    assert stats["mean_reprojection_error"] > 0.3
+    # every keypoint is 0.3 px off its exact projection in x and in y
+    assert np.isclose(stats["mean_reprojection_error"], 0.3 * np.sqrt(2), atol=1e-6)
     assert f"{stats['points']}" in rec.summary()
 
 

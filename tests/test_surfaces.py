@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
-import semval  # noqa: F401  (cv2 before pycolmap)
 import numpy as np
 import open3d as o3d
 import pandas as pd
 import pytest
 
 from semval.classes import CITYSCAPES_ID, CITYSCAPES_PALETTE
-from semval.surfaces import (MeshOptions, build_surfaces, extract_planes, majority_points, mesh_surface,
-                             rectangle, surface_precision, write_surfaces_ply)
+from semval.validation.surfaces import (
+    MeshOptions,
+    PlaneOptions,
+    build_surfaces,
+    extract_planes,
+    majority_points,
+    mesh_surface,
+    rectangle,
+    surface_precision,
+    write_surfaces_ply,
+)
 
 BUILDING, WALL, VEGETATION = CITYSCAPES_ID["building"], CITYSCAPES_ID["wall"], CITYSCAPES_ID["vegetation"]
+PLANES = PlaneOptions(cell_fraction=0.05)
 
 
 def wall_points(rng, corner, edge_u, edge_v, n, noise=0.01):
@@ -34,7 +43,7 @@ def two_walls(rng):
 
 def test_planes_are_found_labelled_and_bounded_to_their_inliers():
     xyz, labels = two_walls(np.random.default_rng(0))
-    surfaces = extract_planes(xyz, labels, scale=10.0)
+    surfaces = extract_planes(xyz, labels, PLANES, scale=10.0)
     assert surfaces.num_surfaces == 2
     assert sorted(surfaces.surface_label.tolist()) == sorted([BUILDING, WALL])
     facade = int(np.flatnonzero(surfaces.surface_label == BUILDING)[0])
@@ -48,7 +57,7 @@ def test_planes_are_found_labelled_and_bounded_to_their_inliers():
 
 def test_plane_ransac_runs_on_one_open3d_thread_and_restores_the_setting(monkeypatch):
     """Multi-threaded segment_plane gave 12 or 14 planes for the same run: RANSAC must run on one thread."""
-    import semval.surfaces as surfaces_module
+    import semval.validation.surfaces as surfaces_module
 
     threads_seen = []
 
@@ -60,10 +69,10 @@ def test_plane_ransac_runs_on_one_open3d_thread_and_restores_the_setting(monkeyp
     monkeypatch.setattr(surfaces_module.o3d.geometry, "PointCloud", RecordingCloud)
     before = o3d.utility.get_max_threads()
     xyz, labels = two_walls(np.random.default_rng(0))
-    first = extract_planes(xyz, labels, scale=10.0)
+    first = extract_planes(xyz, labels, PLANES, scale=10.0)
     assert threads_seen and set(threads_seen) == {1}
     assert o3d.utility.get_max_threads() == before
-    second = extract_planes(xyz, labels, scale=10.0)
+    second = extract_planes(xyz, labels, PLANES, scale=10.0)
     np.testing.assert_array_equal(first.planes, second.planes)
     np.testing.assert_array_equal(first.vertices, second.vertices)
 
@@ -73,7 +82,7 @@ def test_a_gap_between_two_inlier_clusters_stays_open():
     rng = np.random.default_rng(1)
     left = wall_points(rng, [-10, 5, 0], np.array([3.0, 0, 0]), np.array([0, 0, 3.0]), 300)
     right = wall_points(rng, [1, 5, 0], np.array([3.0, 0, 0]), np.array([0, 0, 3.0]), 300)
-    surfaces = extract_planes(np.vstack([left, right]), np.full(600, BUILDING, np.uint8), scale=10.0)
+    surfaces = extract_planes(np.vstack([left, right]), np.full(600, BUILDING, np.uint8), PLANES, scale=10.0)
     assert surfaces.num_surfaces == 1
     centres = surfaces.vertices[surfaces.triangles].mean(axis=1)
     assert not np.any((centres[:, 0] > -5.5) & (centres[:, 0] < 0.5))
@@ -89,7 +98,7 @@ def test_build_surfaces_uses_only_points_with_an_opaque_majority():
                         "label_id": labels[rows]})
     points = majority_points(obs)
     assert len(points.xyz) == len(xyz) and np.array_equal(points.label_id, labels)
-    surfaces = build_surfaces(obs, [BUILDING, WALL], scale=10.0)
+    surfaces = build_surfaces(obs, [BUILDING, WALL], PLANES, scale=10.0)
     assert surfaces.surface_label.tolist() == [BUILDING]
 
 
@@ -116,7 +125,7 @@ def test_precision_against_a_reference_mesh():
 
 def test_surfaces_ply_is_coloured_by_class(tmp_path):
     xyz, labels = two_walls(np.random.default_rng(4))
-    surfaces = extract_planes(xyz, labels, scale=10.0)
+    surfaces = extract_planes(xyz, labels, PLANES, scale=10.0)
     path = tmp_path / "surfaces.ply"
     assert write_surfaces_ply(surfaces, path, CITYSCAPES_PALETTE) == len(surfaces.triangles)
     mesh = o3d.io.read_triangle_mesh(str(path))

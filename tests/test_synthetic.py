@@ -7,7 +7,8 @@ import numpy as np
 import pycolmap
 
 from semval.classes import CITYSCAPES_ID
-from semval.synthetic import SyntheticOptions, build_scene, camera_prior, image_names, render_scene
+from semval.synthetic.render import camera_prior, image_names, render_scene
+from semval.synthetic.scene import SyntheticOptions, build_scene
 
 
 def _digest(folder):
@@ -16,7 +17,7 @@ def _digest(folder):
 
 def test_outputs_and_labels(tiny_scene):
     names = sorted(p.name for p in (tiny_scene / "images").iterdir())
-    assert names == image_names(SyntheticOptions(num_images=12))
+    assert names == image_names(SyntheticOptions.from_config({"num_images": 12}))
     labels = cv2.imread(str(tiny_scene / "labels" / "frame_0000.png"), cv2.IMREAD_UNCHANGED)
     image = cv2.imread(str(tiny_scene / "images" / "frame_0000.jpg"))
     assert labels.shape == image.shape[:2] == (240, 320)
@@ -56,7 +57,7 @@ def test_gt_cameras_project_like_the_renderer(tiny_scene):
 
 
 def test_render_is_deterministic(tmp_path):
-    opts = SyntheticOptions(num_images=2, width=96, height=72, seed=5, people=1)
+    opts = SyntheticOptions.from_config({"num_images": 2, "width": 96, "height": 72, "seed": 5, "people": 1})
     render_scene(opts, tmp_path / "a")
     render_scene(opts, tmp_path / "b")
     for sub in ("images", "labels"):
@@ -66,10 +67,11 @@ def test_render_is_deterministic(tmp_path):
 
 
 def test_duplicated_facades_share_textures_and_distinct_do_not():
-    dup = build_scene(SyntheticOptions(duplicate_facades=True, distinguishing_objects=0, texture_px_per_m=32))
+    dup = build_scene(SyntheticOptions.from_config(
+        {"duplicate_facades": True, "distinguishing_objects": 0, "texture_px_per_m": 32}))
     facades = [m for m in dup.materials if m.kind == "facade"]
     assert facades[0].texture == facades[2].texture and facades[1].texture == facades[3].texture
-    distinct = build_scene(SyntheticOptions(duplicate_facades=False, texture_px_per_m=32))
+    distinct = build_scene(SyntheticOptions.from_config({"duplicate_facades": False, "texture_px_per_m": 32}))
     textures = [m.texture for m in distinct.materials if m.kind == "facade"]
     assert len(set(textures)) == 4
     a, b = (distinct.textures[t] for t in textures[:2])
@@ -77,7 +79,7 @@ def test_duplicated_facades_share_textures_and_distinct_do_not():
 
 
 def test_graffiti_breaks_the_copy_on_one_side_only():
-    opts = SyntheticOptions(duplicate_facades=True, distinguishing_objects=4, texture_px_per_m=32)
+    opts = SyntheticOptions.from_config({"duplicate_facades": True, "distinguishing_objects": 4, "texture_px_per_m": 32})
     scene = build_scene(opts)
     facades = [m for m in scene.materials if m.kind == "facade"]
     assert facades[0].texture != facades[2].texture  # wall 0 carries the graffiti
@@ -86,7 +88,7 @@ def test_graffiti_breaks_the_copy_on_one_side_only():
 
 
 def test_camera_prior_matches_model_parameter_order():
-    opts = SyntheticOptions(width=640, height=480, fov_degrees=90.0)
+    opts = SyntheticOptions.from_config({"width": 640, "height": 480, "fov_degrees": 90.0})
     f, cx, cy, k = (float(v) for v in camera_prior(opts, "SIMPLE_RADIAL").split(","))
     assert (round(f, 3), cx, cy, k) == (320.0, 320.0, 240.0, 0.0)
     assert camera_prior(opts, "PINHOLE").count(",") == 3

@@ -6,11 +6,11 @@ import cv2
 import numpy as np
 import pandas as pd
 import pycolmap
-
 from hand_models import HEIGHT, hand_model, image_name
+
 from semval.classes import CITYSCAPES_ID
 from semval.statistics import model_statistics
-from semval.validation import validate_run
+from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run
 
 BUILDING, CAR, ROAD = CITYSCAPES_ID["building"], CITYSCAPES_ID["car"], CITYSCAPES_ID["road"]
 
@@ -42,7 +42,7 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
     rec = hand_model(tracks)
     model, result = _run(tmp_path, rec)
     frame = validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
-                         tmp_path / "run")
+                         ValidationOutputs.in_folder(tmp_path / "run"), ValidationOptions.from_config())
     rows = frame.set_index("stage")
     assert list(rows.index) == ["consistent", "static", "unoccluded", "validated", "reprojection"]
     assert rows.loc["consistent", "points"] == 3 and rows.loc["consistent", "violation_points"] == 3
@@ -50,7 +50,12 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
     assert rows.loc["static", "points"] == 3
     assert rows.loc["validated", "points"] == 2
     assert rows.loc["unoccluded", "points"] == 4  # no opaque surface can be built from 4 points
-    assert rows.loc["reprojection", "points"] == 4 and rows.loc["reprojection", "flagged_points"] >= 0
+    assert rows.loc["reprojection", "points"] == 4
+    # the check judges the two points the validated model keeps, but no image of a 4-point model
+    # is expected to see the 20 points it takes to judge an image, so nothing is flagged
+    assert rows.loc["reprojection", "flagged_points"] == 0 and rows.loc["reprojection", "outlier_images"] == 0
+    reprojected = pd.read_parquet(tmp_path / "run" / "reprojection_points.parquet")
+    assert reprojected.point3D_id.tolist() == [1, 2] and (reprojected.expected == 0).all()
     for stage in ("consistent", "static", "unoccluded", "validated"):
         written = pycolmap.Reconstruction(str(tmp_path / "run" / stage))
         for key, value in model_statistics(written).items():
@@ -64,7 +69,8 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
 
 def test_a_failed_run_still_gets_its_outputs(tmp_path):
     model, result = _run(tmp_path, None, status="failed")
-    frame = validate_run("s", "global-seed0", model, result, tmp_path / "labels", {}, tmp_path / "run")
+    frame = validate_run("s", "global-seed0", model, result, tmp_path / "labels", {},
+                         ValidationOutputs.in_folder(tmp_path / "run"), ValidationOptions.from_config())
     assert (frame.status == "failed").all() and (frame.points == 0).all()
     assert frame.reason.iloc[0] == "registered no images"
     for name in ("observations.parquet", "labelled_points.csv", "points_raw.ply", "validation.parquet"):
@@ -72,3 +78,30 @@ def test_a_failed_run_still_gets_its_outputs(tmp_path):
     assert all((tmp_path / "run" / stage).is_dir()
                for stage in ("consistent", "static", "unoccluded", "validated"))
     assert set(frame.stage) == {"consistent", "static", "unoccluded", "validated", "reprojection"}
+
+
+def test_reprojection_uses_the_occlusion_tolerance(tmp_path, monkeypatch):
+    """One config key, validation.occlusion_tolerance_fraction, sets what both checks count as
+    occluded: the reprojection check gets the occlusion check's tolerance in model units."""
+    import semval.validation.stage as stage
+    from semval.validation.occlusion import CameraCentres, median_distance
+
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(labels / f"{image_name(i)[:-4]}.png"), np.full((HEIGHT, 8), BUILDING, np.uint8))
+    rec = hand_model([[(0, 1.5, 1.0), (1, 2.5, 2.0), (2, 3.5, 3.0)], [(0, 4.5, 1.0), (1, 5.5, 2.0)]])
+    model, result = _run(tmp_path, rec)
+    seen = {}
+    real = stage.reprojection_check
+
+    def spy(obs, rec, labels, scene, tolerance, options, **kwargs):
+        seen["tolerance"], seen["median"] = tolerance, median_distance(obs, CameraCentres.from_reconstruction(rec))
+        return real(obs, rec, labels, scene, tolerance, options, **kwargs)
+
+    monkeypatch.setattr(stage, "reprojection_check", spy)
+    for fraction in (0.05, 0.2):
+        options = ValidationOptions.from_config({"occlusion_tolerance_fraction": fraction})
+        validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
+                     ValidationOutputs.in_folder(tmp_path / f"run-{fraction}"), options)
+        assert np.isclose(seen["tolerance"], fraction * seen["median"]) and seen["median"] > 0

@@ -6,11 +6,15 @@ from functools import partial
 
 import numpy as np
 import pytest
-
 from hand_models import BUILDING, CAR, CLASS_NAMES, GROUPS, ROAD, SKY, votes_frame
+
 from semval.classes import UNLABELLED_ID as UNL
-from semval.validators import (
-    apply_in_sequence, group_label_ids, label_votes, motion_removal, semantic_consistency,
+from semval.validation.validators import (
+    apply_in_sequence,
+    group_label_ids,
+    label_votes,
+    motion_removal,
+    semantic_consistency,
     violation_points,
 )
 

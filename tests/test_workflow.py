@@ -10,10 +10,9 @@ import pandas as pd
 import pycolmap
 import pytest
 import yaml
+from conftest import ROOT, TINY_SYNTHETIC
 
 from semval.statistics import COLUMNS, model_statistics
-
-from conftest import ROOT, TINY_SYNTHETIC
 
 SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
 
@@ -141,7 +140,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     assert scored.gt_erroneous_fraction.notna().all()
     index = (res / "report" / "index.html").read_text()
     assert "data:image/png;base64," in index
-    from semval.html_report import SECTIONS
+    from semval.report.html import SECTIONS
 
     assert all(f"id='tiny-{key}'" in index for key in SECTIONS)
     assert "Gated vs ungated runs" in index and "inliers after gating" not in index  # titles are in PNGs

@@ -174,7 +174,7 @@ class LocalSlurm:
     linked_conf: bool = False                     # we made SYSTEM_CONF
 
     @classmethod
-    def start(cls, timeout: float = 60) -> "LocalSlurm":
+    def start(cls, timeout: float = 60) -> LocalSlurm:
         ensure_installed()
         state = Path(tempfile.mkdtemp(prefix="semval-slurm-"))
         os.chmod(state, 0o755)

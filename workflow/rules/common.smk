@@ -2,12 +2,14 @@
 
 import functools
 import json
+import os
 import sys
+from pathlib import Path
 
 from snakemake_interface_executor_plugins.settings import DeploymentMethod
 
-from semval.ingest import image_count_hint
-from semval.sfm import run_id
+from semval.sfm.ingest import image_count_hint
+from semval.sfm.mapping import run_id
 
 SCENES = sorted(config["scenes"])
 RUNS = {
@@ -17,14 +19,16 @@ RUNS = {
     for gating in config["runs"]["gating"]
 }
 
-# With --sdm conda every rule runs in envs/semval.yaml, so `python` is that env's; otherwise
-# the interpreter running Snakemake (the project's .venv) runs the stages too.
-PYTHON = (
-    "python"
-    if DeploymentMethod.CONDA in workflow.deployment_settings.deployment_method
-    else sys.executable
-)
-STAGE = f"{PYTHON} -m semval"
+# Every rule runs one stage as `semval STAGE` (semval/cli.py). With --sdm conda the rules
+# run in envs/semval.yaml, whose PATH has it first; otherwise it is the entry point beside
+# the interpreter running Snakemake (the project's .venv), which need not be on the user's
+# PATH: it is put first here, and local and cluster jobs inherit the environment.
+envvars:
+    "PATH",
+
+
+if DeploymentMethod.CONDA not in workflow.deployment_settings.deployment_method:
+    os.environ["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), os.environ.get("PATH", "")])
 CONDA_ENV = "../../envs/semval.yaml"
 
 
@@ -93,10 +97,25 @@ def scaled_runtime(base_min, per_image_min):
 
 def segmentation_config(scene):
     """The scene's segmentation block (a synthetic scene defaults to importing its GT labels)."""
-    from semval.labels import scene_segmentation
+    from semval.semantics.chunks import scene_segmentation
 
     synthetic = f"results/{scene}/synthetic" if is_synthetic(scene) else None
     return scene_segmentation(scene_config(scene), synthetic)
+
+
+def label_source_files(scene):
+    """The files a scene's labels come from, so a changed model or mask folder reruns segment:
+    the network file (where it can be found; if not, the stage says so in one line) or the
+    user's mask folder (a synthetic scene's masks are inside its rendered folder)."""
+    from semval.semantics import SegmentationConfig, SegmentationError, locate_model, model_entry_from_config
+
+    seg = SegmentationConfig.from_mapping(segmentation_config(scene))
+    if seg.masks is not None:
+        return [] if is_synthetic(scene) else [seg.masks]
+    try:
+        return [str(locate_model(model_entry_from_config(seg.model)))]
+    except SegmentationError:
+        return []
 
 
 def segmentation_json(wildcards):
@@ -106,11 +125,36 @@ def segmentation_json(wildcards):
 def planned_chunks(scene):
     """The scene's number of segment jobs, planned from its image count before ingest (so that
     `snakemake --until segment` sees every job up front)."""
-    from semval.labels import chunk_count
+    from semval.semantics.chunks import chunk_count
 
     return chunk_count(images_of(scene), segmentation_config(scene))
 
 
 def segment_chunks(wildcards):
+    """Every chunk's table; each stands beside the chunk's folder of label maps."""
     return [f"results/{wildcards.scene}/segmentation/chunk-{i:04d}.parquet"
             for i in range(planned_chunks(wildcards.scene))]
+
+
+def segment_chunk_dirs(wildcards):
+    return [table.removesuffix(".parquet") for table in segment_chunks(wildcards)]
+
+
+def block_json(name):
+    """A config block as JSON for a stage's --options (defaults filled by the schema)."""
+    return json.dumps(config[name], sort_keys=True)
+
+
+def scored_ground_truth(wildcards):
+    if not has_ground_truth(wildcards.scene):
+        raise WorkflowError(f"scene '{wildcards.scene}' has no ground truth: nothing to score")
+    return ground_truth_input(wildcards)
+
+
+def run_files(scene, name):
+    return [f"results/{scene}/runs/{run}/{name}" for run in sorted(RUNS)]
+
+
+def gated_files(name):
+    """The scenes' gating tables, which exist when runs.gating has semantic."""
+    return expand(f"results/{{scene}}/{name}", scene=SCENES) if "semantic" in config["runs"]["gating"] else []

@@ -6,28 +6,17 @@ GT_SCENES = [scene for scene in SCENES if has_ground_truth(scene)]
 EVALUATION_TARGETS = ["results/report/index.html"]
 
 
-def scored_ground_truth(wildcards):
-    if not has_ground_truth(wildcards.scene):
-        raise WorkflowError(f"scene '{wildcards.scene}' has no ground truth: nothing to score")
-    return ground_truth_input(wildcards)
-
-
-def run_files(scene, name):
-    return [f"results/{scene}/runs/{run}/{name}" for run in sorted(RUNS)]
-
-
 rule score_run:
     input:
-        model="results/{scene}/runs/{run}/sparse",
-        observations="results/{scene}/runs/{run}/observations.parquet",
-        stages="results/{scene}/runs/{run}/validation.parquet",
+        model=rules.reconstruct.output.model,
+        observations=rules.validate.output.observations,
+        stages=rules.validate.output.rows,
         ground_truth=scored_ground_truth,
     output:
         "results/{scene}/runs/{run}/scoring.parquet",
     params:
         ground_truth=ground_truth_model,
-        max_error=config.get("evaluation", {}).get("max_reprojection_error", 4.0),
-        threshold=config.get("evaluation", {}).get("threshold_fraction", 0.05),
+        options=block_json("evaluation"),
     log:
         "results/{scene}/logs/score-{run}.log",
     benchmark:
@@ -39,10 +28,9 @@ rule score_run:
     conda:
         CONDA_ENV
     shell:
-        "{PYTHON} -m semval.scoring --log {log} --scene {wildcards.scene:q} --run {wildcards.run}"
+        "semval --log {log} score --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --observations {input.observations}"
-        " --ground-truth {params.ground_truth:q} --output {output}"
-        " --max-error {params.max_error} --threshold-fraction {params.threshold}"
+        " --ground-truth {params.ground_truth:q} --output {output} --options {params.options:q}"
 
 
 rule compare_runs:
@@ -55,7 +43,7 @@ rule compare_runs:
         ranking="results/{scene}/comparison/ranking.parquet",
     params:
         runs=lambda wc: " ".join(f"--run {run} results/{wc.scene}/runs/{run}/sparse" for run in sorted(RUNS)),
-        threshold=config.get("evaluation", {}).get("threshold_fraction", 0.05),
+        options=block_json("evaluation"),
     log:
         "results/{scene}/logs/compare_runs.log",
     benchmark:
@@ -67,20 +55,23 @@ rule compare_runs:
     conda:
         CONDA_ENV
     shell:
-        "{PYTHON} -m semval.compare --log {log} --scene {wildcards.scene:q} {params.runs}"
+        "semval --log {log} compare --scene {wildcards.scene:q} {params.runs}"
         " --manifest {input.manifest} --pairs {output.pairs} --ranking {output.ranking}"
-        " --threshold-fraction {params.threshold} {input.statistics}"
+        " --options {params.options:q} {input.statistics}"
 
 
 rule report:
     input:
-        statistics="results/statistics.parquet",
+        statistics=rules.aggregate.output.table,
         rankings=expand("results/{scene}/comparison/ranking.parquet", scene=SCENES),
         pairs=expand("results/{scene}/comparison/pairs.parquet", scene=SCENES),
         scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
         observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
+        models=[f for scene in SCENES for f in run_files(scene, "sparse")],
         classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
         databases=expand("results/{scene}/database.db", scene=SCENES),
+        gating=gated_files("gating.parquet"),
+        gating_pairs=gated_files("gating_pairs.parquet"),
     output:
         html="results/report/index.html",
         figures=report(
@@ -104,5 +95,5 @@ rule report:
     conda:
         CONDA_ENV
     shell:
-        "{PYTHON} -m semval.html_report --log {log} --results results --statistics {input.statistics}"
+        "semval --log {log} report --results results --statistics {input.statistics}"
         " --output {output.html} --figures {output.figures} {params.scenes}"

@@ -1,11 +1,11 @@
-# Per-run statistics and the aggregated tables of every scene and run.
+# Per-run statistics, provenance, and the aggregated tables of every scene and run.
 
 
 rule statistics:
     input:
-        model="results/{scene}/runs/{run}/sparse",
-        result="results/{scene}/runs/{run}/reconstruction.json",
-        stages="results/{scene}/runs/{run}/validation.parquet",
+        model=rules.reconstruct.output.model,
+        result=rules.reconstruct.output.result,
+        stages=rules.validate.output.rows,
         scoring=lambda wc: f"results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else [],
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
@@ -23,24 +23,41 @@ rule statistics:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
+        "semval --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --result {input.result} --output {output} {params.scoring}"
         " --gating {params.gating} {input.stages}"
 
 
+rule provenance:
+    input:
+        # the model files whose sha256 it records (mask folders are recorded by path only)
+        models=lambda wc: [f for scene in SCENES for f in label_source_files(scene) if not Path(f).is_dir()],
+    output:
+        "results/report/provenance.json",
+    params:
+        config=lambda wc: json.dumps(config, sort_keys=True, default=str),
+    log:
+        "results/logs/provenance.log",
+    threads: 1
+    resources:
+        mem_mb=1000,
+        runtime=10,
+    conda:
+        CONDA_ENV
+    shell:
+        "semval --log {log} provenance --config {params.config:q} --results results --output {output}"
+
+
 rule aggregate:
     input:
-        expand("results/{scene}/runs/{run}/statistics.parquet", scene=SCENES, run=sorted(RUNS)),
+        tables=expand("results/{scene}/runs/{run}/statistics.parquet", scene=SCENES, run=sorted(RUNS)),
+        provenance=rules.provenance.output,
     output:
         table="results/statistics.parquet",
         markdown="results/report/statistics.md",
         html="results/report/statistics.html",
-        provenance="results/report/provenance.json",
-    params:
-        config=lambda wc: json.dumps(config, sort_keys=True, default=str),
     log:
-        main="results/logs/aggregate.log",
-        provenance="results/logs/provenance.log",
+        "results/logs/aggregate.log",
     benchmark:
         "results/benchmarks/aggregate.tsv"
     threads: 1
@@ -50,7 +67,5 @@ rule aggregate:
     conda:
         CONDA_ENV
     shell:
-        "{PYTHON} -m semval.provenance --log {log.provenance} --config {params.config:q}"
-        " --output {output.provenance} && "
-        "{STAGE} --log {log.main} aggregate --output {output.table} --markdown {output.markdown}"
-        " --html {output.html} {input}"
+        "semval --log {log} aggregate --output {output.table} --markdown {output.markdown}"
+        " --html {output.html} --provenance {input.provenance} {input.tables}"

@@ -3,11 +3,13 @@
 
 rule segment:
     input:
-        images="results/{scene}/images",
-        manifest="results/{scene}/manifest.csv",
+        images=rules.ingest.output.images,
+        manifest=rules.ingest.output.manifest,
         synthetic=synthetic_dir,
+        label_source=lambda wc: label_source_files(wc.scene),
     output:
-        "results/{scene}/segmentation/chunk-{chunk}.parquet",
+        table="results/{scene}/segmentation/chunk-{chunk}.parquet",
+        maps=directory("results/{scene}/segmentation/chunk-{chunk}"),
     wildcard_constraints:
         chunk=r"\d{4}",
     params:
@@ -25,16 +27,20 @@ rule segment:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} segment --segmentation {params.segmentation:q} --images {input.images}"
-        " --manifest {input.manifest} --chunk {params.chunk} --chunks {params.chunks} --scene-dir results/{wildcards.scene}"
-        " --output {output} --threads {threads}"
+        "semval --log {log} segment --segmentation {params.segmentation:q} --images {input.images}"
+        " --manifest {input.manifest} --chunk {params.chunk} --chunks {params.chunks}"
+        " --output-dir {output.maps} --output {output.table} --threads {threads}"
 
 
 rule class_fractions:
     input:
-        segment_chunks,
+        tables=segment_chunks,
+        maps=segment_chunk_dirs,
     output:
-        "results/{scene}/class_fractions.parquet",
+        table="results/{scene}/class_fractions.parquet",
+        labels=directory("results/{scene}/labels"),
+        confidence=directory("results/{scene}/confidence"),
+        labels_vis=directory("results/{scene}/labels_vis"),
     log:
         "results/{scene}/logs/class_fractions.log",
     threads: 1
@@ -44,14 +50,15 @@ rule class_fractions:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} class-fractions --output {output} {input}"
+        "semval --log {log} class-fractions --output {output.table} --labels {output.labels}"
+        " --confidence {output.confidence} --labels-vis {output.labels_vis} {input.tables}"
 
 
 rule validate:
     input:
         model="results/{scene}/runs/{run}/sparse",
         result="results/{scene}/runs/{run}/reconstruction.json",
-        labels="results/{scene}/class_fractions.parquet",
+        labels=rules.class_fractions.output.labels,
     output:
         observations="results/{scene}/runs/{run}/observations.parquet",
         csv="results/{scene}/runs/{run}/labelled_points.csv",
@@ -68,14 +75,9 @@ rule validate:
         ply_validated="results/{scene}/runs/{run}/points_validated.ply",
     params:
         segmentation=segmentation_json,
-        min_track_length=config["validation"]["min_track_length"],
-        tolerance=config["validation"]["occlusion_tolerance_fraction"],
-        point_threshold=config["validation"]["reprojection_point_threshold"],
-        outlier_z=config["validation"]["outlier_z"],
-        cell=config["validation"]["surface_cell_fraction"],
-        min_fraction=("--any-occluded-observation"
-                      if config["validation"]["occlusion_min_fraction"] is None
-                      else f"--occlusion-min-fraction {config['validation']['occlusion_min_fraction']}"),
+        options=block_json("validation"),
+        outputs=lambda wc, output: " ".join(
+            f"--{name.replace('_', '-')} {path}" for name, path in output.items()),
     log:
         "results/{scene}/logs/validate-{run}.log",
     benchmark:
@@ -87,9 +89,6 @@ rule validate:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} validate --scene {wildcards.scene:q} --run {wildcards.run}"
-        " --model {input.model} --result {input.result} --labels results/{wildcards.scene}/labels"
-        " --segmentation {params.segmentation:q} --run-dir results/{wildcards.scene}/runs/{wildcards.run}"
-        " --min-track-length {params.min_track_length} --occlusion-tolerance-fraction {params.tolerance}"
-        " --reprojection-point-threshold {params.point_threshold} --outlier-z {params.outlier_z}"
-        " {params.min_fraction} --surface-cell-fraction {params.cell}"
+        "semval --log {log} validate --scene {wildcards.scene:q} --run {wildcards.run}"
+        " --model {input.model} --result {input.result} --labels {input.labels}"
+        " --segmentation {params.segmentation:q} --options {params.options:q} {params.outputs}"

@@ -17,7 +17,7 @@ rule synthesize:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} synthesize --options {params.options:q} --output {output}"
+        "semval --log {log} synthesize --options {params.options:q} --output {output}"
 
 
 rule ingest:
@@ -40,14 +40,14 @@ rule ingest:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} ingest --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
+        "semval --log {log} ingest --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
         " --images {output.images} --manifest {output.manifest} {params.synthetic}"
 
 
 rule features:
     input:
-        images="results/{scene}/images",
-        manifest="results/{scene}/manifest.csv",
+        images=rules.ingest.output.images,
+        manifest=rules.ingest.output.manifest,
         synthetic=synthetic_dir,
     output:
         database="results/{scene}/database.db",
@@ -66,7 +66,7 @@ rule features:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} features --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
+        "semval --log {log} features --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
         " --images {input.images} --manifest {input.manifest} --database {output.database}"
         " --summary {output.summary} --threads {threads} {params.synthetic}"
 
@@ -74,7 +74,7 @@ rule features:
 rule reconstruct:
     input:
         database=run_database,
-        images="results/{scene}/images",
+        images=rules.ingest.output.images,
     output:
         model=directory("results/{scene}/runs/{run}/sparse"),
         result="results/{scene}/runs/{run}/reconstruction.json",
@@ -92,6 +92,6 @@ rule reconstruct:
     conda:
         CONDA_ENV
     shell:
-        "{STAGE} --log {log} reconstruct --database {input.database} --images {input.images}"
+        "semval --log {log} reconstruct --database {input.database} --images {input.images}"
         " --output {output.model} --result {output.result} --mapper {params.mapper}"
         " --seed {params.seed} --threads {threads}"

@@ -74,7 +74,8 @@ properties:
         description: >
           an opaque surface occludes an observation only if the camera-to-point ray meets it
           farther than this from the point, as a fraction of the run's median camera-to-point
-          distance (surfaces fitted to a sparse cloud have a thickness). The seed's 0.02
+          distance (surfaces fitted to a sparse cloud have a thickness); the reprojection check
+          uses the same rule to decide which images can see a point. The seed's 0.02
           removed 13-30% of the points of correct real runs (Strecha); see README, Validation
         type: number
         exclusiveMinimum: 0
@@ -115,6 +116,28 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.05
+  evaluation:
+    description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      threshold_fraction:
+        description: >
+          an image is within the threshold when its camera centre, after a RANSAC similarity
+          alignment to GT, is closer to its GT centre than this fraction of the GT camera
+          extent (gt_fraction_within); also the RANSAC inlier threshold of run-to-run alignment
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.05
+      max_reprojection_error:
+        description: >
+          a 3D point is GT-erroneous when its track, triangulated with the GT cameras, has a
+          larger reprojection error than this (pixels) in one of its GT images
+        type: number
+        exclusiveMinimum: 0
+        default: 4.0
   threads:
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object

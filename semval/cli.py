@@ -1,0 +1,265 @@
+"""The command line of the workflow's stages: ``semval STAGE ...`` (or ``python -m semval``).
+
+Each Snakemake rule calls one subcommand, and each subcommand parses its arguments and
+calls one stage function of the package with explicit input and output paths and, where
+the stage has settings, one config block (JSON, defaults filled by the config schema).
+``--log FILE`` sends everything the stage prints, COLMAP's glog output included, to FILE;
+a bad-input error is also printed as one line on the terminal (semval.runner).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from semval.runner import run_stage
+
+
+def _json(text: str) -> dict:
+    return json.loads(text) if text else {}
+
+
+def cmd_synthesize(args) -> None:
+    from semval.synthetic.render import render_scene
+    from semval.synthetic.scene import SyntheticOptions
+
+    render_scene(SyntheticOptions.from_config(_json(args.options)), args.output)
+
+
+def cmd_ingest(args) -> None:
+    from semval.sfm.ingest import ingest_scene
+
+    ingest_scene(args.scene, _json(args.scene_config), args.images, args.manifest, args.synthetic)
+
+
+def cmd_features(args) -> None:
+    from semval.sfm.features import features_stage
+
+    features_stage(args.scene, _json(args.scene_config), args.images, args.manifest,
+                   args.database, args.summary, args.synthetic, args.threads)
+
+
+def cmd_reconstruct(args) -> None:
+    from semval.sfm.mapping import reconstruct_stage
+
+    reconstruct_stage(args.database, args.images, args.output, args.result, args.mapper,
+                      args.seed, args.threads)
+
+
+def cmd_gate(args) -> None:
+    from semval.sfm.gating import GatingOptions, gate_stage
+
+    gate_stage(args.database, args.labels, _json(args.segmentation), GatingOptions.from_config(_json(args.options)),
+               args.output, args.stats, args.pairs, args.scene)
+
+
+def cmd_segment(args) -> None:
+    from semval.semantics.chunks import segment_stage
+
+    segment_stage(_json(args.segmentation), args.images, args.manifest, args.chunk, args.chunks,
+                  args.output_dir, args.output, args.threads)
+
+
+def cmd_class_fractions(args) -> None:
+    from semval.semantics.chunks import merge_stage
+
+    merge_stage(args.chunks, args.output, args.labels, args.confidence, args.labels_vis)
+
+
+def cmd_validate(args) -> None:
+    from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run
+
+    outputs = ValidationOutputs(**{name: getattr(args, name) for name in ValidationOutputs.names()})
+    validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
+                 outputs, ValidationOptions.from_config(_json(args.options)))
+
+
+def cmd_score(args) -> None:
+    from semval.evaluation.scoring import EvaluationOptions, score_run
+
+    score_run(args.scene, args.run, args.model, args.observations, args.ground_truth, args.output,
+              EvaluationOptions.from_config(_json(args.options)))
+
+
+def cmd_compare(args) -> None:
+    from semval.evaluation.compare import compare_scene
+    from semval.evaluation.scoring import EvaluationOptions
+
+    compare_scene(args.scene, {run: Path(model) for run, model in args.run}, args.statistics,
+                  args.pairs, args.ranking, args.manifest, EvaluationOptions.from_config(_json(args.options)))
+
+
+def cmd_statistics(args) -> None:
+    from semval.report.run_statistics import run_statistics
+
+    run_statistics(args.scene, args.run, args.model, args.result, args.output, args.stage_tables,
+                   args.gating, args.scoring)
+
+
+def cmd_provenance(args) -> None:
+    from semval.report.provenance import write_provenance
+
+    write_provenance(_json(args.config), args.output, args.results)
+
+
+def cmd_aggregate(args) -> None:
+    from semval.report.tables import aggregate
+
+    aggregate(args.tables, args.output, args.markdown, args.html, args.provenance)
+
+
+def cmd_report(args) -> None:
+    from semval.report.html import build_report
+
+    build_report(args.results, args.output, args.figures, args.statistics, args.scene)
+
+
+def cmd_summary(args) -> None:
+    from semval.report.html import print_ranking
+    from semval.report.summary import summarise
+
+    print(summarise(args.results), flush=True)
+    print_ranking(args.results)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="semval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--log", type=Path, default=None, help="file receiving all output")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    def stage(name: str, func, help: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help)
+        p.set_defaults(func=func)
+        return p
+
+    block = "the config's block as JSON (defaults filled by the schema)"
+
+    p = stage("synthesize", cmd_synthesize, "render the synthetic square")
+    p.add_argument("--options", default="{}", help="the scene's `synthetic:` block as JSON")
+    p.add_argument("--output", type=Path, required=True)
+
+    p = stage("ingest", cmd_ingest, "copy/extract a scene's images and write the manifest")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--scene-config", default="{}", help="the scene's block as JSON")
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--synthetic", type=Path, default=None)
+
+    p = stage("features", cmd_features, "SIFT features and matching into database.db")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--scene-config", default="{}", help="the scene's block as JSON")
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--database", type=Path, required=True)
+    p.add_argument("--summary", type=Path, required=True)
+    p.add_argument("--synthetic", type=Path, default=None)
+    p.add_argument("--threads", type=int, required=True)
+
+    p = stage("reconstruct", cmd_reconstruct, "one seeded mapping run")
+    p.add_argument("--database", type=Path, required=True)
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--mapper", required=True)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--threads", type=int, required=True)
+
+    p = stage("gate", cmd_gate, "semantic match gating of a scene's database")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--database", type=Path, required=True)
+    p.add_argument("--labels", type=Path, required=True, help="the scene's labels/ directory")
+    p.add_argument("--segmentation", default="{}", help="the scene's segmentation block as JSON")
+    p.add_argument("--options", default="{}", help=f"`gating:`, {block}")
+    p.add_argument("--output", type=Path, required=True, help="the gated database")
+    p.add_argument("--stats", type=Path, required=True, help="one-row Parquet table")
+    p.add_argument("--pairs", type=Path, required=True, help="per-pair Parquet table")
+
+    p = stage("segment", cmd_segment, "label one chunk of a scene's images")
+    p.add_argument("--segmentation", default="{}", help="the scene's segmentation block as JSON")
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--chunk", type=int, required=True)
+    p.add_argument("--chunks", type=int, required=True, help="chunks planned for the scene")
+    p.add_argument("--output-dir", type=Path, required=True, help="the chunk's labels/, confidence/, labels_vis/")
+    p.add_argument("--output", type=Path, required=True, help="the chunk's class fractions table")
+    p.add_argument("--threads", type=int, required=True)
+
+    p = stage("class-fractions", cmd_class_fractions,
+              "merge a scene's chunks: class fractions and the labels/, confidence/, labels_vis/ folders")
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--labels", type=Path, required=True)
+    p.add_argument("--confidence", type=Path, required=True)
+    p.add_argument("--labels-vis", type=Path, required=True)
+    p.add_argument("chunks", type=Path, nargs="+", help="chunk tables, each beside its chunk folder")
+
+    p = stage("validate", cmd_validate, "labelled observations, validators, corrected models")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--labels", type=Path, required=True)
+    p.add_argument("--segmentation", default="{}")
+    p.add_argument("--options", default="{}", help=f"`validation:`, {block}")
+    from semval.validation.stage import ValidationOutputs
+
+    for name in ValidationOutputs.names():
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=Path, required=True)
+
+    p = stage("score", cmd_score, "GT camera errors and GT-erroneous points per stage")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--observations", type=Path, required=True)
+    p.add_argument("--ground-truth", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
+
+    p = stage("compare", cmd_compare, "pairwise run alignment and the ranking of a scene's runs")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", action="append", nargs=2, metavar=("RUN", "MODEL"), default=[],
+                   help="a run id and its sparse/ model (repeat)")
+    p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--pairs", type=Path, required=True)
+    p.add_argument("--ranking", type=Path, required=True)
+    p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
+    p.add_argument("statistics", type=Path, nargs="*")
+
+    p = stage("statistics", cmd_statistics, "the run's statistics table")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--result", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--gating", required=True, help="the run's mapping variant")
+    p.add_argument("--scoring", type=Path, default=None, help="the run's GT scoring table")
+    p.add_argument("stage_tables", type=Path, nargs="*", help="rows of the validated stages")
+
+    p = stage("provenance", cmd_provenance, "software versions, model checksums, the resolved config")
+    p.add_argument("--config", required=True, help="the resolved config as JSON")
+    p.add_argument("--results", type=Path, required=True, help="the results folder (synthetic scenes' masks)")
+    p.add_argument("--output", type=Path, required=True)
+
+    p = stage("aggregate", cmd_aggregate, "all runs' tables and the statistics report")
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--markdown", type=Path, required=True)
+    p.add_argument("--html", type=Path, required=True)
+    p.add_argument("--provenance", type=Path, required=True)
+    p.add_argument("tables", type=Path, nargs="*")
+
+    p = stage("report", cmd_report, "the self-contained HTML report and its figures")
+    p.add_argument("--results", type=Path, required=True)
+    p.add_argument("--statistics", type=Path, required=True)
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--figures", type=Path, required=True)
+    p.add_argument("--scene", action="append", required=True, help="a scene to report (repeat)")
+
+    p = stage("summary", cmd_summary, "where the tables and report are, headline figures, rankings")
+    p.add_argument("--results", type=Path, default=Path("results"))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_stage(args.log, lambda: args.func(args))

@@ -1,0 +1,186 @@
+"""Comparing the runs of a scene with each other, and ranking them without ground truth.
+
+**Pairwise comparison.** For runs A and B, the camera centres of the images both registered
+(matched by name) are aligned A -> B with the RANSAC similarity of
+:func:`semval.evaluation.align_to`; the inlier threshold is ``threshold_fraction`` (5%) of
+the extent (bounding-box diagonal) of B's shared centres, since runs have arbitrary scales.
+Errors are reported relative to that extent (``median_relative_error`` 0.01 = 1% of the
+scene). Every ordered pair is computed (A -> B and B -> A may differ slightly).
+
+**Run score (no ground truth).** From each run's statistics rows (the validators' outputs)::
+
+    score = registered_fraction * (1 - flagged_fraction) * (1 - violation_fraction)
+
+* ``registered_fraction``: registered images / images of the scene (the manifest),
+* ``flagged_fraction``: points with any observation dropped by the combined validator
+  (``violation_points`` of the ``validated`` row) / raw points,
+* ``violation_fraction``: semantic-consistency violation points (``violation_points`` of
+  the ``consistent`` row) / raw points. Consistency violations are thus weighed twice:
+  they are the validators' direct evidence of wrong matches, while motion removal also
+  flags correct points on parked cars.
+
+A failed run scores 0. Runs are ranked by score (ties: more raw points first). Where GT
+exists, the **GT-best** run has the highest ``gt_fraction_within``, then the lowest
+``gt_median_centre_error``; ``top_is_gt_best`` says whether rank 1 is that run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from semval import logger
+from semval.evaluation.cameras import align_to, camera_poses, scene_extent
+from semval.evaluation.options import EvaluationOptions
+from semval.io import write_table
+from semval.sfm.ingest import read_manifest
+
+PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_relative_error",
+                "max_relative_error", "fraction_within")
+RANKING_COLUMNS = ("scene", "run", "status", "registered_images", "scene_images",
+                   "registered_fraction", "raw_points", "flagged_fraction", "violation_fraction",
+                   "score", "rank", "gt_fraction_within", "gt_median_centre_error", "gt_best",
+                   "top_is_gt_best")
+
+
+def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction | None,
+                 threshold_fraction: float) -> dict:
+    """Shared registered images of two runs and A's centre error after alignment to B."""
+    empty = {"shared_images": 0, "inliers": 0, "median_relative_error": np.nan,
+             "max_relative_error": np.nan, "fraction_within": np.nan}
+    if a is None or b is None:
+        return empty
+    pa, pb = camera_poses(a), camera_poses(b)
+    shared = pa.index.intersection(pb.index)
+    out = {**empty, "shared_images": len(shared)}
+    if len(shared) < 3:
+        return out
+    src = np.stack(pa.loc[shared, "centre"].to_numpy())
+    tgt = np.stack(pb.loc[shared, "centre"].to_numpy())
+    extent = scene_extent(tgt)
+    if extent <= 0:
+        return out
+    alignment = align_to(src, tgt, threshold_fraction * extent)
+    if alignment is None:
+        return out
+    error = np.linalg.norm(alignment.apply(src) - tgt, axis=1) / extent
+    out.update(inliers=alignment.inliers, median_relative_error=float(np.median(error)),
+               max_relative_error=float(error.max()),
+               fraction_within=float((error < threshold_fraction).mean()))
+    return out
+
+
+def pairwise(scene: str, models: dict[str, pycolmap.Reconstruction | None],
+             threshold_fraction: float) -> pd.DataFrame:
+    """Every ordered pair of distinct runs (``run_a`` aligned to ``run_b``)."""
+    rows = [{"scene": scene, "run_a": a, "run_b": b, **compare_pair(models[a], models[b], threshold_fraction)}
+            for a in sorted(models) for b in sorted(models) if a != b]
+    return pd.DataFrame(rows, columns=list(PAIR_COLUMNS))
+
+
+def variability_matrix(pairs: pd.DataFrame, value: str = "median_relative_error") -> pd.DataFrame:
+    """Runs x runs matrix of ``value`` (row aligned to column; 0 on the diagonal)."""
+    runs = sorted(set(pairs.run_a) | set(pairs.run_b))
+    matrix = pairs.pivot(index="run_a", columns="run_b", values=value).reindex(index=runs, columns=runs)
+    for run in runs:
+        matrix.loc[run, run] = 0.0 if value != "shared_images" else np.nan
+    matrix.index.name, matrix.columns.name = "run", None
+    return matrix
+
+
+def variability_table(pairs: pd.DataFrame) -> pd.DataFrame:
+    """Per run: median relative error to the other runs, worst pair, fewest shared images."""
+    if pairs.empty:
+        return pd.DataFrame(columns=["run", "median_error_to_others", "max_error_to_others",
+                                     "min_shared_images"])
+    grouped = pairs.groupby("run_a")
+    return pd.DataFrame({
+        "median_error_to_others": grouped.median_relative_error.median(),
+        "max_error_to_others": grouped.median_relative_error.max(),
+        "min_shared_images": grouped.shared_images.min(),
+    }).rename_axis("run").reset_index()
+
+
+def _stage_value(frame: pd.DataFrame, run: str, stage: str, column: str) -> float:
+    rows = frame[(frame.run == run) & (frame.stage == stage)]
+    if rows.empty or column not in rows.columns:
+        return np.nan
+    value = rows.iloc[0][column]
+    return float(value) if value is not None and not pd.isna(value) else np.nan
+
+
+def rank_runs(statistics: pd.DataFrame, scene_images: int | None = None) -> pd.DataFrame:
+    """The GT-free score and rank of every run of one scene (formula in the module doc)."""
+    stats = statistics.copy()
+    runs = sorted(stats.run.unique())
+    if scene_images is None or scene_images <= 0:
+        scene_images = int(stats[stats.stage == "raw"].registered_images.max() or 0)
+    scene = stats.scene.iloc[0] if len(stats) else ""
+    rows = []
+    for run in runs:
+        raw = stats[(stats.run == run) & (stats.stage == "raw")]
+        status = raw.status.iloc[0] if len(raw) else "failed"
+        registered = _stage_value(stats, run, "raw", "registered_images")
+        points = _stage_value(stats, run, "raw", "points")
+        ok = status == "ok" and points > 0 and scene_images > 0
+        registered_fraction = registered / scene_images if ok else 0.0
+        flagged = _stage_value(stats, run, "validated", "violation_points") / points if ok else np.nan
+        violation = _stage_value(stats, run, "consistent", "violation_points") / points if ok else np.nan
+        score = (registered_fraction * (1 - np.nan_to_num(flagged)) * (1 - np.nan_to_num(violation))
+                 if ok else 0.0)
+        rows.append({"scene": scene, "run": run, "status": status,
+                     "registered_images": registered, "scene_images": scene_images,
+                     "registered_fraction": registered_fraction, "raw_points": points,
+                     "flagged_fraction": flagged, "violation_fraction": violation, "score": score,
+                     "gt_fraction_within": _stage_value(stats, run, "raw", "gt_fraction_within"),
+                     "gt_median_centre_error": _stage_value(stats, run, "raw", "gt_median_centre_error")})
+    table = pd.DataFrame(rows)
+    if table.empty:
+        return pd.DataFrame(columns=list(RANKING_COLUMNS))
+    table = table.sort_values(["score", "raw_points", "run"], ascending=[False, False, True],
+                              na_position="last", kind="stable", ignore_index=True)
+    table["rank"] = np.arange(1, len(table) + 1)
+    has_gt = table.gt_fraction_within.notna()
+    table["gt_best"] = False
+    table["top_is_gt_best"] = pd.NA
+    if has_gt.any():
+        best = table[has_gt].assign(err=table.gt_median_centre_error.fillna(np.inf)).sort_values(
+            ["gt_fraction_within", "err", "run"], ascending=[False, True, True], kind="stable").index[0]
+        table.loc[best, "gt_best"] = True
+        table["top_is_gt_best"] = bool(table.loc[0, "gt_best"])
+    return table.reindex(columns=list(RANKING_COLUMNS))
+
+
+def compare_scene(scene: str, models: dict[str, Path], statistics: list[Path], pairs_out: Path,
+                  ranking_out: Path, manifest: Path, options: EvaluationOptions) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The compare_runs stage: the pairwise table and the ranking of one scene's runs."""
+    from semval.sfm.mapping import load_model
+
+    loaded = {run: load_model(path) for run, path in models.items()}
+    pairs = pairwise(scene, loaded, options.threshold_fraction)
+    stats = pd.concat([pd.read_parquet(p) for p in statistics], ignore_index=True) if statistics \
+        else pd.DataFrame(columns=["scene", "run", "stage", "status", "registered_images", "points"])
+    images = len(read_manifest(manifest))
+    ranking = rank_runs(stats, images)
+    write_table(pairs, pairs_out)
+    write_table(ranking, ranking_out)
+    logger.info("ranking\n%s", ranking_text(ranking))
+    return pairs, ranking
+
+
+def ranking_text(ranking: pd.DataFrame) -> str:
+    """A few lines: rank, run, score (and GT-best) of one or more scenes' rankings."""
+    lines = []
+    for scene, table in ranking.groupby("scene", sort=True):
+        lines.append(f"run ranking of scene '{scene}' (score = registered x (1 - flagged) x (1 - violations)):")
+        for r in table.sort_values("rank").itertuples():
+            gt = (f"  GT within {r.gt_fraction_within:.2f}" if pd.notna(r.gt_fraction_within) else "")
+            best = "  <- GT-best" if r.gt_best else ""
+            lines.append(f"  {int(r.rank)}. {r.run:<24} score {r.score:.3f}{gt}{best}")
+        top = table.top_is_gt_best.iloc[0]
+        if pd.notna(top):
+            lines.append(f"  top-ranked run is the GT-best: {'yes' if top else 'no'}")
+    return "\n".join(lines)

@@ -1,0 +1,268 @@
+"""Scoring a run against ground truth: GT-erroneous tracks and the validators' precision/recall.
+
+**GT-erroneous points.** Every 3D point's track (its observations' keypoints in the run) is
+triangulated with the *GT* cameras (GT poses and GT intrinsics; the run is not aligned to
+GT first, its own poses and intrinsics are not used). Keypoints are matched to GT images by
+image name and rescaled by GT size / run size when the GT camera has another resolution.
+Triangulation is a linear multi-view DLT on undistorted, normalised GT image coordinates,
+vectorised over all points at once (each observation adds its two DLT rows' outer products
+to its point's 4x4 normal matrix; one batched ``eigh`` solves every point). A point is
+**erroneous** when the triangulation fails (point at infinity, or behind a GT camera of
+its track) or when its maximum reprojection error in the GT images exceeds
+``max_error`` (4 px by default). Points with fewer than two observations in GT images
+cannot be judged: ``gt_evaluable`` is False and they are left out of every fraction.
+
+**Per stage.** The fraction of erroneous points among the points of each stage's model
+(raw, consistent, static, unoccluded / reprojection when present, validated), re-triangulated
+from the observations the stage keeps (its ``drop_{stage}`` flag plus COLMAP's minimum track
+length of two, :func:`semval.validation.points.effective_drop`).
+
+**Per validator.** Its flagged points are the points with at least one observation dropped
+by its ``drop_{stage}`` mask on the raw model (``combined`` = ``validated``); precision,
+recall and F1 are measured against the raw GT-erroneous points (evaluable points only).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from semval import logger
+from semval.evaluation.options import EvaluationOptions
+from semval.io import write_table
+from semval.statistics import STAGES
+from semval.validation.points import effective_drop, flagged_points, point_codes
+
+# Validator name -> the stage (drop_{stage} column) whose mask it is.
+VALIDATORS: dict[str, str] = {
+    "consistency": "consistent",
+    "motion": "static",
+    "occlusion": "unoccluded",
+    "reprojection": "reprojection",
+    "combined": "validated",
+}
+
+# The run's camera errors against GT (semval.evaluation.camera_errors), one value per run.
+CAMERA_ERROR_COLUMNS: tuple[str, ...] = (
+    "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg",
+    "gt_fraction_within",
+)
+
+SCORING_COLUMNS: tuple[str, ...] = (
+    "scene", "run", "stage", "validator", "points", "gt_evaluable_points", "gt_erroneous_points",
+    "gt_erroneous_fraction", "flagged_points", "true_positives", "precision", "recall", "f1",
+    "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg",
+    "gt_fraction_within",
+)
+
+# Columns of the scoring table that belong in the statistics rows (per run and stage).
+STATISTICS_COLUMNS: tuple[str, ...] = (
+    "gt_erroneous_points", "gt_erroneous_fraction", "precision", "recall", "f1",
+)
+
+
+def _gt_cameras(gt: pycolmap.Reconstruction) -> dict[str, tuple[np.ndarray, pycolmap.Camera]]:
+    """GT image name -> (cam_from_world 3x4, camera)."""
+    out = {}
+    for image in gt.images.values():
+        if not image.has_pose:
+            continue
+        out[image.name] = (np.asarray(image.cam_from_world().matrix()), gt.cameras[image.camera_id])
+    return out
+
+
+def run_image_sizes(rec: pycolmap.Reconstruction | None) -> dict[str, tuple[int, int]]:
+    """Run image name -> (width, height) of its camera."""
+    if rec is None:
+        return {}
+    return {im.name: (rec.cameras[im.camera_id].width, rec.cameras[im.camera_id].height)
+            for im in rec.images.values()}
+
+
+def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: float,
+                    image_sizes: dict[str, tuple[int, int]] | None = None) -> pd.DataFrame:
+    """Per point of ``obs`` (columns point3D_id, image_name, x, y): GT triangulation verdict.
+
+    Returns a frame indexed by point3D_id with ``gt_observations`` (observations in GT
+    images), ``gt_evaluable``, ``gt_max_error`` (px, inf when triangulation failed) and
+    ``gt_erroneous``. ``image_sizes`` (run image name -> width, height) rescales keypoints
+    to the GT camera's resolution when they differ.
+    """
+    point_ids_all = pd.unique(obs["point3D_id"].to_numpy())
+    cams = _gt_cameras(gt)
+    names = obs["image_name"].to_numpy()
+    in_gt = np.fromiter((n in cams for n in names), dtype=bool, count=len(names))
+    sub = obs.loc[in_gt, ["point3D_id", "image_name", "x", "y"]]
+    n_obs = len(sub)
+    xy = sub[["x", "y"]].to_numpy(dtype=np.float64).copy()
+    pts_codes, pts_ids = point_codes(sub)
+    img_codes, img_names = pd.factorize(sub["image_name"].to_numpy(), sort=False)
+    projections = np.zeros((len(img_names), 3, 4))
+    normalised = np.zeros((n_obs, 2))
+    # One Python step per image (not per point): rescale, undistort with the GT camera.
+    order = np.argsort(img_codes, kind="stable")
+    bounds = np.searchsorted(img_codes[order], np.arange(len(img_names) + 1))
+    for k, name in enumerate(img_names):
+        rows = order[bounds[k]:bounds[k + 1]]
+        matrix, camera = cams[name]
+        projections[k] = matrix
+        if image_sizes and name in image_sizes:
+            w, h = image_sizes[name]
+            if w and h and (w, h) != (camera.width, camera.height):
+                xy[rows] *= [camera.width / w, camera.height / h]
+        normalised[rows] = camera.cam_from_img(xy[rows])
+    # Condition the world frame: centre and scale by the GT cameras of the tracks.
+    if len(img_names):
+        centres = np.stack([-P[:, :3].T @ P[:, 3] for P in projections])
+        centre = centres.mean(axis=0)
+        scale = max(float(np.linalg.norm(centres - centre, axis=1).max()), 1e-9)
+    else:
+        centre, scale = np.zeros(3), 1.0
+    world_from_norm = np.eye(4)
+    world_from_norm[:3, :3] *= scale
+    world_from_norm[:3, 3] = centre
+    proj_n = projections @ world_from_norm  # cam_from_normalised_world
+    P = proj_n[img_codes]  # (obs, 3, 4)
+    rows1 = normalised[:, :1] * P[:, 2] - P[:, 0]
+    rows2 = normalised[:, 1:] * P[:, 2] - P[:, 1]
+    outer = rows1[:, :, None] * rows1[:, None, :] + rows2[:, :, None] * rows2[:, None, :]
+    normal = np.zeros((len(pts_ids), 4, 4))
+    np.add.at(normal, pts_codes, outer)
+    counts = np.bincount(pts_codes, minlength=len(pts_ids))
+    evaluable = counts >= 2
+    max_err = np.full(len(pts_ids), np.inf)
+    if evaluable.any():
+        _, vectors = np.linalg.eigh(normal[evaluable])
+        homog = np.zeros((len(pts_ids), 4))
+        homog[evaluable] = vectors[:, :, 0]
+        w = homog[:, 3]
+        finite = evaluable & (np.abs(w) > 1e-12 * np.linalg.norm(homog, axis=1).clip(1e-300))
+        X = np.zeros((len(pts_ids), 3))
+        X[finite] = homog[finite, :3] / w[finite, None]
+        Xh = np.concatenate([X, np.ones((len(X), 1))], axis=1)
+        cam_pts = np.einsum("nij,nj->ni", P, Xh[pts_codes])  # in cam frame (scale-free rows)
+        depth_ok = cam_pts[:, 2] > 1e-9
+        err = np.full(n_obs, np.inf)
+        for k, name in enumerate(img_names):
+            rows = order[bounds[k]:bounds[k + 1]]
+            rows = rows[depth_ok[rows] & finite[pts_codes[rows]]]
+            if len(rows):
+                _, camera = cams[name]
+                projected = camera.img_from_cam(cam_pts[rows], check_cheirality=False)
+                err[rows] = np.linalg.norm(projected - xy[rows], axis=1)
+        per_point = np.full(len(pts_ids), -np.inf)
+        np.maximum.at(per_point, pts_codes, err)
+        max_err = np.where(finite, per_point, np.inf)
+    verdict = pd.DataFrame({"gt_observations": counts, "gt_evaluable": evaluable,
+                            "gt_max_error": max_err}, index=pd.Index(pts_ids, name="point3D_id"))
+    verdict = verdict.reindex(pd.Index(point_ids_all, name="point3D_id"))
+    verdict["gt_observations"] = verdict["gt_observations"].fillna(0).astype(int)
+    verdict["gt_evaluable"] = verdict["gt_evaluable"].fillna(False).astype(bool)
+    verdict["gt_max_error"] = verdict["gt_max_error"].fillna(np.inf)
+    verdict["gt_erroneous"] = verdict["gt_evaluable"] & ~(verdict["gt_max_error"] <= max_error)
+    return verdict
+
+
+def precision_recall(flagged: np.ndarray, erroneous: np.ndarray) -> dict[str, float | int]:
+    """Precision, recall and F1 of boolean ``flagged`` against boolean ``erroneous``.
+
+    An empty denominator gives NaN (no flagged points: precision undefined; no erroneous
+    points: recall undefined).
+    """
+    flagged = np.asarray(flagged, dtype=bool)
+    erroneous = np.asarray(erroneous, dtype=bool)
+    tp = int((flagged & erroneous).sum())
+    n_flag, n_err = int(flagged.sum()), int(erroneous.sum())
+    precision = tp / n_flag if n_flag else np.nan
+    recall = tp / n_err if n_err else np.nan
+    f1 = (2 * precision * recall / (precision + recall)
+          if n_flag and n_err and (precision + recall) > 0 else (0.0 if n_flag and n_err else np.nan))
+    return {"flagged_points": n_flag, "true_positives": tp, "precision": precision,
+            "recall": recall, "f1": f1}
+
+
+def drop_stages(obs: pd.DataFrame) -> list[str]:
+    """The stages with a ``drop_{stage}`` column, in report order."""
+    present = [c[len("drop_"):] for c in obs.columns if c.startswith("drop_")]
+    return [s for s in STAGES if s in present] + sorted(set(present) - set(STAGES))
+
+
+def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: float,
+                       image_sizes: dict[str, tuple[int, int]] | None = None) -> pd.DataFrame:
+    """One row per stage (raw first): erroneous fraction, and the validator's precision/recall."""
+    raw = gt_point_errors(obs, gt, max_error, image_sizes)
+    rows = [_stage_row("raw", None, raw)]
+    codes, ids = point_codes(obs)
+    truth = raw.reindex(ids)
+    evaluable = truth["gt_evaluable"].to_numpy()
+    erroneous = truth["gt_erroneous"].to_numpy()
+    stage_validator = {stage: name for name, stage in VALIDATORS.items()}
+    for stage in drop_stages(obs):
+        drop = obs[f"drop_{stage}"].to_numpy(dtype=bool)
+        kept = ~effective_drop(obs, drop) if len(obs) else drop
+        verdict = gt_point_errors(obs[kept], gt, max_error, image_sizes) if kept.any() \
+            else raw.iloc[:0]
+        flagged = flagged_points(codes, drop, len(ids))
+        row = _stage_row(stage, stage_validator.get(stage, stage), verdict)
+        row.update(precision_recall(flagged[evaluable], erroneous[evaluable]))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _stage_row(stage: str, validator: str | None, verdict: pd.DataFrame) -> dict:
+    evaluable = int(verdict["gt_evaluable"].sum())
+    wrong = int(verdict["gt_erroneous"].sum())
+    return {"stage": stage, "validator": validator, "points": len(verdict),
+            "gt_evaluable_points": evaluable, "gt_erroneous_points": wrong,
+            "gt_erroneous_fraction": wrong / evaluable if evaluable else np.nan}
+
+
+def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_truth: Path,
+              output: Path, options: EvaluationOptions) -> pd.DataFrame:
+    """The score_run stage: camera errors (semval.evaluation) and the per-stage scoring table."""
+    from semval.evaluation.cameras import camera_errors
+    from semval.evaluation.ground_truth import check_common_images, load_ground_truth
+    from semval.sfm.mapping import load_model
+
+    gt = load_ground_truth(ground_truth)
+    rec = load_model(model_dir)
+    if rec is not None:
+        check_common_images(gt, [image.name for image in rec.images.values()], Path(ground_truth))
+    obs = pd.read_parquet(observations)
+    if rec is None or obs.empty:
+        frame = pd.DataFrame([{"stage": "raw", "points": 0, "gt_evaluable_points": 0,
+                               "gt_erroneous_points": 0, "gt_erroneous_fraction": np.nan}])
+        summary = {}
+    else:
+        frame = score_observations(obs, gt, options.max_reprojection_error, run_image_sizes(rec))
+        summary = camera_errors(rec, gt, options.threshold_fraction)[1]
+    frame.insert(0, "scene", scene)
+    frame.insert(1, "run", run)
+    for column in CAMERA_ERROR_COLUMNS:
+        frame[column] = summary.get(column.removeprefix("gt_"), np.nan)
+    frame = frame.reindex(columns=list(SCORING_COLUMNS))
+    write_table(frame, output)
+    raw = frame.iloc[0]
+    logger.info(f"{scene}/{run}: {raw.gt_erroneous_points} of {raw.gt_evaluable_points} points "
+                f"GT-erroneous ({raw.gt_erroneous_fraction:.3f}); "
+                + ", ".join(f"{r.validator} P={r.precision:.2f} R={r.recall:.2f}"
+                            for r in frame.iloc[1:].itertuples()))
+    return frame
+
+
+def camera_error_columns(scoring: pd.DataFrame | Path) -> dict[str, float]:
+    """The run's GT camera errors (the raw statistics row's gt_* columns), computed once here."""
+    frame = pd.read_parquet(scoring) if not isinstance(scoring, pd.DataFrame) else scoring
+    raw = frame[frame["stage"] == "raw"]
+    return {c: float(raw[c].iloc[0]) for c in CAMERA_ERROR_COLUMNS} if len(raw) else {}
+
+
+def statistics_extra(scoring: pd.DataFrame | Path) -> dict[str, dict]:
+    """Stage -> the scoring columns to add to that stage's statistics row (for the lead's
+    ``run_statistics``: ``row.update(statistics_extra(path).get(row["stage"], {}))``)."""
+    frame = pd.read_parquet(scoring) if not isinstance(scoring, pd.DataFrame) else scoring
+    cols = [c for c in STATISTICS_COLUMNS if c in frame.columns]
+    return {r["stage"]: {c: r[c] for c in cols} for r in frame.to_dict("records")}

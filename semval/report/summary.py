@@ -1,0 +1,27 @@
+"""Print where the demo's tables and report are, and each run's headline figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+
+def summarise(results: Path) -> str:
+    results = Path(results)
+    table = results / "statistics.parquet"
+    if not table.exists():
+        return f"no statistics yet: {table} is missing (run the workflow first)"
+    frame = pd.read_parquet(table)
+    raw = frame[frame.stage == "raw"]
+    lines = [f"statistics table: {table}",
+             f"report tables:    {results / 'report' / 'statistics.md'} (and .html)"]
+    index = results / "report" / "index.html"
+    if index.exists():
+        lines.append(f"report:           {index}")
+    lines.append("")
+    cols = ["scene", "run", "status", "registered_images", "images", "points", "mean_reprojection_error"]
+    cols += [c for c in ("gt_median_centre_error", "gt_fraction_within") if c in raw.columns]
+    lines.append(raw[cols].to_string(index=False))
+    return "\n".join(lines)
+

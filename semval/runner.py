@@ -1,0 +1,71 @@
+"""Running one stage: its output in a log file, bad input and full disks as one line, exit 2.
+
+Every entry point (``semval STAGE``) goes through :func:`run_stage`, so exit codes and
+error lines are the same for every rule. It lives below every stage module, so no stage
+imports the command line.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from semval import logger
+from semval.io import InputError
+
+
+def _redirect_output(log: Path | None) -> int:
+    """Point fds 1 and 2 at ``log`` (so C++ logging lands there too); return the old stderr."""
+    saved = os.dup(2)
+    if log is not None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(fd, 1)
+        os.dup2(fd, 2)
+        os.close(fd)
+    return saved
+
+
+def _log_to_stderr() -> None:
+    """The package logger's one handler: the (redirected) stderr, so lines land in the log."""
+    for handler in list(logger.handlers):
+        logger.removeHandler(handler)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s [%(module)s] %(message)s", "%H:%M:%S"))
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+
+
+# A full or read-only disk is the user's to fix, like bad input: one line, not a traceback.
+DISK_ERRORS = {errno.ENOSPC: "free space there or point the results elsewhere",
+               errno.EDQUOT: "free space there or point the results elsewhere",
+               errno.EROFS: "run the workflow in a writable directory"}
+
+
+def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
+    """Run one stage with its output in ``log``; bad input is one line on the terminal too.
+
+    Exit codes are the same for every stage: 0, or 2 for bad input.
+    """
+    terminal = _redirect_output(log)
+    _log_to_stderr()
+    try:
+        stage()
+    except (InputError, OSError) as err:
+        if not isinstance(err, InputError):
+            if err.errno not in DISK_ERRORS:
+                raise
+            err = f"{err.filename2 or err.filename or 'output'}: {err.strerror}; {DISK_ERRORS[err.errno]}"
+        message = f"error: {err}\n"
+        sys.stderr.write(message)
+        sys.stderr.flush()
+        if log is not None:
+            os.write(terminal, message.encode())
+        return 2
+    return 0

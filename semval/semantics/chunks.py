@@ -1,0 +1,73 @@
+"""A scene's segment jobs: chunk planning, one chunk through its label source, the merge."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from semval import logger
+from semval.io import InputError, atomic_directory, link_or_copy, write_table
+from semval.semantics import (
+    SegmentationConfig,
+    chunk_items,
+    merge_fraction_tables,
+    segment_chunk,
+)
+from semval.semantics.stage import OUTPUT_DIRS
+from semval.sfm.ingest import read_manifest
+
+
+def scene_segmentation(scene_cfg: dict, synthetic_dir: Path | None = None) -> dict:
+    """The scene's ``segmentation:`` block; a synthetic scene that names no model imports its
+    own GT labels (Cityscapes trainIds) as masks."""
+    block = dict(scene_cfg.get("segmentation") or {})
+    if "synthetic" in scene_cfg and synthetic_dir is not None and not {"model", "masks"} & set(block):
+        block.update(masks=str(Path(synthetic_dir).resolve() / "labels"), classes="cityscapes")
+    return block
+
+
+def chunk_count(image_count: int, seg_cfg: dict) -> int:
+    """How many ``segment`` jobs a scene of ``image_count`` images has."""
+    size = SegmentationConfig.from_mapping(seg_cfg).chunk_size
+    return max(1, -(-image_count // size))
+
+
+def segment_stage(seg_cfg: dict, image_dir: Path, manifest: Path, chunk: int, planned: int,
+                  output_dir: Path, output: Path, threads: int) -> pd.DataFrame:
+    """Label chunk ``chunk`` of the manifest into output_dir/{labels,confidence,labels_vis}.
+
+    The chunks are planned from the image count known before ingest; a chunk past the
+    manifest's end (images skipped as corrupt, a video shorter than its header said) is an
+    empty table, and images past the planned chunks are an error naming the fix.
+    """
+    names = read_manifest(manifest)["name"].tolist()
+    config = SegmentationConfig.from_mapping(seg_cfg)
+    chunks = chunk_items(names, config.chunk_size)
+    if chunk == planned - 1 and len(chunks) > planned:
+        raise InputError(f"{manifest}: {len(names)} images need {len(chunks)} chunks, {planned} were "
+                         "planned from the config (a video's header undercounts?); set max_frames")
+    paths = [Path(image_dir) / n for n in chunks[chunk]] if chunk < len(chunks) else []
+    table = segment_chunk(paths, Path(output_dir), seg_cfg, threads)
+    write_table(table, Path(output))
+    logger.info("chunk %d: %d images", chunk, len(paths))
+    return table
+
+
+def merge_stage(tables: list[Path], output: Path, labels: Path, confidence: Path, labels_vis: Path
+                ) -> pd.DataFrame:
+    """The scene's class fractions per image and its labels/, confidence/ and labels_vis/ folders.
+
+    Each chunk table ``chunk-NNNN.parquet`` stands beside its folder ``chunk-NNNN/`` (the
+    segment rule's two outputs). The scene folders hold hard links to the chunks' files (a
+    copy where the filesystem has none), each folder written complete or not at all.
+    """
+    merged = merge_fraction_tables(tables)
+    for name, final in zip(OUTPUT_DIRS, (labels, confidence, labels_vis)):
+        with atomic_directory(Path(final)) as tmp:
+            for table in tables:
+                folder = Path(table).with_suffix("") / name
+                for source in sorted(folder.iterdir()) if folder.is_dir() else ():
+                    link_or_copy(source, tmp / source.name)
+    write_table(merged, Path(output))
+    return merged

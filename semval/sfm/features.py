@@ -1,0 +1,101 @@
+"""The features stage: SIFT features and matching of a scene into its COLMAP database."""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import pycolmap
+
+from semval import logger
+from semval.config import options_from_config
+from semval.io import atomic_file, write_text
+
+
+@dataclass(frozen=True)
+class FeatureOptions:
+    """Per-scene feature and matching settings (config keys of a scene; defaults in the schema)."""
+
+    camera_model: str
+    max_image_size: int
+    max_num_features: int
+    matching: str  # exhaustive | sequential
+    overlap: int  # sequential matching: neighbours per image
+    camera_params: str  # known intrinsics in the camera model's order ("" = from EXIF/guess)
+
+    @classmethod
+    def from_scene(cls, scene_cfg: dict | None = None) -> FeatureOptions:
+        """From a scene's block; keys it does not set take the schema's defaults."""
+        return options_from_config(cls, "scene", scene_cfg)
+
+
+def build_database(image_dir: Path, image_names: list[str], database: Path,
+                   opts: FeatureOptions, threads: int) -> dict:
+    """Extract SIFT features (one shared camera) and match them; write ``database`` atomically.
+
+    Matching is done once per scene and shared by every run of it. Extraction runs on one
+    thread and two-view verification is seeded: measured here, multi-threaded CPU extraction
+    gave different keypoints for the same images and unseeded RANSAC different inlier counts
+    (3592-3616 on the tiny test scene), so two runs of one config gave different tables.
+    Matching itself keeps ``threads`` (seeded, it gave identical databases).
+    """
+    started = time.perf_counter()
+    with atomic_file(Path(database)) as tmp:
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = opts.camera_model
+        reader.camera_params = opts.camera_params
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.max_image_size = opts.max_image_size
+        extraction.num_threads = 1
+        extraction.use_gpu = False
+        extraction.sift.max_num_features = opts.max_num_features
+        pycolmap.extract_features(tmp, image_dir, image_names=image_names,
+                                  camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                                  extraction_options=extraction, device=pycolmap.Device.cpu)
+        extracted = time.perf_counter()
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = threads
+        matching.use_gpu = False
+        verification = pycolmap.TwoViewGeometryOptions()
+        verification.ransac.random_seed = 0
+        if opts.matching == "sequential":
+            pairing = pycolmap.SequentialPairingOptions()
+            pairing.overlap = opts.overlap
+            pairing.num_threads = threads
+            pycolmap.match_sequential(tmp, matching_options=matching, pairing_options=pairing,
+                                      verification_options=verification, device=pycolmap.Device.cpu)
+        else:
+            pycolmap.match_exhaustive(tmp, matching_options=matching, verification_options=verification,
+                                      device=pycolmap.Device.cpu)
+        with pycolmap.Database.open(str(tmp)) as db:
+            summary = {
+                "images": int(db.num_images()),
+                "keypoints": int(db.num_keypoints()),
+                "matched_pairs": int(db.num_matched_image_pairs()),
+                "verified_pairs": int(db.num_verified_image_pairs()),
+                "inlier_matches": int(db.num_inlier_matches()),
+                "extraction_seconds": round(extracted - started, 3),
+                "matching_seconds": round(time.perf_counter() - extracted, 3),
+            }
+    return summary
+
+
+def features_stage(scene: str, scene_cfg: dict, image_dir: Path, manifest: Path, database: Path,
+                   summary_path: Path, synthetic_dir: Path | None, threads: int) -> dict:
+    """The features stage: the scene's matched database and a JSON summary of it."""
+    from semval.sfm.ingest import read_manifest
+
+    opts = FeatureOptions.from_scene(scene_cfg)
+    if "synthetic" in scene_cfg and not opts.camera_params:
+        from semval.synthetic.render import camera_prior
+        from semval.synthetic.scene import SyntheticOptions
+
+        synthetic = SyntheticOptions.from_config(scene_cfg["synthetic"])
+        opts = replace(opts, camera_params=camera_prior(synthetic, opts.camera_model))
+    names = read_manifest(manifest)["name"].tolist()
+    summary = build_database(image_dir, names, database, opts, threads)
+    summary["scene"] = scene
+    write_text(Path(summary_path), json.dumps(summary, indent=2))
+    logger.info("%s: %s", scene, summary)
+    return summary

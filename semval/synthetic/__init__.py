@@ -1,0 +1,1 @@
+"""The built-in synthetic doppelganger square: textures, scene geometry, rendering."""

@@ -1,0 +1,234 @@
+"""Occlusion check: an observation seen through an opaque surface is impossible (issue 5).
+
+Seed report, Methodology steps 9-12: trace a ray from the camera centre to the observed 3D
+point; when an opaque surface ("wall", "building") lies between them the observation cannot
+have been made, so the point is erroneous. Here:
+
+* One ray per observation, from the image's projection centre (pycolmap pose) to the point,
+  all rays in one ``RaycastingScene.cast_rays`` call against the opaque surfaces
+  (:mod:`semval.surfaces`). Transparent-group surfaces (vegetation, sky, window...) are never
+  put into the scene, so they cannot occlude.
+* The observation is **occluded** when the first hit lies before the point by more than
+  ``tolerance`` (a sparse point cloud gives surfaces a thickness), not counting the surface
+  the point lies on: a hit whose triangle plane passes within ``tolerance`` of the point is
+  skipped and the ray continues behind it (``max_skips`` times). Without this rule a point
+  on a wall seen at a grazing angle would be "occluded" by its own wall.
+* A **point** is flagged when at least ``min_fraction`` of its active observations are
+  occluded (``validation.occlusion_min_fraction``), or with ``min_fraction=None`` (the
+  report's rule) when any one is; the drop mask holds all active observations of flagged
+  points, like the other validators.
+
+The tolerance is ``tolerance_fraction`` (``validation.occlusion_tolerance_fraction``) of the
+median camera-to-point distance of the table, so it scales with the model (COLMAP models
+have no metric scale). Open3D casts
+in float32, so rays are shifted to the median camera centre first (keeps precision for
+georeferenced coordinates).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pandas as pd
+import pycolmap
+
+from semval.validation.ply import write_ply
+from semval.validation.points import first_rows, flagged_points, point_codes
+from semval.validation.surfaces import Surfaces
+
+
+@dataclass(frozen=True)
+class OcclusionOptions:
+    """When an observation is occluded and when a point is flagged (the config's two keys)."""
+
+    tolerance_fraction: float  # of the median camera-to-point distance
+    min_fraction: float | None  # share of occluded observations that flags a point; None: any one
+    tolerance: float | None = None  # model units, overriding tolerance_fraction (hand-built scenes)
+    max_skips: int = 2  # own-surface hits skipped per ray: a fixed part of the rule, not a setting
+
+
+@dataclass(frozen=True)
+class CameraCentres:
+    """Projection centre of every registered image, by image id."""
+
+    image_ids: np.ndarray  # (images,) int64
+    centres: np.ndarray  # (images, 3) float64
+
+    @classmethod
+    def from_reconstruction(cls, rec: pycolmap.Reconstruction) -> CameraCentres:
+        ids = list(rec.reg_image_ids())
+        centres = [rec.image(i).projection_center() for i in ids]
+        return cls(np.asarray(ids, dtype=np.int64), np.asarray(centres, dtype=np.float64).reshape(-1, 3))
+
+    def lookup(self, image_id: np.ndarray) -> np.ndarray:
+        """(N, 3) centre of each image id; an unknown id is an error (table from another model)."""
+        image_id = np.asarray(image_id, dtype=np.int64)
+        if len(self.image_ids) and self.image_ids.min() >= 0 and self.image_ids.max() < 8 * len(self.image_ids) + 1024:
+            row_of_id = np.full(int(self.image_ids.max()) + 2, -1, dtype=np.int64)  # dense ids: a table
+            row_of_id[self.image_ids] = np.arange(len(self.image_ids))
+            rows = row_of_id[np.clip(image_id, 0, len(row_of_id) - 1)] if len(image_id) else image_id
+            if np.any(rows < 0):
+                raise ValueError("observation table refers to images that are not registered in the model")
+            return self.centres[rows]
+        order = np.argsort(self.image_ids)
+        sorted_ids = self.image_ids[order]
+        pos = np.minimum(np.searchsorted(sorted_ids, image_id), len(sorted_ids) - 1)
+        if len(image_id) and (len(sorted_ids) == 0 or np.any(sorted_ids[pos] != image_id)):
+            raise ValueError("observation table refers to images that are not registered in the model")
+        return self.centres[order[pos]]
+
+
+def as_centres(source: CameraCentres | pycolmap.Reconstruction) -> CameraCentres:
+    return source if isinstance(source, CameraCentres) else CameraCentres.from_reconstruction(source)
+
+
+class OccluderScene:
+    """The occluding triangles of ``surfaces`` in an Open3D RaycastingScene (float32, shifted)."""
+
+    def __init__(self, surfaces: Surfaces, occluder_ids: Collection[int] | None = None,
+                 origin: np.ndarray | None = None):
+        chosen = surfaces.select(occluder_ids) if occluder_ids is not None else surfaces
+        self.surfaces = chosen
+        self.origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.num_triangles = len(chosen.triangles)
+        if self.num_triangles:
+            mesh = o3d.t.geometry.TriangleMesh()
+            mesh.vertex.positions = o3d.core.Tensor((chosen.vertices - self.origin).astype(np.float32))
+            mesh.triangle.indices = o3d.core.Tensor(chosen.triangles.astype(np.int32))
+            self.scene.add_triangles(mesh)
+
+    def occluded(self, starts: np.ndarray, ends: np.ndarray, tolerance: float | np.ndarray,
+                 max_skips: int = 2) -> np.ndarray:
+        """Per segment start -> end: an occluder lies before ``end`` by more than ``tolerance``.
+
+        Hits whose triangle plane passes within ``tolerance`` of ``end`` are the end point's
+        own surface; the ray is continued just behind them, at most ``max_skips`` times.
+        """
+        n = len(starts)
+        result = np.zeros(n, dtype=bool)
+        if n == 0 or self.num_triangles == 0:
+            return result
+        o = (np.asarray(starts, np.float64) - self.origin).astype(np.float32)
+        e = (np.asarray(ends, np.float64) - self.origin).astype(np.float32)
+        d = e - o
+        length = np.linalg.norm(d.astype(np.float64), axis=1)
+        tol = np.broadcast_to(np.asarray(tolerance, dtype=np.float64), (n,))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_limit = np.where(length > 0, 1.0 - tol / length, -np.inf)  # hits before this occlude
+            t_step = np.where(length > 0, 0.01 * tol / length, 0.0)
+        todo = np.flatnonzero(t_limit > 0)
+        # Cheap first pass: any hit at all before the limit (Embree occlusion rays, directions
+        # scaled so the limit is t = 1). Only those rays are cast for their hit surface.
+        limited = np.concatenate([o[todo], d[todo] * t_limit[todo, None].astype(np.float32)], axis=1)
+        any_hit = self.scene.test_occlusions(o3d.core.Tensor(np.ascontiguousarray(limited, np.float32)),
+                                             tnear=0.0, tfar=1.0).numpy().astype(bool)
+        todo = todo[any_hit]
+        t_start = np.zeros(n, dtype=np.float64)
+        for _ in range(max_skips + 1):
+            if len(todo) == 0:
+                break
+            origins = o[todo] + (t_start[todo, None] * d[todo]).astype(np.float32)
+            rays = np.concatenate([origins, d[todo]], axis=1)
+            answer = self.scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays, np.float32)))
+            t_hit = t_start[todo] + answer["t_hit"].numpy().astype(np.float64)
+            before = np.isfinite(t_hit) & (t_hit < t_limit[todo])
+            if not before.any():
+                break
+            hit_rows = todo[before]
+            normals = answer["primitive_normals"].numpy()[before].astype(np.float64)
+            hit_point = o[hit_rows] + t_hit[before, None] * d[hit_rows]
+            own = np.abs(np.einsum("ij,ij->i", normals, e[hit_rows] - hit_point)) <= tol[hit_rows]
+            result[hit_rows[~own]] = True
+            todo = hit_rows[own]  # continue behind the point's own surface
+            t_start[todo] = t_hit[before][own] + t_step[todo]
+        return result
+
+
+def median_distance(obs: pd.DataFrame, centres: CameraCentres) -> float:
+    """Median camera-to-point distance over the observations (the model's length unit)."""
+    if len(obs) == 0:
+        return 0.0
+    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
+    return float(np.median(np.linalg.norm(xyz - centres.lookup(obs["image_id"].to_numpy()), axis=1)))
+
+
+def occluded_observations(obs: pd.DataFrame, centres: CameraCentres | pycolmap.Reconstruction,
+                          scene: OccluderScene, options: OcclusionOptions
+                          ) -> tuple[np.ndarray, float]:
+    """The ``occluded`` column (one bool per row) and the tolerance used; all rays in one cast."""
+    centres = as_centres(centres)
+    tolerance = options.tolerance
+    if tolerance is None:
+        tolerance = options.tolerance_fraction * median_distance(obs, centres)
+    starts = centres.lookup(obs["image_id"].to_numpy())
+    ends = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
+    return scene.occluded(starts, ends, tolerance, options.max_skips), float(tolerance)
+
+
+def flag_points(obs: pd.DataFrame, occluded: np.ndarray, options: OcclusionOptions,
+                active: np.ndarray | None = None) -> np.ndarray:
+    """Drop mask: every active observation of points with enough occluded active observations."""
+    active = np.ones(len(obs), dtype=bool) if active is None else np.asarray(active, dtype=bool)
+    codes, ids = point_codes(obs)
+    num_points = len(ids)
+    hits = np.bincount(codes[active & occluded], minlength=num_points)
+    seen = np.bincount(codes[active], minlength=num_points)
+    flagged = hits > 0
+    if options.min_fraction is not None:
+        flagged &= hits >= options.min_fraction * seen
+    return active & flagged[codes]
+
+
+class OcclusionCheck:
+    """The occlusion validator: ``check(obs, active=None) -> drop mask`` (semval.validators form).
+
+    Rays are cast once per table (``occluded`` is kept), so running the check as its own
+    stage and again inside the ``validated`` sequence costs one cast.
+    """
+
+    def __init__(self, centres: CameraCentres | pycolmap.Reconstruction, surfaces: Surfaces,
+                 occluder_ids: Collection[int] | None, options: OcclusionOptions):
+        self.centres = as_centres(centres)
+        origin = np.median(self.centres.centres, axis=0) if len(self.centres.centres) else None
+        self.scene = OccluderScene(surfaces, occluder_ids, origin)
+        self.options = options
+        self._table: pd.DataFrame | None = None
+        self.occluded: np.ndarray | None = None
+        self.tolerance: float | None = None
+
+    def observe(self, obs: pd.DataFrame) -> np.ndarray:
+        """The ``occluded`` column of ``obs`` (cast on first use for this table)."""
+        if self._table is not obs or self.occluded is None or len(self.occluded) != len(obs):
+            self.occluded, self.tolerance = occluded_observations(obs, self.centres, self.scene, self.options)
+            self._table = obs
+        return self.occluded
+
+    def __call__(self, obs: pd.DataFrame, active: np.ndarray | None = None) -> np.ndarray:
+        return flag_points(obs, self.observe(obs), self.options, active)
+
+
+def occlusion(obs: pd.DataFrame, centres: CameraCentres | pycolmap.Reconstruction, surfaces: Surfaces,
+              occluder_ids: Collection[int] | None, options: OcclusionOptions,
+              active: np.ndarray | None = None) -> np.ndarray:
+    """One-shot validator: drop mask of the observations of occlusion-flagged points."""
+    return OcclusionCheck(centres, surfaces, occluder_ids, options)(obs, active)
+
+
+def write_flagged_ply(obs: pd.DataFrame, drop: np.ndarray, path: Path,
+                      flagged_colour=(255, 0, 0), other_colour=(160, 160, 160)) -> int:
+    """PLY of the table's points, points with a dropped observation in red; returns the count."""
+    codes, ids = point_codes(obs)
+    flagged = flagged_points(codes, drop, len(ids))
+    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)[first_rows(codes)]
+    vertex = np.empty(len(ids), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
+                                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex["x"], vertex["y"], vertex["z"] = xyz.T
+    colour = np.where(flagged[:, None], np.uint8(flagged_colour), np.uint8(other_colour)).astype(np.uint8)
+    vertex["red"], vertex["green"], vertex["blue"] = colour.T
+    write_ply(path, "semval points, occlusion-flagged in red", vertex)
+    return len(vertex)

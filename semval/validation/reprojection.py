@@ -1,0 +1,196 @@
+"""Semantic reprojection check: does every image that should see a point agree with its label?
+
+Semantic consistency only compares the images that observed a point. A doppelganger fold
+(two look-alike facades merged) or a mis-registered image is consistent within its own
+tracks, but the point, projected into the images whose poses say they look at it, lands
+on the wrong class there (a facade point on sky, on the other side's road...). So:
+
+* Every 3D point with a majority label is projected into **every** registered image with
+  pycolmap's camera model (``Camera.img_from_cam``: distortion included). It counts for an
+  image when it is in front of the camera, inside the frame, not occluded by the opaque
+  surfaces (:class:`semval.occlusion.OccluderScene`, the same rule as the occlusion check)
+  and the pixel's label is usable (a known class, not in ``ignore_ids``: e.g. people and
+  cars, which hide a facade without contradicting it).
+* A **conflict** is a usable pixel whose label differs from the point's majority label.
+* Per point: ``expected`` images, ``conflicts``, ``conflict_ratio``; flagged when the ratio
+  is above ``point_threshold`` over at least ``min_views`` images.
+* Per image: ``conflict_score`` = conflicts / points it should see; an image is an
+  **outlier** (suspected mis-registration) when its score's robust z-score (median and
+  MAD over the run's images, MAD floored at ``min_spread``) exceeds ``image_z``.
+
+Work is chunked over images (projection per image, then one ray cast per chunk of images);
+there is no loop over points or observations. The cost is images x points projections, so
+for very large models pass fewer ``images`` (e.g. a sample) or accept minutes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Collection, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from semval.classes import UNLABELLED_ID
+from semval.validation.occlusion import OccluderScene
+from semval.validation.points import point_codes
+from semval.validation.surfaces import majority_points
+
+PixelMaps = Mapping[str, np.ndarray] | Callable[[str], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ReprojectionOptions:
+    """The config's two thresholds, then the check's fixed constants (not settings)."""
+
+    point_threshold: float  # flag points whose conflict ratio exceeds this
+    image_z: float  # robust z-score of an outlier image
+    min_views: int = 2  # points expected in fewer images are not judged
+    min_spread: float = 0.05  # floor of the scaled MAD of image scores (clean runs have MAD ~ 0)
+    min_image_points: int = 20  # images expected to see fewer points are not judged
+    max_skips: int = 2  # own-surface hits skipped per ray, as in the occlusion check
+    chunk_rays: int = 2_000_000  # rays per cast
+
+
+@dataclass
+class ReprojectionResult:
+    points: pd.DataFrame  # point3D_id, label_id, observations, expected, conflicts, conflict_ratio, flagged
+    images: pd.DataFrame  # image_id, image_name, expected, conflicts, conflict_score, robust_z, outlier
+    drop: np.ndarray  # (observations,) active observations of flagged points
+    tolerance: float
+
+    def summary(self) -> dict[str, int | float]:
+        """The figures of a ``stage: reprojection`` statistics row."""
+        return {
+            "flagged_points": int(self.points["flagged"].sum()),
+            "observations_removed": int(self.drop.sum()),
+            "outlier_images": int(self.images["outlier"].sum()),
+            "median_image_score": float(self.images["conflict_score"].median()) if len(self.images) else 0.0,
+        }
+
+
+def _label_map(labels: PixelMaps, name: str) -> np.ndarray:
+    return labels[name] if isinstance(labels, Mapping) else labels(name)
+
+
+def robust_z(scores: np.ndarray, min_spread: float) -> np.ndarray:
+    """(score - median) / max(1.4826 MAD, min_spread), NaN scores stay NaN."""
+    finite = np.isfinite(scores)
+    if not finite.any():
+        return np.full(len(scores), np.nan)
+    median = np.median(scores[finite])
+    spread = max(1.4826 * float(np.median(np.abs(scores[finite] - median))), min_spread)
+    return (scores - median) / spread
+
+
+def reprojection_check(
+    obs: pd.DataFrame,
+    rec: pycolmap.Reconstruction,
+    labels: PixelMaps,
+    scene: OccluderScene | None,
+    tolerance: float,
+    options: ReprojectionOptions,
+    num_classes: int = UNLABELLED_ID,
+    ignore_ids: Collection[int] = (),
+    active: np.ndarray | None = None,
+    images: Sequence[int] | None = None,
+) -> ReprojectionResult:
+    """Per-point and per-image conflict tables and the drop mask of flagged points.
+
+    ``labels`` gives the label map of an image name (as for the observation table);
+    ``scene`` holds the opaque occluders (None: no occlusion test) and ``tolerance`` (model
+    units) is the occlusion check's, so both agree on what an image can see; pixel labels >=
+    ``num_classes`` or in ``ignore_ids`` are not evidence either way. ``images`` restricts the
+    images projected into (default: all registered).
+    """
+    points = majority_points(obs, active)
+    judged = points.label_id != UNLABELLED_ID
+    xyz, point_label = points.xyz[judged], points.label_id[judged].astype(np.int64)
+    num_points = len(xyz)
+    image_ids = list(rec.reg_image_ids()) if images is None else list(images)
+    usable_label = np.ones(256, dtype=bool)
+    usable_label[num_classes:] = False
+    usable_label[[i for i in ignore_ids if 0 <= i < 256]] = False
+
+    point_expected = np.zeros(num_points, np.int64)
+    point_conflicts = np.zeros(num_points, np.int64)
+    image_expected = np.zeros(len(image_ids), np.int64)
+    image_conflicts = np.zeros(len(image_ids), np.int64)
+    pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # image row, points, centre, conflict
+    pending_rays = 0
+
+    def flush() -> None:
+        nonlocal pending, pending_rays
+        if not pending:
+            return
+        rows = np.concatenate([np.full(len(p), k, np.int64) for k, p, _, _ in pending])
+        idx = np.concatenate([p for _, p, _, _ in pending])
+        conflict = np.concatenate([c for _, _, _, c in pending])
+        starts = np.concatenate([np.broadcast_to(c, (len(p), 3)) for _, p, c, _ in pending])
+        visible = np.ones(len(idx), dtype=bool)
+        if scene is not None:
+            visible = ~scene.occluded(starts, xyz[idx], tolerance, options.max_skips)
+        point_expected[:] += np.bincount(idx[visible], minlength=num_points)
+        point_conflicts[:] += np.bincount(idx[visible & conflict], minlength=num_points)
+        image_expected[:] += np.bincount(rows[visible], minlength=len(image_ids))
+        image_conflicts[:] += np.bincount(rows[visible & conflict], minlength=len(image_ids))
+        pending, pending_rays = [], 0
+
+    for k, image_id in enumerate(image_ids):
+        image = rec.image(image_id)
+        camera = rec.camera(image.camera_id)
+        pose = image.cam_from_world().matrix()
+        cam_xyz = xyz @ pose[:, :3].T + pose[:, 3]
+        front = np.flatnonzero(cam_xyz[:, 2] > 1e-9)
+        if len(front) == 0:
+            continue
+        uv = np.asarray(camera.img_from_cam(cam_xyz[front], check_cheirality=False)).reshape(-1, 2)
+        inside = np.isfinite(uv).all(axis=1)
+        inside[inside] = ((uv[inside, 0] >= 0) & (uv[inside, 0] < camera.width)
+                          & (uv[inside, 1] >= 0) & (uv[inside, 1] < camera.height))
+        idx, uv = front[inside], uv[inside]
+        if len(idx) == 0:
+            continue
+        label_map = _label_map(labels, image.name)
+        if label_map.shape != (camera.height, camera.width):
+            raise ValueError(f"label map of {image.name} has shape {label_map.shape}, "
+                             f"the image is {camera.width}x{camera.height}")
+        pixel = label_map[np.floor(uv[:, 1]).astype(np.intp), np.floor(uv[:, 0]).astype(np.intp)]
+        usable = usable_label[pixel]
+        idx, pixel = idx[usable], pixel[usable].astype(np.int64)
+        pending.append((k, idx, image.projection_center(), pixel != point_label[idx]))
+        pending_rays += len(idx)
+        if pending_rays >= options.chunk_rays:
+            flush()
+    flush()
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(point_expected > 0, point_conflicts / point_expected, np.nan)
+        score = np.where(image_expected > 0, image_conflicts / image_expected, np.nan)
+    point_flag = (point_expected >= options.min_views) & (ratio > options.point_threshold)
+    judged_image = image_expected >= options.min_image_points
+    z = robust_z(np.where(judged_image, score, np.nan), options.min_spread)
+    outlier = judged_image & (np.nan_to_num(z, nan=-np.inf) > options.image_z)
+
+    observations = np.bincount(point_codes(obs)[0],
+                               weights=None if active is None else np.asarray(active, float))
+    obs_count = pd.Series(observations, index=pd.unique(obs["point3D_id"].to_numpy()))
+    point_table = pd.DataFrame({
+        "point3D_id": points.point3D_id[judged],
+        "label_id": point_label.astype(np.uint8),
+        "observations": obs_count.reindex(points.point3D_id[judged]).to_numpy().astype(np.int64),
+        "expected": point_expected, "conflicts": point_conflicts,
+        "conflict_ratio": ratio, "flagged": point_flag,
+    })
+    image_table = pd.DataFrame({
+        "image_id": np.asarray(image_ids, dtype=np.int64),
+        "image_name": [rec.image(i).name for i in image_ids],
+        "expected": image_expected, "conflicts": image_conflicts,
+        "conflict_score": score, "robust_z": z, "outlier": outlier,
+    })
+    flagged_ids = point_table["point3D_id"].to_numpy()[point_flag]
+    drop = np.isin(obs["point3D_id"].to_numpy(), flagged_ids)
+    if active is not None:
+        drop &= np.asarray(active, dtype=bool)
+    return ReprojectionResult(point_table, image_table, drop, float(tolerance))

@@ -1,0 +1,179 @@
+"""The validate stage: label every observation of a run, apply the validators, write corrected models.
+
+Stages, each a drop mask over the observation table (semval.validators), each model
+written from the raw one as in the seed report's separate tables: ``consistent``
+(semantic consistency), ``static`` (motion removal), ``unoccluded`` (points seen through
+opaque surfaces built from the run's own points) and ``validated`` (all steps in order).
+The semantic reprojection check is reported as a ``reprojection`` row (flags, no model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from semval import logger
+from semval.classes import class_palette
+from semval.config import options_from_config
+from semval.io import atomic_directory, write_table
+from semval.semantics import SegmentationConfig
+from semval.sfm.mapping import load_model, read_run_result
+from semval.statistics import rows_to_frame, statistics_row
+from semval.validation.observations import (
+    OBSERVATION_COLUMNS,
+    build_observations,
+    label_loader,
+    write_labelled_points_csv,
+    write_observations,
+)
+from semval.validation.occlusion import (
+    CameraCentres,
+    OcclusionCheck,
+    OcclusionOptions,
+    median_distance,
+    write_flagged_ply,
+)
+from semval.validation.ply import write_labelled_ply
+from semval.validation.reprojection import ReprojectionOptions, reprojection_check
+from semval.validation.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
+from semval.validation.validators import group_label_ids
+from semval.validation.writer import stage_masks, validation_steps, write_stage_models
+
+VALIDATED_STAGES = ("consistent", "static", "unoccluded", "validated")
+
+
+@dataclass(frozen=True)
+class ValidationOptions:
+    """The config's ``validation`` block (defaults and their measured reasons: the schema)."""
+
+    min_track_length: int
+    occlusion_tolerance_fraction: float
+    reprojection_point_threshold: float
+    outlier_z: float
+    occlusion_min_fraction: float | None
+    surface_cell_fraction: float
+
+    @classmethod
+    def from_config(cls, block: dict | None = None) -> ValidationOptions:
+        return options_from_config(cls, "validation", block)
+
+    def occlusion(self) -> OcclusionOptions:
+        return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction,
+                                min_fraction=self.occlusion_min_fraction)
+
+    def planes(self) -> PlaneOptions:
+        return PlaneOptions(cell_fraction=self.surface_cell_fraction)
+
+    def reprojection(self) -> ReprojectionOptions:
+        return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z)
+
+
+@dataclass(frozen=True)
+class ValidationOutputs:
+    """Every file and folder the validate stage writes (the rule's outputs, given by the rule)."""
+
+    observations: Path
+    csv: Path
+    consistent: Path
+    static: Path
+    unoccluded: Path
+    validated: Path
+    surfaces: Path
+    ply_occluded: Path
+    reprojection_images: Path
+    reprojection_points: Path
+    rows: Path
+    ply_raw: Path
+    ply_validated: Path
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [field.name for field in fields(cls)]
+
+    @classmethod
+    def in_folder(cls, run_dir: Path) -> ValidationOutputs:
+        """The workflow's layout under ``results/{scene}/runs/{run}/``."""
+        run_dir = Path(run_dir)
+        return cls(
+            observations=run_dir / "observations.parquet", csv=run_dir / "labelled_points.csv",
+            **{stage: run_dir / stage for stage in VALIDATED_STAGES},
+            surfaces=run_dir / "surfaces.ply", ply_occluded=run_dir / "points_occluded.ply",
+            reprojection_images=run_dir / "reprojection_images.parquet",
+            reprojection_points=run_dir / "reprojection_points.parquet",
+            rows=run_dir / "validation.parquet", ply_raw=run_dir / "points_raw.ply",
+            ply_validated=run_dir / "points_validated.ply")
+
+    def model(self, stage: str) -> Path:
+        return getattr(self, stage)
+
+
+def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,
+                 seg_cfg: dict | None, outputs: ValidationOutputs, options: ValidationOptions
+                 ) -> pd.DataFrame:
+    """Write the run's observation table, labelled CSV, corrected models, PLYs and stage rows."""
+    result = read_run_result(result_path)
+    rec = load_model(model_dir)
+    fields = dict(scene=scene, run=run, mapper=result.mapper, seed=result.seed)
+    if rec is None:  # a failed run: empty outputs, rows that say so
+        empty = pd.DataFrame(columns=list(OBSERVATION_COLUMNS))
+        write_observations(empty, outputs.observations)
+        write_labelled_points_csv(empty, outputs.csv)
+        for stage in VALIDATED_STAGES:
+            with atomic_directory(outputs.model(stage)):
+                pass
+        for path in (outputs.ply_raw, outputs.ply_validated, outputs.ply_occluded, outputs.surfaces):
+            write_labelled_ply(empty.assign(label_id=np.uint8(0)), path, class_palette(()))
+        for path in (outputs.reprojection_images, outputs.reprojection_points):
+            write_table(pd.DataFrame(), path)
+        rows = [statistics_row(None, stage=s, status="failed", reason=result.reason, **fields)
+                for s in (*VALIDATED_STAGES, "reprojection")]
+        frame = rows_to_frame(rows)
+        write_table(frame, outputs.rows)
+        return frame
+
+    classes, groups = SegmentationConfig.from_mapping(seg_cfg or {}).label_space()
+    labels = label_loader(Path(labels_dir))
+    table = build_observations(rec, labels, classes)
+    obs = table.frame
+    dynamic = group_label_ids(classes, groups, "dynamic")
+    opaque = group_label_ids(classes, groups, "opaque")
+    palette = class_palette(classes)
+
+    centres = CameraCentres.from_reconstruction(rec)
+    surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
+    write_surfaces_ply(surfaces, outputs.surfaces, palette)
+    occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
+    steps = {**validation_steps(dynamic, options.min_track_length), "unoccluded": occlusion}
+    masks = stage_masks(obs, steps)
+    rows, _ = write_stage_models(rec, obs, {stage: outputs.model(stage) for stage in masks}, masks, **fields)
+    for row in rows:
+        row.update(outside_image=table.outside_image, unknown_label=table.unknown_label)
+    obs["occluded"] = occlusion.observe(obs)
+    write_flagged_ply(obs, masks["unoccluded"], outputs.ply_occluded)
+
+    # People and cars hide what is behind them, so they are no evidence of a conflict.
+    hiders = [i for i in dynamic if classes[i] != "sky"]
+    check = reprojection_check(obs, rec, labels, occlusion.scene, occlusion.tolerance, options.reprojection(),
+                               num_classes=len(classes), ignore_ids=hiders, active=~masks["validated"])
+    write_table(check.images, outputs.reprojection_images)
+    write_table(check.points, outputs.reprojection_points)
+    summary = check.summary()
+    rows.append(statistics_row(rec, stage="reprojection", reference=rec, **fields,
+                               flagged_points=summary["flagged_points"],
+                               outlier_images=summary["outlier_images"],
+                               median_image_score=summary["median_image_score"]))
+    rows[-1]["observations_removed"] = summary["observations_removed"]
+    for stage, drop in {**masks, "reprojection": check.drop}.items():
+        obs[f"drop_{stage}"] = drop
+    write_observations(obs, outputs.observations)
+    write_labelled_points_csv(obs, outputs.csv)
+    write_labelled_ply(obs, outputs.ply_raw, palette)
+    write_labelled_ply(obs, outputs.ply_validated, palette, drop=masks["validated"])
+    frame = rows_to_frame(rows)
+    write_table(frame, outputs.rows)
+    logger.info("%s/%s: %d observations, %s", scene, run, len(obs),
+                ", ".join(f"{r['stage']} {r['points']} points" for r in rows))
+    return frame
