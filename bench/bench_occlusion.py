@@ -45,6 +45,7 @@ import pycolmap  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
 from semval.evaluation.cameras import align_to, camera_poses, scene_extent  # noqa: E402
+from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
 from semval.synthetic.render import _rays, camera_intrinsics, camera_path  # noqa: E402
 from semval.synthetic.scene import SyntheticOptions, build_scene  # noqa: E402
@@ -73,10 +74,15 @@ OPAQUE = group_label_ids(CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, "opaque")
 DYNAMIC_NOT_SKY = [i for i in group_label_ids(CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, "dynamic")
                    if i != CITYSCAPES_ID["sky"]]
 METHODS = {
-    "planes": lambda xyz, lab, scale: extract_planes(xyz, lab, scale),
+    "planes": lambda xyz, lab, scale: extract_planes(xyz, lab, WORKFLOW.planes(), scale),
     "mesh-alpha": lambda xyz, lab, scale: mesh_surface(xyz, lab, scale, MeshOptions("alpha")),
     "mesh-ball-pivoting": lambda xyz, lab, scale: mesh_surface(xyz, lab, scale, MeshOptions("ball_pivoting")),
 }
+
+# The workflow's validation defaults (the schema's), and the seed's occlusion rule: any one
+# observation behind a surface at 2% of the median distance.
+WORKFLOW = ValidationOptions.from_config()
+SEED_RULE = OcclusionOptions(tolerance_fraction=0.02, min_fraction=None)
 
 
 def opaque_reference(mesh: o3d.geometry.TriangleMesh) -> o3d.geometry.TriangleMesh:
@@ -91,7 +97,7 @@ def opaque_reference(mesh: o3d.geometry.TriangleMesh) -> o3d.geometry.TriangleMe
 
 
 def precision_part(args) -> dict:
-    opts = SyntheticOptions(duplicate_facades=True)
+    opts = SyntheticOptions.from_config({"duplicate_facades": True})
     scene = build_scene(opts)
     cam = camera_intrinsics(opts)
     rng = np.random.default_rng(0)
@@ -184,10 +190,10 @@ def speed_part(args) -> dict:
     for _ in range(args.repeats):
         start = time.perf_counter()
         scale = median_distance(obs, centres)
-        surfaces = build_surfaces(obs, OPAQUE, scale=scale)
+        surfaces = build_surfaces(obs, OPAQUE, WORKFLOW.planes(), scale=scale)
         best["surfaces"] = min(best["surfaces"], time.perf_counter() - start)
         start = time.perf_counter()
-        check = OcclusionCheck(centres, surfaces, OPAQUE, ValidationOptions().occlusion())  # the workflow's defaults
+        check = OcclusionCheck(centres, surfaces, OPAQUE, WORKFLOW.occlusion())  # the workflow's defaults
         drop = check(obs)  # rays (one cast) + point flags
         best["stage"] = min(best["stage"], time.perf_counter() - start)
         start = time.perf_counter()
@@ -245,12 +251,12 @@ def doppelganger_part(args) -> dict:
             continue
         centres = CameraCentres.from_reconstruction(rec)
         start = time.perf_counter()
-        surfaces = build_surfaces(obs, OPAQUE, scale=median_distance(obs, centres))
+        surfaces = build_surfaces(obs, OPAQUE, WORKFLOW.planes(), scale=median_distance(obs, centres))
         surface_s = time.perf_counter() - start
-        check = OcclusionCheck(centres, surfaces, OPAQUE, OcclusionOptions())
+        check = OcclusionCheck(centres, surfaces, OPAQUE, SEED_RULE)
         occ_drop = check(obs)
-        repro = reprojection_check(obs, rec, labels, check.scene, num_classes=len(CITYSCAPES_CLASSES),
-                                   ignore_ids=DYNAMIC_NOT_SKY)
+        repro = reprojection_check(obs, rec, labels, check.scene, check.tolerance, WORKFLOW.reprojection(),
+                                   num_classes=len(CITYSCAPES_CLASSES), ignore_ids=DYNAMIC_NOT_SKY)
         points = majority_points(obs)
         aligned = alignment.apply(points.xyz).astype(np.float32)
         gt_error = reference.compute_distance(o3d.core.Tensor(aligned)).numpy() > args.gt_distance
@@ -337,8 +343,8 @@ def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolma
     and flagging rule (``validation.occlusion_min_fraction``; None: any occluded observation)."""
 
     centres = CameraCentres.from_reconstruction(rec)
-    surfaces = build_surfaces(obs, opaque, scale=median_distance(obs, centres))
-    truth = gt_point_errors(obs, gt, run_image_sizes(rec))
+    surfaces = build_surfaces(obs, opaque, WORKFLOW.planes(), scale=median_distance(obs, centres))
+    truth = gt_point_errors(obs, gt, EvaluationOptions.from_config().max_reprojection_error, run_image_sizes(rec))
     codes, ids = pd.factorize(obs["point3D_id"].to_numpy(), sort=False)
     truth = truth.reindex(ids)
     evaluable = truth["gt_evaluable"].to_numpy(dtype=bool)
@@ -346,7 +352,8 @@ def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolma
     rows = []
     for fraction in fractions:
         for min_fraction in min_fractions:
-            options = ValidationOptions(occlusion_tolerance_fraction=fraction, occlusion_min_fraction=min_fraction)
+            options = ValidationOptions.from_config({"occlusion_tolerance_fraction": fraction,
+                                                     "occlusion_min_fraction": min_fraction})
             check = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
             flagged = np.bincount(codes[check(obs)], minlength=len(ids)) > 0
             rows.append({"fraction": fraction, "min_fraction": min_fraction, "tolerance": check.tolerance,

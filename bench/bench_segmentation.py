@@ -133,7 +133,7 @@ def main() -> None:
     frames = sorted((CAMVID / "images").glob("*.png"))[:args.frames or None]
     results: dict = {"frames": len(frames), "threads": args.threads, "strategies": {}}
 
-    default = SegmentationConfig()
+    default = SegmentationConfig.from_mapping({})
     print(f"CamVid 0016E5, {len(frames)} frames, {args.threads} threads; stage default: strategy="
           f"{default.strategy} scales={list(default.scales)} flip={default.flip} upsample={default.upsample}")
     header = f"{'variant':28s} {'mIoU':>5s} {'acc':>5s} " + " ".join(f"{c[:6]:>6s}" for c in CAMVID_CLASSES)

@@ -18,10 +18,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import pycolmap  # noqa: E402
 
 from semval.evaluation.cameras import camera_errors  # noqa: E402
+from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
 from semval.sfm.mapping import load_model, reconstruct  # noqa: E402
 from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
 from semval.synthetic.scene import SyntheticOptions  # noqa: E402
+
+THRESHOLD = EvaluationOptions.from_config().threshold_fraction
 
 
 def study(images: int, objects: list[int], seeds: list[int], mappers: list[str], threads: int,
@@ -29,15 +32,16 @@ def study(images: int, objects: list[int], seeds: list[int], mappers: list[str],
     rows = []
     cases = [(False, 0)] + [(True, k) for k in objects]
     for duplicate, k in cases:
-        opts = SyntheticOptions(num_images=images, duplicate_facades=duplicate,
-                                distinguishing_objects=k, width=width, height=height)
+        opts = SyntheticOptions.from_config({"num_images": images, "duplicate_facades": duplicate,
+                                             "distinguishing_objects": k, "width": width, "height": height})
         with tempfile.TemporaryDirectory() as tmp:
             scene = Path(tmp) / "scene"
             render_scene(opts, scene)
             db = Path(tmp) / "database.db"
             build_database(scene / "images", image_names(opts), db,
-                           FeatureOptions(max_image_size=max(width, height),
-                                          camera_params=camera_prior(opts, "SIMPLE_RADIAL")), threads)
+                           FeatureOptions.from_scene({"synthetic": {}, "max_image_size": max(width, height),
+                                                      "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
+                           threads)
             gt = pycolmap.Reconstruction(str(scene / "gt_sparse"))
             for mapper in mappers:
                 for seed in seeds:
@@ -45,7 +49,7 @@ def study(images: int, objects: list[int], seeds: list[int], mappers: list[str],
                     t0 = time.perf_counter()
                     result = reconstruct(db, scene / "images", out, mapper, seed, threads)
                     rec = load_model(out)
-                    summary = camera_errors(rec, gt)[1] if rec is not None else {}
+                    summary = camera_errors(rec, gt, THRESHOLD)[1] if rec is not None else {}
                     row = {"duplicate_facades": duplicate, "distinguishing_objects": k,
                            "mapper": mapper, "seed": seed, "status": result.status,
                            "registered": result.registered_images, "images": images,

@@ -82,8 +82,9 @@ BLOCKS = ("runs", "gating", "validation", "evaluation", "threads", "scene", "syn
 def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:
     """The config block ``block`` with ``values`` set and every other key at its schema default."""
     values = dict(values or {})
-    if block == "scene":
-        scene = values or dict(_PLACEHOLDER_SCENE)
+    if block == "scene":  # settings without a source take a placeholder one, to pass the schema
+        sourced = {"images", "video", "synthetic"} & set(values)
+        scene = values if sourced else {**_PLACEHOLDER_SCENE, **values}
         return with_defaults({"scenes": {"scene": scene}})["scenes"]["scene"]
     if block == "synthetic":
         return with_defaults({"scenes": {"scene": {"synthetic": values}}})["scenes"]["scene"]["synthetic"]

@@ -255,10 +255,13 @@ def test_the_gated_tiny_scene_maps(tiny_scene, tmp_path):
     opts = SyntheticOptions.from_config(TINY_SYNTHETIC)
     db = tmp_path / "database.db"
     build_database(tiny_scene / "images", image_names(opts), db,
-                   FeatureOptions(max_image_size=320, camera_params=camera_prior(opts, "SIMPLE_RADIAL")),
+                   FeatureOptions.from_scene({"max_image_size": 320,
+                                              "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
                    threads=2)
-    stats = gate_stage(db, tiny_scene / "labels", CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, "exact",
-                       tmp_path / "database-semantic.db", tmp_path / "gating.parquet", scene="tiny")
+    segmentation = {"masks": str(tiny_scene / "labels"), "classes": "cityscapes"}
+    stats = gate_stage(db, tiny_scene / "labels", segmentation, gating.GatingOptions("exact", None),
+                       tmp_path / "database-semantic.db", tmp_path / "gating.parquet",
+                       tmp_path / "gating_pairs.parquet", scene="tiny")
     row = stats.iloc[0]
     assert 0 < row["matches_after"] < row["matches_before"] and row["dropped_dynamic"] > 0
     assert row["pairs_after"] >= 11
@@ -266,9 +269,9 @@ def test_the_gated_tiny_scene_maps(tiny_scene, tmp_path):
                          "incremental", 0, threads=1)
     assert result.status == "ok" and result.registered_images >= 10, result
 
-    strict = gate_stage(db, tiny_scene / "labels", CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, "group",
-                        tmp_path / "strict.db", tmp_path / "strict.parquet", scene="tiny",
-                        min_num_inliers=60).iloc[0]
+    strict = gate_stage(db, tiny_scene / "labels", segmentation, gating.GatingOptions("group", 60),
+                        tmp_path / "strict.db", tmp_path / "strict.parquet", tmp_path / "strict_pairs.parquet",
+                        scene="tiny").iloc[0]
     assert strict["pairs_dropped"] > 0 and strict["dropped_pair_below_minimum"] > 0
     for mapper in ("incremental", "global"):
         result = reconstruct(tmp_path / "strict.db", tiny_scene / "images", tmp_path / f"strict-{mapper}",

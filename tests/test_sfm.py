@@ -20,7 +20,8 @@ def tiny_database(tiny_scene, tmp_path_factory):
     opts = SyntheticOptions.from_config(TINY_SYNTHETIC)
     db = tmp_path_factory.mktemp("db") / "database.db"
     summary = build_database(tiny_scene / "images", image_names(opts), db,
-                             FeatureOptions(max_image_size=320, camera_params=camera_prior(opts, "SIMPLE_RADIAL")),
+                             FeatureOptions.from_scene({"max_image_size": 320,
+                                                        "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
                              threads=2)
     assert summary["images"] == 12 and summary["verified_pairs"] >= 11
     return db
@@ -37,7 +38,7 @@ def test_incremental_run_is_right_and_seeded_runs_are_identical(tiny_scene, tiny
     assert first.status == "ok" and first.registered_images >= 10
     assert _row(tmp_path / "a", first) == _row(tmp_path / "b", second)
     gt = pycolmap.Reconstruction(str(tiny_scene / "gt_sparse"))
-    _, summary = camera_errors(load_model(tmp_path / "a"), gt)
+    _, summary = camera_errors(load_model(tmp_path / "a"), gt, 0.05)
     size = TINY_SYNTHETIC.get("size", 20.0)
     assert summary["median_centre_error"] < 0.01 * size, summary
 
@@ -59,7 +60,7 @@ def test_images_without_overlap_give_a_failed_run_not_a_crash(tmp_path):
     for i in range(5):
         cv2.imwrite(str(images / f"n{i}.jpg"), rng.integers(0, 255, (120, 160, 3), np.uint8))
     db = tmp_path / "database.db"
-    build_database(images, sorted(p.name for p in images.iterdir()), db, FeatureOptions(), threads=1)
+    build_database(images, sorted(p.name for p in images.iterdir()), db, FeatureOptions.from_scene(), threads=1)
     for mapper in ("incremental", "global"):
         result = reconstruct(db, images, tmp_path / mapper, mapper, 0, threads=1)
         assert result.status == "failed" and result.reason

@@ -87,10 +87,9 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
     centre_error = np.linalg.norm(alignment.apply(src) - tgt, axis=1)
     r_run = np.stack(run.loc[common, "cam_from_world_R"].to_numpy()) @ alignment.rotation.T
     r_gt = np.stack(truth.loc[common, "cam_from_world_R"].to_numpy())
-    relative = np.einsum("nij,nkj->nik", r_gt, r_run)
-    cos = np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1, 1)
+    rotation_error = [pycolmap.Rotation3d(g).angle_to(pycolmap.Rotation3d(r)) for g, r in zip(r_gt, r_run)]
     per_image = pd.DataFrame({"image_name": common, "centre_error": centre_error,
-                              "rotation_error_deg": np.degrees(np.arccos(cos))})
+                              "rotation_error_deg": np.degrees(rotation_error)})
     summary.update(
         median_centre_error=float(np.median(centre_error)),
         max_centre_error=float(centre_error.max()),
