@@ -227,7 +227,7 @@ def test_killed_run_resumes_to_identical_results_without_recomputing(finished, t
     again = _jobs_run(rerun.stdout + rerun.stderr)
     assert again.get("features") == 1 and again.get("reconstruct") == 1
     redone = {rule for rule in finished_before if rule in again and rule != "all"}
-    assert not redone, f"finished jobs were recomputed: {redone}"
+    assert not redone, f"finished jobs were recomputed: {redone}\n" + (rerun.stdout + rerun.stderr)[-6000:]
     ours, theirs = _parquet_tables(workdir / "results"), _parquet_tables(reference / "results")
     assert ours.keys() == theirs.keys()
     for name in ours:
