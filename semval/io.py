@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import glob
 import os
 import shutil
 from pathlib import Path
@@ -25,9 +26,8 @@ def atomic_directory(final: Path):
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
+    _remove_leftovers(final)
     tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
     tmp.mkdir()
     try:
         yield tmp
@@ -60,12 +60,24 @@ def atomic_file(final: Path):
     leaves the old file, or none, and no temporary file."""
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
+    _remove_leftovers(final)
     tmp = final.with_name(f".{final.name}.tmp-{os.getpid()}")
     try:
         yield tmp
         tmp.replace(final)
     finally:
-        tmp.unlink(missing_ok=True)
+        _remove_leftovers(final)
+
+
+def _remove_leftovers(final: Path) -> None:
+    """Temporary files or folders of ``final`` (SQLite adds -wal and -shm beside a database):
+    only one job writes an output at a time, so any found belong to a killed or failed writer."""
+    name = glob.escape(final.name)
+    for leftover in [*final.parent.glob(f".{name}.tmp-*"), *final.parent.glob(f".{name}.old-*")]:
+        if leftover.is_dir() and not leftover.is_symlink():
+            shutil.rmtree(leftover, ignore_errors=True)
+        else:
+            leftover.unlink(missing_ok=True)
 
 
 def write_bytes(path: Path, data: bytes) -> None:

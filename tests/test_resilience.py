@@ -54,6 +54,25 @@ def _jobs_run(stdout: str) -> dict[str, int]:
     return counts
 
 
+def _finished_jobs(stdout: str) -> set[tuple[str, str]]:
+    """(rule, log file) of every job Snakemake reported finished: one job each, so a rule with
+    several jobs (segment chunks, runs) counts per job."""
+    logs, finished = {}, set()
+    rule = None
+    for line in stdout.splitlines():
+        if line.startswith(("localrule ", "rule ")) and line.rstrip().endswith(":"):
+            rule, log = line.split()[1].rstrip(":"), ""
+        elif line.strip().startswith("log:") and rule:
+            log = line.split(":", 1)[1].strip()
+        elif line.strip().startswith("jobid:") and rule:
+            logs[line.split(":", 1)[1].strip()] = (rule, log)
+        elif line.startswith("Finished jobid"):
+            jobid = line.split(":", 1)[1].split("(")[0].strip()
+            if jobid in logs:
+                finished.add(logs[jobid])
+    return finished
+
+
 def _tree_digest(folder: Path) -> dict[str, tuple[str, int]]:
     """Every file under ``folder``: content hash and mtime (to prove nothing was rewritten)."""
     return {str(p.relative_to(folder)): (hashlib.sha1(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
@@ -201,8 +220,6 @@ def _kill_during(workdir: Path, config: Path, marker: Path, grace: float) -> str
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known regression since segment writes per-chunk folders: after a SIGKILL "
-                   "during features the finished segment job is redone on resume; open in issue 17's note")
 def test_killed_run_resumes_to_identical_results_without_recomputing(finished, tmp_path):
     """SIGKILL in the middle of the features stage, rerun: the same tables as the uninterrupted
     run (which also proves two runs of one config are identical) and no finished job redone."""
@@ -228,8 +245,10 @@ def test_killed_run_resumes_to_identical_results_without_recomputing(finished, t
     assert rerun.returncode == 0, rerun.stderr[-4000:]
     again = _jobs_run(rerun.stdout + rerun.stderr)
     assert again.get("features") == 1 and again.get("reconstruct") == 1
-    redone = {rule for rule in finished_before if rule in again and rule != "all"}
-    assert not redone, f"finished jobs were recomputed: {redone}\n" + (rerun.stdout + rerun.stderr)[-6000:]
+    # jobs are told apart by their log file (a segment chunk still running at the kill is redone)
+    started_again = _finished_jobs(rerun.stdout + rerun.stderr)
+    redone = {job for job in _finished_jobs(first) & started_again if job[0] != "all"}
+    assert not redone, f"finished jobs were recomputed: {redone}"
     ours, theirs = _parquet_tables(workdir / "results"), _parquet_tables(reference / "results")
     assert ours.keys() == theirs.keys()
     for name in ours:
@@ -337,3 +356,23 @@ def test_read_only_results_folder_fails_without_writing(finished, tmp_path):
     finally:
         subprocess.run(["umount", str(target / "results")], check=False)
     assert _tree_digest(target / "results") == before
+
+
+def test_a_killed_writers_temporary_files_are_removed_by_the_next_write(tmp_path):
+    """SIGKILL leaves temporaries that no `finally` removed; the next write of the same output
+    removes them (files, SQLite's -wal/-shm, and folders)."""
+    from semval.io import atomic_directory, write_bytes
+
+    target = tmp_path / "database.db"
+    for name in (".database.db.tmp-1", ".database.db.tmp-1-wal", ".database.db.tmp-1-shm"):
+        (tmp_path / name).write_bytes(b"partial")
+    (tmp_path / ".other.db.tmp-1").write_bytes(b"not ours")
+    write_bytes(target, b"complete")
+    assert target.read_bytes() == b"complete"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.db.tmp-1", "database.db"]
+    (tmp_path / ".sparse.tmp-7").mkdir()
+    (tmp_path / ".sparse.tmp-7" / "images.bin").write_bytes(b"partial")
+    (tmp_path / ".sparse.old-7").mkdir()
+    with atomic_directory(tmp_path / "sparse") as folder:
+        (folder / "images.bin").write_bytes(b"complete")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.db.tmp-1", "database.db", "sparse"]
