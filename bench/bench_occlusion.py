@@ -47,9 +47,10 @@ from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID,
 from semval.evaluation.cameras import align_to, camera_poses, scene_extent  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
+from semval.semantics.outputs import label_loader  # noqa: E402
 from semval.synthetic.render import _rays, camera_intrinsics, camera_path  # noqa: E402
 from semval.synthetic.scene import SyntheticOptions, build_scene  # noqa: E402
-from semval.validation.observations import build_observations, label_loader  # noqa: E402
+from semval.validation.observations import build_observations  # noqa: E402
 from semval.validation.occlusion import (
     CameraCentres,
     OcclusionCheck,

@@ -36,10 +36,10 @@ import pycolmap  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
 from semval.io import write_table  # noqa: E402
+from semval.semantics.outputs import label_loader  # noqa: E402
 from semval.statistics import rows_to_frame, statistics_row  # noqa: E402
 from semval.validation.observations import (
     build_observations,
-    label_loader,
     read_model_observations,
     write_labelled_points_csv,
     write_observations,

@@ -22,10 +22,10 @@ from hand_models import (
 
 from semval.classes import UNLABELLED_ID
 from semval.io import InputError
+from semval.semantics.outputs import label_loader
 from semval.validation.observations import (
     OBSERVATION_COLUMNS,
     build_observations,
-    label_loader,
     read_observations,
     write_labelled_points_csv,
     write_observations,

@@ -1,7 +1,9 @@
-"""Per-image outputs, written so a killed job never leaves a valid-looking partial file."""
+"""Per-image outputs, written so a killed job never leaves a valid-looking partial file, and
+the reader every later stage uses for the label maps."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -64,3 +66,20 @@ def class_fractions(labels: np.ndarray, num_classes: int) -> np.ndarray:
     """Fraction of the image's pixels per class id (unlabelled pixels count in the total only)."""
     counts = np.bincount(labels.ravel(), minlength=256)[:num_classes]
     return counts / labels.size
+
+
+def label_loader(labels_dir: Path) -> Callable[[str], np.ndarray]:
+    """Image name -> label map read from ``{labels_dir}/{image_stem}.png`` as stored (uint8 ids)."""
+    labels_dir = Path(labels_dir)
+
+    def load(image_name: str) -> np.ndarray:
+        path = labels_dir / f"{Path(image_name).with_suffix('').as_posix()}.png"
+        label_map = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if label_map is None:
+            raise SegmentationError(f"{path}: label image missing or unreadable; run the segmentation stage")
+        if label_map.ndim != 2:
+            raise SegmentationError(f"{path}: label image must have one channel of class ids, not {label_map.shape}")
+        return label_map
+
+    return load
+

@@ -13,6 +13,7 @@ from typing import Any, TypeVar
 import cv2
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from semval.classes import class_palette
 
@@ -86,7 +87,7 @@ def segment_images(image_paths: Sequence[Path], out_dir: Path, source: LabelSour
     with ThreadPoolExecutor(max_workers=1) as io_thread:
         pending: deque[Future] = deque()
         next_image = io_thread.submit(read_image_rgb, paths[0]) if paths else None
-        for index, path in enumerate(paths):
+        for index, path in enumerate(tqdm(paths, desc="segment", unit="image", mininterval=5.0)):
             image = next_image.result()
             if index + 1 < len(paths):
                 next_image = io_thread.submit(read_image_rgb, paths[index + 1])

@@ -44,7 +44,7 @@ from semval.classes import UNLABELLED_ID
 from semval.config import options_from_config
 from semval.io import InputError, atomic_file, write_table
 from semval.semantics import SegmentationConfig
-from semval.validation.observations import label_loader
+from semval.semantics.outputs import label_loader
 
 MODES = ("exact", "group")
 REASONS = ("unlabelled", "label_mismatch", "dynamic", "pair_below_minimum")

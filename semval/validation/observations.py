@@ -26,7 +26,6 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -87,20 +86,6 @@ class ObservationTable:
     unknown_label: int  # label values that are not a class of the table
 
 
-def label_loader(labels_dir: Path) -> Callable[[str], np.ndarray]:
-    """Image name -> label map read from ``{labels_dir}/{image_stem}.png`` as stored (uint8 ids)."""
-    labels_dir = Path(labels_dir)
-
-    def load(image_name: str) -> np.ndarray:
-        path = labels_dir / f"{Path(image_name).with_suffix('').as_posix()}.png"
-        label_map = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if label_map is None:
-            raise InputError(f"{path}: label image missing or unreadable; run the segmentation stage")
-        if label_map.ndim != 2:
-            raise InputError(f"{path}: label image must have one channel of class ids, not {label_map.shape}")
-        return label_map
-
-    return load
 
 
 def read_model_observations(model: pycolmap.Reconstruction | Path | str) -> ModelObservations:

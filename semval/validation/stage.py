@@ -20,12 +20,12 @@ from semval.classes import class_palette
 from semval.config import options_from_config
 from semval.io import atomic_directory, write_table
 from semval.semantics import SegmentationConfig
+from semval.semantics.outputs import label_loader
 from semval.sfm.mapping import load_model, read_run_result
 from semval.statistics import rows_to_frame, statistics_row
 from semval.validation.observations import (
     OBSERVATION_COLUMNS,
     build_observations,
-    label_loader,
     write_labelled_points_csv,
     write_observations,
 )
