@@ -28,6 +28,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/sfm.smk"
 include: "workflow/rules/semantics.smk"
 include: "workflow/rules/gating.smk"
+include: "workflow/rules/registration.smk"
 include: "workflow/rules/report.smk"
 include: "workflow/rules/evaluation.smk"
 

@@ -1,7 +1,10 @@
-"""How COLMAP folds the synthetic square: camera-centre error vs duplicated facades and
-the number of distinguishing objects. Prints a table (the README's fold figures come from here).
+"""How COLMAP folds the synthetic square, and what the registration verdict and the repair
+make of it: per layout (distinct facades, all copied, one pair copied), number of
+distinguishing objects, mapper and seed, the raw run's camera-centre errors, the verdict's
+precision and recall against GT (an even split scores the better tied reference), and the
+repaired run's. Prints a table (the README's fold figures come from here).
 
-Usage: .venv/bin/python bench/fold_study.py [--images 36] [--objects 0 2 4] [--seeds 0 1]
+Usage: .venv/bin/python bench/fold_study.py [--images 36] [--objects 0 2 4] [--pair-objects 0] [--seeds 0 1]
 """
 
 from __future__ import annotations
@@ -19,18 +22,50 @@ import pycolmap  # noqa: E402
 
 from semval.evaluation.cameras import camera_errors  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
+from semval.registration.repair import repair_stage  # noqa: E402
+from semval.registration.verdict import RegistrationOptions, judge, verdict_scores, write_verdict  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
-from semval.sfm.mapping import load_model, reconstruct  # noqa: E402
+from semval.sfm.mapping import load_model, reconstruct, write_run_result  # noqa: E402
 from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
 from semval.synthetic.scene import SyntheticOptions  # noqa: E402
 
 THRESHOLD = EvaluationOptions.from_config().threshold_fraction
+REGISTRATION = RegistrationOptions.from_config()
 
 
-def study(images: int, objects: list[int], seeds: list[int], mappers: list[str], threads: int,
-          width: int, height: int) -> list[dict]:
+def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruction, threads: int) -> dict:
+    """The workflow's registration and repair stages on one mapped run (``run/sparse``)."""
+    rec = load_model(run / "sparse")
+    start = time.perf_counter()
+    verdict = judge(db, rec, REGISTRATION, gt=gt, threshold_fraction=THRESHOLD)
+    verdict_seconds = time.perf_counter() - start
+    files = [run / "registration.parquet", run / "pairs.parquet", run / "registration.json"]
+    write_verdict(verdict, *files)
+    repaired = run.with_name(run.name + "-repaired")
+    start = time.perf_counter()
+    result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, repaired / "sparse",
+                          repaired / "reconstruction.json", repaired / "repair.parquet", repaired / "database.db",
+                          threads, REGISTRATION)
+    repair_seconds = time.perf_counter() - start
+    registered = verdict.images[verdict.images.registered]
+    sizes = registered.groupby("group").size()
+    scores = verdict_scores(verdict.images, sorted(sizes[sizes == sizes.max()].index)) if len(sizes) else {}
+    fixed = load_model(repaired / "sparse")
+    summary = camera_errors(fixed, gt, THRESHOLD)[1] if fixed is not None else {}
+    return {"groups": len(verdict.groups), "gt_misregistered": scores.get("gt_misregistered"),
+            "suspected": int(registered.misregistered.sum()), "verdict_precision": scores.get("precision"),
+            "verdict_recall": scores.get("recall"), "verdict_seconds": round(verdict_seconds, 2),
+            "repaired_registered": result.registered_images,
+            "repaired_median_centre_error_m": summary.get("median_centre_error"),
+            "repaired_max_centre_error_m": summary.get("max_centre_error"),
+            "repaired_fraction_within": summary.get("fraction_within"),
+            "repair_seconds": round(repair_seconds, 1), "remapped": not result.repair.startswith("nothing")}
+
+
+def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[int], mappers: list[str],
+          threads: int, width: int, height: int) -> list[dict]:
     rows = []
-    cases = [(False, 0)] + [(True, k) for k in objects]
+    cases = [(False, 0)] + [(True, k) for k in objects] + [("pair", k) for k in pair_objects]
     for duplicate, k in cases:
         opts = SyntheticOptions.from_config({"num_images": images, "duplicate_facades": duplicate,
                                              "distinguishing_objects": k, "width": width, "height": height})
@@ -45,10 +80,11 @@ def study(images: int, objects: list[int], seeds: list[int], mappers: list[str],
             gt = pycolmap.Reconstruction(str(scene / "gt_sparse"))
             for mapper in mappers:
                 for seed in seeds:
-                    out = Path(tmp) / f"{mapper}-{seed}"
+                    run = Path(tmp) / f"{mapper}-{seed}"
                     t0 = time.perf_counter()
-                    result = reconstruct(db, scene / "images", out, mapper, seed, threads)
-                    rec = load_model(out)
+                    result = reconstruct(db, scene / "images", run / "sparse", mapper, seed, threads)
+                    write_run_result(result, run / "reconstruction.json")
+                    rec = load_model(run / "sparse")
                     summary = camera_errors(rec, gt, THRESHOLD)[1] if rec is not None else {}
                     row = {"duplicate_facades": duplicate, "distinguishing_objects": k,
                            "mapper": mapper, "seed": seed, "status": result.status,
@@ -56,7 +92,8 @@ def study(images: int, objects: list[int], seeds: list[int], mappers: list[str],
                            "median_centre_error_m": summary.get("median_centre_error"),
                            "max_centre_error_m": summary.get("max_centre_error"),
                            "fraction_within": summary.get("fraction_within"),
-                           "seconds": round(time.perf_counter() - t0, 1)}
+                           "seconds": round(time.perf_counter() - t0, 1),
+                           **judge_and_repair(db, scene / "images", run, gt, threads)}
                     rows.append(row)
                     print(json.dumps(row), flush=True)
     return rows
@@ -66,6 +103,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--images", type=int, default=36)
     parser.add_argument("--objects", type=int, nargs="+", default=[0, 1, 2, 4])
+    parser.add_argument("--pair-objects", type=int, nargs="*", default=[0, 2],
+                        help="distinguishing objects of the half-symmetric layout (duplicate_facades: pair)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--mappers", nargs="+", default=["incremental", "global"])
     parser.add_argument("--threads", type=int, default=2)
@@ -73,17 +112,23 @@ def main() -> None:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--out", type=Path, default=Path("bench/out/fold_study.json"))
     args = parser.parse_args()
-    rows = study(args.images, args.objects, args.seeds, args.mappers, args.threads,
+    rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,
                  args.width, args.height)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
-    print(f"\n{'facades':>10} {'objects':>7} {'mapper':>11} {'seed':>4} {'reg':>7} "
-          f"{'median err m':>12} {'max err m':>9} {'within 5%':>9}")
+    print(f"\n{'facades':>10} {'objects':>7} {'mapper':>11} {'seed':>4} {'reg':>7} {'median m':>8} {'max m':>8} "
+          f"{'within':>6} | {'GT off':>6} {'called':>6} {'P':>5} {'R':>5} {'verdict s':>9} | {'repaired':>8} "
+          f"{'median m':>8} {'max m':>8} {'within':>6}")
+    layout = {False: "distinct", True: "duplicate", "pair": "pair"}
     for r in rows:
-        print(f"{'duplicate' if r['duplicate_facades'] else 'distinct':>10} {r['distinguishing_objects']:>7} "
-              f"{r['mapper']:>11} {r['seed']:>4} {r['registered']:>3}/{r['images']:<3} "
-              f"{(r['median_centre_error_m'] or float('nan')):>12.2f} {(r['max_centre_error_m'] or float('nan')):>9.2f} "
-              f"{(r['fraction_within'] or 0):>9.2f}")
+        nan = float("nan")
+        print(f"{layout[r['duplicate_facades']]:>10} {r['distinguishing_objects']:>7} {r['mapper']:>11} {r['seed']:>4} "
+              f"{r['registered']:>3}/{r['images']:<3} {(r['median_centre_error_m'] or nan):>8.2f} "
+              f"{(r['max_centre_error_m'] or nan):>8.2f} {(r['fraction_within'] or 0):>6.2f} | "
+              f"{r['gt_misregistered'] or 0:>6} {r['suspected']:>6} {(r['verdict_precision'] or nan):>5.2f} "
+              f"{(r['verdict_recall'] or nan):>5.2f} {r['verdict_seconds']:>9.2f} | "
+              f"{r['repaired_registered']:>3}/{r['images']:<4} {(r['repaired_median_centre_error_m'] or nan):>8.3f} "
+              f"{(r['repaired_max_centre_error_m'] or nan):>8.2f} {(r['repaired_fraction_within'] or 0):>6.2f}")
 
 
 if __name__ == "__main__":

@@ -90,11 +90,30 @@ def cmd_compare(args) -> None:
                   args.pairs, args.ranking, args.manifest, EvaluationOptions.from_config(_json(args.options)))
 
 
+def cmd_registration(args) -> None:
+    from semval.evaluation.options import EvaluationOptions
+    from semval.registration.verdict import RegistrationOptions, registration_stage
+
+    registration_stage(args.scene, args.run, args.database, args.model, args.reprojection, args.observations,
+                       args.ground_truth, args.table, args.pairs, args.groups,
+                       RegistrationOptions.from_config(_json(args.options)),
+                       EvaluationOptions.from_config(_json(args.evaluation)).threshold_fraction)
+
+
+def cmd_repair(args) -> None:
+    from semval.registration.repair import repair_stage
+    from semval.registration.verdict import RegistrationOptions
+
+    repair_stage(args.database, args.images, args.model, args.result, args.registration, args.pairs, args.groups,
+                 args.output, args.output_result, args.table, args.output_database, args.threads,
+                 RegistrationOptions.from_config(_json(args.options)))
+
+
 def cmd_statistics(args) -> None:
     from semval.report.run_statistics import run_statistics
 
     run_statistics(args.scene, args.run, args.model, args.result, args.output, args.stage_tables,
-                   args.gating, args.scoring)
+                   args.gating, args.registration, args.scoring)
 
 
 def cmd_provenance(args) -> None:
@@ -226,6 +245,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
     p.add_argument("statistics", type=Path, nargs="*")
 
+    p = stage("registration", cmd_registration, "the run's per-image registration verdict (folds)")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--database", type=Path, required=True, help="the database the run was mapped from")
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--reprojection", type=Path, required=True, help="the run's reprojection_images.parquet")
+    p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
+    p.add_argument("--ground-truth", type=Path, default=None, help="GT model (adds the gt_* columns)")
+    p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
+    p.add_argument("--evaluation", default="{}", help=f"`evaluation:`, {block}")
+    p.add_argument("--table", type=Path, required=True)
+    p.add_argument("--pairs", type=Path, required=True)
+    p.add_argument("--groups", type=Path, required=True)
+
+    p = stage("repair", cmd_repair, "map {run}-repaired without the pairs the verdict blames")
+    p.add_argument("--database", type=Path, required=True)
+    p.add_argument("--images", type=Path, required=True)
+    p.add_argument("--model", type=Path, required=True, help="the run's raw model")
+    p.add_argument("--result", type=Path, required=True, help="the run's reconstruction.json")
+    p.add_argument("--registration", type=Path, required=True)
+    p.add_argument("--pairs", type=Path, required=True)
+    p.add_argument("--groups", type=Path, required=True)
+    p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--output-result", type=Path, required=True)
+    p.add_argument("--table", type=Path, required=True, help="repair.parquet: removed pairs and why")
+    p.add_argument("--output-database", type=Path, required=True)
+    p.add_argument("--threads", type=int, required=True)
+
     p = stage("statistics", cmd_statistics, "the run's statistics table")
     p.add_argument("--scene", required=True)
     p.add_argument("--run", required=True)
@@ -233,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--result", type=Path, required=True)
     p.add_argument("--output", type=Path, required=True)
     p.add_argument("--gating", required=True, help="the run's mapping variant")
+    p.add_argument("--registration", type=Path, required=True, help="the run's registration.parquet")
     p.add_argument("--scoring", type=Path, default=None, help="the run's GT scoring table")
     p.add_argument("stage_tables", type=Path, nargs="*", help="rows of the validated stages")
 

@@ -76,7 +76,7 @@ def with_defaults(config: Mapping[str, Any], schema_path: Path = CONFIG_SCHEMA) 
 
 # Where each block sits in a config: the path of keys from the top.
 _PLACEHOLDER_SCENE = {"images": "."}
-BLOCKS = ("runs", "gating", "validation", "evaluation", "threads", "scene", "synthetic", "segmentation")
+BLOCKS = ("runs", "gating", "validation", "registration", "evaluation", "threads", "scene", "synthetic", "segmentation")
 
 
 def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:

@@ -75,7 +75,7 @@ def test_ranking_of_toy_runs():
         + _stats("folded", 10, 1000, 300, 400, within=0.5, median=4.0)  # 1.0 * 0.6 * 0.7 = 0.42
         + _stats("partial", 6, 800, 0, 0, within=0.6, median=0.02)      # 0.6
         + _stats("failed", 0, 0, 0, 0, status="failed"))
-    ranking = rank_runs(stats, scene_images=10)
+    ranking = rank_runs(stats, 10, 0.01)
     assert ranking.run.tolist() == ["good", "partial", "folded", "failed"]
     assert ranking["rank"].tolist() == [1, 2, 3, 4]
     assert ranking.score.tolist() == pytest.approx([0.855, 0.6, 0.42, 0.0])
@@ -83,15 +83,32 @@ def test_ranking_of_toy_runs():
     assert ranking.top_is_gt_best.iloc[0] is True or ranking.top_is_gt_best.iloc[0] == True  # noqa: E712
     text = ranking_text(ranking)
     assert "1. good" in text and "top-ranked run is the GT-best: yes" in text
-    # Same within-fraction: the lower median error is GT-best; here not the top-ranked run.
     stats.loc[(stats.run == "partial") & (stats.stage == "raw"), ["gt_fraction_within", "gt_median_centre_error"]] = [1.0, 0.001]
-    ranking = rank_runs(stats, scene_images=10)
-    assert ranking.set_index("run").gt_best["partial"] and not ranking.top_is_gt_best.iloc[0]
+    # Same within-fraction: the lower median error is GT-best, but the top run places as many
+    # cameras right, which is a tie (within gt_best_tolerance), not a miss.
+    ranking = rank_runs(stats, 10, 0.01)
+    assert ranking.set_index("run").gt_best["partial"] and ranking.top_is_gt_best.iloc[0]
+    stats.loc[(stats.run == "good") & (stats.stage == "raw"), "gt_fraction_within"] = 0.95
+    assert not rank_runs(stats, 10, 0.01).top_is_gt_best.iloc[0]
+    assert rank_runs(stats, 10, 0.05).top_is_gt_best.iloc[0]
 
 
 def test_ranking_without_ground_truth():
     stats = pd.DataFrame(_stats("a", 10, 100, 10, 10) + _stats("b", 10, 100, 0, 0))
-    ranking = rank_runs(stats)
+    ranking = rank_runs(stats, None, 0.01)
     assert ranking.run.tolist() == ["b", "a"] and not ranking.gt_best.any()
     assert ranking.top_is_gt_best.isna().all()
     assert "GT-best" not in ranking_text(ranking)
+
+
+def test_a_run_with_a_suspected_fold_never_ranks_above_one_without():
+    stats = pd.DataFrame(_stats("folded", 10, 1000, 0, 0, within=0.5, median=4.0)
+                         + _stats("repaired", 10, 1000, 300, 400, within=1.0, median=0.01))
+    stats.loc[stats.stage == "raw", "suspected_misregistered_images"] = [5, 0]
+    ranking = rank_runs(stats, 10, 0.01)
+    assert ranking.run.tolist() == ["repaired", "folded"]  # although "folded" scores 1.0 against 0.42
+    text = ranking_text(ranking)
+    assert "5 of 10 images suspected mis-registered" in text and "GT-best: yes" in text
+    stats.loc[(stats.run == "repaired") & (stats.stage == "raw"), "gt_fraction_within"] = 0.8
+    stats.loc[(stats.run == "folded") & (stats.stage == "raw"), "gt_fraction_within"] = 0.7
+    assert "GT-best: yes, but 2 of 10 of its cameras are off" in ranking_text(rank_runs(stats, 10, 0.01))

@@ -59,6 +59,7 @@ def test_defaults_live_only_in_the_schema():
 
     from semval.config import block_defaults
     from semval.evaluation.options import EvaluationOptions
+    from semval.registration.verdict import RegistrationOptions
     from semval.semantics import SegmentationConfig
     from semval.sfm.features import FeatureOptions
     from semval.sfm.gating import GatingOptions
@@ -69,7 +70,8 @@ def test_defaults_live_only_in_the_schema():
     from semval.validation.surfaces import PlaneOptions
 
     blocks = {ValidationOptions: "validation", FeatureOptions: "scene", SyntheticOptions: "synthetic",
-              GatingOptions: "gating", EvaluationOptions: "evaluation", SegmentationConfig: "segmentation"}
+              GatingOptions: "gating", EvaluationOptions: "evaluation", SegmentationConfig: "segmentation",
+              RegistrationOptions: "registration"}
     for cls, block in blocks.items():
         defaulted = [f.name for f in fields(cls) if f.default is not MISSING or f.default_factory is not MISSING]
         assert not defaulted, f"{cls.__name__} repeats schema defaults: {defaulted}"
@@ -86,7 +88,7 @@ def test_defaults_live_only_in_the_schema():
 
     cfg = {"scenes": {"a": {"synthetic": {"num_images": 5}}, "b": {"images": "x"}}}
     snakemake_filled = _valid(cfg)
-    for block in ("runs", "gating", "validation", "evaluation", "threads"):
+    for block in ("runs", "gating", "validation", "registration", "evaluation", "threads"):
         assert block_defaults(block) == snakemake_filled[block]
     assert block_defaults("synthetic", {"num_images": 5}) == snakemake_filled["scenes"]["a"]["synthetic"]
     assert block_defaults("scene", {"images": "x"}) == snakemake_filled["scenes"]["b"]
@@ -101,7 +103,7 @@ def test_cli_gives_no_setting_a_default():
     for name, sub in subparsers.items():
         for action in sub._actions:
             flag = action.dest
-            if flag in ("help", "options", "scene_config", "segmentation", "config", "results", "log"):
+            if flag in ("help", "options", "evaluation", "scene_config", "segmentation", "config", "results", "log"):
                 continue
             assert action.default in (None, [], False) or action.required or isinstance(action.default, Path), \
                 f"semval {name} --{flag} has a default {action.default!r}"

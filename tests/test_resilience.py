@@ -290,7 +290,9 @@ def test_a_run_with_no_points_left_after_validation(finished, tmp_path):
     out = subprocess.run([sys.executable, "-m", "semval", "statistics", "--scene", "tiny", "--run", RUN,
                           "--model", str(src / "runs" / RUN / "sparse"),
                           "--result", str(src / "runs" / RUN / "reconstruction.json"),
-                          "--output", str(stats), "--gating", "none", str(run_dir / "validation.parquet")],
+                          "--output", str(stats), "--gating", "none",
+                          "--registration", str(src / "runs" / RUN / "registration.parquet"),
+                          str(run_dir / "validation.parquet")],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr[-3000:]
     table = pd.read_parquet(stats).set_index("stage")

@@ -35,9 +35,16 @@ def test_dry_run_lists_one_job_per_stage_and_run(tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     counts = dict(line.split()[:2] for line in out.stdout.splitlines()
                   if len(line.split()) == 2 and line.split()[1].isdigit())
-    assert counts["reconstruct"] == "6" and counts["statistics"] == "6"
+    # 6 mapped runs, each with its repaired variant (runs.repair, default true)
+    assert counts["reconstruct"] == "6" and counts["repair"] == "6" and counts["statistics"] == "12"
+    assert counts["registration"] == "12" and counts["validate"] == "12"
     assert counts["features"] == "1" and counts["ingest"] == "1" and counts["aggregate"] == "1"
-    assert counts["score_run"] == "6" and counts["compare_runs"] == "1" and counts["report"] == "1"
+    assert counts["score_run"] == "12" and counts["compare_runs"] == "1" and counts["report"] == "1"
+    no_repair = _config(tmp_path, {"sq": {"synthetic": TINY_SYNTHETIC}},
+                        {"seeds": [0], "mappers": ["incremental"], "repair": False})
+    counts = dict(line.split()[:2] for line in _snakemake(tmp_path, no_repair, "-n", "--quiet", "rules").stdout
+                  .splitlines() if len(line.split()) == 2 and line.split()[1].isdigit())
+    assert "repair" not in counts and counts["registration"] == "1" and counts["statistics"] == "1"
 
 
 def _job_counts(stdout):
@@ -127,8 +134,23 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
         failed = pd.read_parquet(res / "noise" / "runs" / run / "statistics.parquet")
         assert (failed.status == "failed").all() and failed.reason.iloc[0]
         assert (failed.registered_images == 0).all()
+        # the tiny scene's runs are right: the verdict finds one image group and nothing to repair
+        verdict = pd.read_parquet(run_dir / "registration.parquet")
+        assert len(verdict) == 12 and not verdict.misregistered.any() and (verdict.group[verdict.registered] == 0).all()
+        assert {"image_name", "registered", "group", "misregistered", "verdict", "geometric_score", "sequence_score",
+                "semantic_score", "occlusion_score", "gt_centre_error", "gt_rotation_error_deg",
+                "gt_misregistered"} <= set(verdict.columns)
+        repaired = res / "tiny" / "runs" / f"{run}-repaired"
+        assert pd.read_parquet(repaired / "repair.parquet").empty
+        assert json.loads((repaired / "reconstruction.json").read_text())["repair"].startswith("nothing to repair")
+        assert (repaired / "sparse" / "images.bin").read_bytes() == (run_dir / "sparse" / "images.bin").read_bytes()
+        assert row.suspected_misregistered_images == 0 and row.gt_misregistered_images == 0
+        repaired_raw = pd.read_parquet(repaired / "statistics.parquet").iloc[0]
+        assert repaired_raw.points == row.points and repaired_raw.gt_fraction_within == row.gt_fraction_within
+        assert pd.read_parquet(res / "noise" / "runs" / f"{run}-repaired" / "statistics.parquet").status.iloc[0] \
+            == "failed"
     everything = pd.read_parquet(res / "statistics.parquet")
-    assert len(everything[everything.stage == "raw"]) == 8 and len(everything) == 48
+    assert len(everything[everything.stage == "raw"]) == 16 and len(everything) == 96
     assert set(everything.gating) == {"none", "semantic"}
     gated = everything[(everything.scene == "tiny") & (everything.run == "incremental-seed0-semantic")
                        & (everything.stage == "raw")]

@@ -19,9 +19,13 @@ scene). Every ordered pair is computed (A -> B and B -> A may differ slightly).
   they are the validators' direct evidence of wrong matches, while motion removal also
   flags correct points on parked cars.
 
-A failed run scores 0. Runs are ranked by score (ties: more raw points first). Where GT
-exists, the **GT-best** run has the highest ``gt_fraction_within``, then the lowest
-``gt_median_centre_error``; ``top_is_gt_best`` says whether rank 1 is that run.
+A failed run scores 0. A run whose registration verdict suspects mis-registered images (a
+fold: more than one image group) always ranks below every run without; within each class runs
+are ranked by score (ties: more raw points first). Where GT exists, the **GT-best** run has
+the highest ``gt_fraction_within``, then the lowest ``gt_median_centre_error``;
+``top_is_gt_best`` says whether rank 1 is that run or places as many cameras within the
+threshold (to ``evaluation.gt_best_tolerance``), and ``gt_images_off`` how many of its
+cameras are outside the threshold.
 """
 
 from __future__ import annotations
@@ -42,8 +46,8 @@ PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_r
                 "max_relative_error", "fraction_within")
 RANKING_COLUMNS = ("scene", "run", "status", "registered_images", "scene_images",
                    "registered_fraction", "raw_points", "flagged_fraction", "violation_fraction",
-                   "score", "rank", "gt_fraction_within", "gt_median_centre_error", "gt_best",
-                   "top_is_gt_best")
+                   "suspected_misregistered_images", "score", "rank", "gt_fraction_within",
+                   "gt_median_centre_error", "gt_images_off", "gt_best", "top_is_gt_best")
 
 
 def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction | None,
@@ -112,7 +116,7 @@ def _stage_value(frame: pd.DataFrame, run: str, stage: str, column: str) -> floa
     return float(value) if value is not None and not pd.isna(value) else np.nan
 
 
-def rank_runs(statistics: pd.DataFrame, scene_images: int | None = None) -> pd.DataFrame:
+def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolerance: float) -> pd.DataFrame:
     """The GT-free score and rank of every run of one scene (formula in the module doc)."""
     stats = statistics.copy()
     runs = sorted(stats.run.unique())
@@ -131,16 +135,21 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None = None) -> pd.D
         violation = _stage_value(stats, run, "consistent", "violation_points") / points if ok else np.nan
         score = (registered_fraction * (1 - np.nan_to_num(flagged)) * (1 - np.nan_to_num(violation))
                  if ok else 0.0)
+        suspected = _stage_value(stats, run, "raw", "suspected_misregistered_images")
+        within = _stage_value(stats, run, "raw", "gt_fraction_within")
         rows.append({"scene": scene, "run": run, "status": status,
                      "registered_images": registered, "scene_images": scene_images,
                      "registered_fraction": registered_fraction, "raw_points": points,
-                     "flagged_fraction": flagged, "violation_fraction": violation, "score": score,
+                     "flagged_fraction": flagged, "violation_fraction": violation,
+                     "suspected_misregistered_images": suspected, "score": score,
+                     "gt_images_off": round((1 - within) * scene_images) if pd.notna(within) else np.nan,
                      "gt_fraction_within": _stage_value(stats, run, "raw", "gt_fraction_within"),
                      "gt_median_centre_error": _stage_value(stats, run, "raw", "gt_median_centre_error")})
     table = pd.DataFrame(rows)
     if table.empty:
         return pd.DataFrame(columns=list(RANKING_COLUMNS))
-    table = table.sort_values(["score", "raw_points", "run"], ascending=[False, False, True],
+    table["folded"] = table.suspected_misregistered_images.fillna(0) > 0
+    table = table.sort_values(["folded", "score", "raw_points", "run"], ascending=[True, False, False, True],
                               na_position="last", kind="stable", ignore_index=True)
     table["rank"] = np.arange(1, len(table) + 1)
     has_gt = table.gt_fraction_within.notna()
@@ -150,7 +159,11 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None = None) -> pd.D
         best = table[has_gt].assign(err=table.gt_median_centre_error.fillna(np.inf)).sort_values(
             ["gt_fraction_within", "err", "run"], ascending=[False, True, True], kind="stable").index[0]
         table.loc[best, "gt_best"] = True
-        table["top_is_gt_best"] = bool(table.loc[0, "gt_best"])
+        # ties are ties: the top run counts as GT-best when it places as many cameras, to within
+        # gt_best_tolerance of the scene's images
+        top_within = table.loc[0, "gt_fraction_within"]
+        table["top_is_gt_best"] = bool(pd.notna(top_within)
+                                       and top_within >= table.loc[best, "gt_fraction_within"] - gt_best_tolerance)
     return table.reindex(columns=list(RANKING_COLUMNS))
 
 
@@ -164,7 +177,7 @@ def compare_scene(scene: str, models: dict[str, Path], statistics: list[Path], p
     stats = pd.concat([pd.read_parquet(p) for p in statistics], ignore_index=True) if statistics \
         else pd.DataFrame(columns=["scene", "run", "stage", "status", "registered_images", "points"])
     images = len(read_manifest(manifest))
-    ranking = rank_runs(stats, images)
+    ranking = rank_runs(stats, images, options.gt_best_tolerance)
     write_table(pairs, pairs_out)
     write_table(ranking, ranking_out)
     logger.info("ranking\n%s", ranking_text(ranking))
@@ -175,12 +188,18 @@ def ranking_text(ranking: pd.DataFrame) -> str:
     """A few lines: rank, run, score (and GT-best) of one or more scenes' rankings."""
     lines = []
     for scene, table in ranking.groupby("scene", sort=True):
-        lines.append(f"run ranking of scene '{scene}' (score = registered x (1 - flagged) x (1 - violations)):")
+        lines.append(f"run ranking of scene '{scene}' (runs with suspected mis-registered images last; "
+                     "score = registered x (1 - flagged) x (1 - violations)):")
         for r in table.sort_values("rank").itertuples():
             gt = (f"  GT within {r.gt_fraction_within:.2f}" if pd.notna(r.gt_fraction_within) else "")
             best = "  <- GT-best" if r.gt_best else ""
-            lines.append(f"  {int(r.rank)}. {r.run:<24} score {r.score:.3f}{gt}{best}")
-        top = table.top_is_gt_best.iloc[0]
-        if pd.notna(top):
-            lines.append(f"  top-ranked run is the GT-best: {'yes' if top else 'no'}")
+            fold = (f"  {int(r.suspected_misregistered_images)} of {int(r.registered_images)} images suspected "
+                    "mis-registered" if r.suspected_misregistered_images > 0 else "")
+            lines.append(f"  {int(r.rank)}. {r.run:<32} score {r.score:.3f}{fold}{gt}{best}")
+        top = table.sort_values("rank").iloc[0]
+        if pd.notna(top.top_is_gt_best):
+            verdict = "yes" if top.top_is_gt_best else "no"
+            if top.top_is_gt_best and top.gt_images_off > 0:
+                verdict += f", but {int(top.gt_images_off)} of {int(top.scene_images)} of its cameras are off"
+            lines.append(f"  top-ranked run is the GT-best: {verdict}")
     return "\n".join(lines)

@@ -162,13 +162,18 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     heading("ranking", "Run ranking (no ground truth used)")
     ranking = _read(scene_dir / "comparison" / "ranking.parquet")
     if ranking is not None and len(ranking):
-        cols = ["rank", "run", "score", "registered_fraction", "flagged_fraction", "violation_fraction",
-                "gt_fraction_within", "gt_median_centre_error", "gt_best"]
-        parts.append(_table_html(ranking[cols], "score = registered fraction x (1 - flagged fraction)"
-                                 " x (1 - violation fraction)", index=False))
-        top = ranking.top_is_gt_best.iloc[0]
-        if pd.notna(top):
-            parts.append(f"<p>Top-ranked run is the GT-best run: <b>{'yes' if top else 'no'}</b></p>")
+        cols = ["rank", "run", "suspected_misregistered_images", "score", "registered_fraction",
+                "flagged_fraction", "violation_fraction", "gt_fraction_within", "gt_images_off",
+                "gt_median_centre_error", "gt_best"]
+        parts.append(_table_html(ranking.reindex(columns=cols),
+                                 "runs with suspected mis-registered images rank last; score = registered "
+                                 "fraction x (1 - flagged fraction) x (1 - violation fraction)", index=False))
+        top = ranking.sort_values("rank").iloc[0]
+        if pd.notna(top.top_is_gt_best):
+            verdict = "yes" if top.top_is_gt_best else "no"
+            if top.top_is_gt_best and top.gt_images_off > 0:
+                verdict += f", but {int(top.gt_images_off)} of {int(top.scene_images)} of its cameras are off"
+            parts.append(f"<p>Top-ranked run is the GT-best run: <b>{html.escape(verdict)}</b></p>")
     else:
         parts.append(_note("no ranking"))
     parts.append("</section>")

@@ -6,22 +6,25 @@ from pathlib import Path
 import pandas as pd
 
 from semval.io import write_table
+from semval.registration.verdict import verdict_scores
 from semval.statistics import rows_to_frame, statistics_row
 
 
 def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
-                   stage_tables: list[Path] = (), gating: str = "none",
+                   stage_tables: list[Path], gating: str, registration: Path,
                    scoring: Path | None = None) -> pd.DataFrame:
     """The statistics stage: the run's ``raw`` row followed by the rows of the validated
-    stages (``stage_tables``). ``scoring`` (the run's GT scoring table, scenes with ground
-    truth) adds the GT camera errors to the raw row and, per stage, the GT-erroneous
+    stages (``stage_tables``). ``registration`` (the run's verdict) adds the suspected
+    mis-registered images to the raw row; ``scoring`` (the run's GT scoring table, scenes with
+    ground truth) adds the GT camera errors to the raw row and, per stage, the GT-erroneous
     fraction and each validator's precision/recall."""
     from semval.sfm.mapping import load_model, read_run_result
 
     result = read_run_result(result_path)
     rec = load_model(model_dir)
     extra = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
-             "mapping_seconds": result.seconds}
+             "mapping_seconds": result.seconds, "repair": result.repair,
+             **registration_columns(pd.read_parquet(registration))}
     row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
                          stage="raw", status=result.status, **extra)
     rows = [row] + [{**r, "gating": gating}
@@ -37,3 +40,21 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
     frame = rows_to_frame(rows)
     write_table(frame, output)
     return frame
+
+
+def registration_columns(verdict: pd.DataFrame) -> dict:
+    """The raw row's verdict figures: suspected mis-registered images and image groups, and with
+    ground truth how many images are really off."""
+    registered = verdict[verdict["registered"]]
+    columns = {"suspected_misregistered_images": int(registered["misregistered"].sum()),
+               "registration_groups": int(registered["group"].nunique()),
+               "ambiguous_images": int((verdict["verdict"] == "ambiguous").sum())}
+    if "gt_misregistered" in verdict:
+        columns["gt_misregistered_images"] = int(registered["gt_misregistered"].sum())
+        # in an even split either group may be called the reference: the groups must be right
+        sizes = registered.groupby("group").size()
+        reference = registered.loc[~registered["misregistered"], "group"]
+        tied = sorted(sizes[sizes == sizes[reference.iloc[0]]].index) if len(reference) else None
+        scores = verdict_scores(verdict, tied)
+        columns.update(verdict_precision=scores["precision"], verdict_recall=scores["recall"])
+    return columns

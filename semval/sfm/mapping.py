@@ -30,6 +30,7 @@ class RunResult:
     other_model_sizes: list[int] | None = None
     registered_images: int = 0
     seconds: float = 0.0
+    repair: str = ""  # a repaired run: what was done (pairs removed and re-mapped, or copied)
 
 
 def run_id(mapper: str, seed: int, gating: str | None = None) -> str:
@@ -75,6 +76,7 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
     if mapper not in MAPPERS:
         raise InputError(f"runs.mappers: unknown mapper '{mapper}'; use one of {', '.join(MAPPERS)}")
     output = Path(output)
+    output.parent.mkdir(parents=True, exist_ok=True)
     pycolmap.set_random_seed(seed)
     started = time.perf_counter()
     result = RunResult(mapper=mapper, seed=seed, status="failed")

@@ -38,7 +38,7 @@ class SyntheticOptions:
 
     size: float  # side of the square, metres
     floors: int
-    duplicate_facades: bool
+    duplicate_facades: bool | str  # True | False | "pair" (only facades 0 and 2 copied)
     distinguishing_objects: int
     num_images: int
     width: int
@@ -120,11 +120,12 @@ def build_scene(opts: SyntheticOptions) -> Scene:
 
     # Facades: wall k faces the square's centre; its texture runs left to right as seen from inside.
     styles = [_random_style(rng, opts.size) for _ in range(4)]
-    if opts.duplicate_facades:
-        styles[2], styles[3] = styles[0], styles[1]
+    copied = {2, 3} if opts.duplicate_facades is True else {2} if opts.duplicate_facades == "pair" else set()
+    for k in copied:
+        styles[k] = styles[k - 2]
     facade_textures: list[int] = []
     for k in range(4):
-        if opts.duplicate_facades and k >= 2:
+        if k in copied:
             facade_textures.append(facade_textures[k - 2])
             continue
         textures.append(facade_texture(rng, styles[k], opts.size, wall_h, opts.floors, ppm))

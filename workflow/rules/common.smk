@@ -3,6 +3,7 @@
 import functools
 import json
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -12,11 +13,18 @@ from semval.sfm.ingest import image_count_hint
 from semval.sfm.mapping import run_id
 
 SCENES = sorted(config["scenes"])
-RUNS = {
-    run_id(mapper, seed, gating): {"mapper": mapper, "seed": seed, "gating": gating}
+# The mapped runs ({mapper}-seed{N}[-semantic]) and, with runs.repair, each one's repaired
+# variant {run}-repaired (the repair rule, not reconstruct, makes its model).
+MAPPED_RUNS = {
+    run_id(mapper, seed, gating): {"mapper": mapper, "seed": seed, "gating": gating, "repaired_from": None}
     for mapper in config["runs"]["mappers"]
     for seed in config["runs"]["seeds"]
     for gating in config["runs"]["gating"]
+}
+RUNS = {
+    **MAPPED_RUNS,
+    **({f"{run}-repaired": {**spec, "repaired_from": run} for run, spec in MAPPED_RUNS.items()}
+       if config["runs"]["repair"] else {}),
 }
 
 # Every rule runs one stage as `semval STAGE` (semval/cli.py). With --sdm conda the rules
@@ -32,15 +40,28 @@ if DeploymentMethod.CONDA not in workflow.deployment_settings.deployment_method:
 CONDA_ENV = "../../envs/semval.yaml"
 
 
+def alternatives(names):
+    """A wildcard constraint matching exactly these names."""
+    return "|".join(re.escape(name) for name in sorted(names, key=len, reverse=True)) or "none"
+
+
 wildcard_constraints:
-    scene="|".join(SCENES) if SCENES else "none",
-    run="|".join(RUNS) if RUNS else "none",
+    scene=alternatives(SCENES),
+    run=alternatives(RUNS),
 
 
 def run_database(wildcards):
-    """The database a run maps: the scene's, or its semantically gated copy."""
-    gated = RUNS[wildcards.run]["gating"] == "semantic"
-    return f"results/{wildcards.scene}/database{'-semantic' if gated else ''}.db"
+    """The database a run maps: the scene's, its semantically gated copy, or (a repaired run)
+    the copy the repair rule edited."""
+    return database_of(wildcards.scene, wildcards.run)
+
+
+def database_of(scene, run):
+    if RUNS[run]["repaired_from"]:
+        return f"results/{scene}/runs/{run}/database.db"
+    gated = RUNS[run]["gating"] == "semantic"
+    return f"results/{scene}/database{'-semantic' if gated else ''}.db"
+
 
 
 def scene_config(scene):
@@ -158,3 +179,8 @@ def run_files(scene, name):
 def gated_files(name):
     """The scenes' gating tables, which exist when runs.gating has semantic."""
     return expand(f"results/{{scene}}/{name}", scene=SCENES) if "semantic" in config["runs"]["gating"] else []
+
+
+def registration_ground_truth(wildcards):
+    """--ground-truth for scenes that have it (the verdict's table then gains the GT columns)."""
+    return f"--ground-truth {ground_truth_model(wildcards)}" if has_ground_truth(wildcards.scene) else ""

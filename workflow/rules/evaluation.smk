@@ -8,7 +8,7 @@ EVALUATION_TARGETS = ["results/report/index.html"]
 
 rule score_run:
     input:
-        model=rules.reconstruct.output.model,
+        model="results/{scene}/runs/{run}/sparse",
         observations=rules.validate.output.observations,
         stages=rules.validate.output.rows,
         ground_truth=scored_ground_truth,

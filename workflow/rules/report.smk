@@ -3,9 +3,10 @@
 
 rule statistics:
     input:
-        model=rules.reconstruct.output.model,
-        result=rules.reconstruct.output.result,
+        model="results/{scene}/runs/{run}/sparse",
+        result="results/{scene}/runs/{run}/reconstruction.json",
         stages=rules.validate.output.rows,
+        registration=rules.registration.output.table,
         scoring=lambda wc: f"results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else [],
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
@@ -25,7 +26,7 @@ rule statistics:
     shell:
         "semval --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --result {input.result} --output {output} {params.scoring}"
-        " --gating {params.gating} {input.stages}"
+        " --gating {params.gating} --registration {input.registration} {input.stages}"
 
 
 rule provenance:

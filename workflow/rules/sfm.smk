@@ -72,6 +72,8 @@ rule features:
 
 
 rule reconstruct:
+    wildcard_constraints:
+        run=alternatives(MAPPED_RUNS),
     input:
         database=run_database,
         images=rules.ingest.output.images,

@@ -42,6 +42,13 @@ properties:
         minItems: 1
         uniqueItems: true
         default: [none]
+      repair:
+        description: >
+          also map, for every run, a run {run}-repaired from a copy of its database without the
+          verified pairs its registration verdict blames (same mapper and seed); a run whose
+          verdict finds one consistent image group is copied, not re-mapped (README, Folds)
+        type: boolean
+        default: true
   gating:
     description: semantic match gating before mapping (runs.gating semantic)
     type: object
@@ -116,6 +123,80 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.05
+  registration:
+    description: >
+      the per-image registration verdict of every run (folds) and the repair it drives
+      (README, Folds). Measured on 26 folded and correct synthetic runs, the pooled verdict did
+      not change for any of min_agree 0.3-0.7, min_inliers 15-60, epipolar_px 2-8,
+      sequence_window 2-5, group_tolerance 0.05-0.2, group_rotation_deg 10-20
+      (bench/fold_verdict_sensitivity.py); group_rotation_deg 5 lost precision and recall
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      epipolar_px:
+        description: >
+          an inlier match agrees with the model when its Sampson error under the model's
+          relative pose is below this (pixels; COLMAP's own two-view verification threshold)
+        type: number
+        exclusiveMinimum: 0
+        default: 4.0
+      min_agree:
+        description: >
+          a verified pair is contradicted by the model when fewer of its inlier matches agree;
+          the share is bimodal (near 1 or near 0), so the value is not critical
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
+        default: 0.5
+      min_inliers:
+        description: pairs with fewer verified inliers are not judged (twice COLMAP's minimum of 15)
+        type: integer
+        minimum: 1
+        default: 30
+      ordered_fraction:
+        description: >
+          image names are taken to be in capture order (a walk or video) when at least this
+          share of consecutive names are verified pairs; only then are image groups formed
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.8
+      sequence_window:
+        description: frames at most this far apart in capture order are taken as true neighbours
+        type: integer
+        minimum: 1
+        default: 3
+      group_tolerance:
+        description: >
+          two image segments are one group when the correction between them moves camera
+          centres less than this fraction of the robust camera extent
+        type: number
+        exclusiveMinimum: 0
+        default: 0.1
+      group_rotation_deg:
+        description: ... and rotates them less than this (degrees)
+        type: number
+        exclusiveMinimum: 0
+        default: 10.0
+      min_correspondences:
+        description: 3D-3D correspondences (or PnP inliers) needed to estimate a correction
+        type: integer
+        minimum: 3
+        default: 8
+      sim3_tolerance:
+        description: RANSAC threshold of a correction, as a fraction of the robust point extent
+        type: number
+        exclusiveMinimum: 0
+        default: 0.01
+      image_contradicted:
+        description: >
+          a segment whose correction cannot be estimated stands apart only when at least this
+          share of its cross-segment inlier mass is contradicted (else the cut is spurious)
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.5
   evaluation:
     description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
     type: object
@@ -138,6 +219,14 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 4.0
+      gt_best_tolerance:
+        description: >
+          the ranking's top run counts as the GT-best when its gt_fraction_within is at most this
+          below the best run's (several runs placing every camera right are a tie, not a miss)
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.01
   threads:
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object
@@ -204,7 +293,13 @@ $defs:
     properties:
       size: {type: number, exclusiveMinimum: 4, default: 20.0}
       floors: {type: integer, minimum: 1, maximum: 8, default: 3}
-      duplicate_facades: {type: boolean, default: true}
+      duplicate_facades:
+        description: >
+          true: opposite facades (and the ground, and mirrored parked cars) are 180-degree
+          copies; pair: only one pair of opposite facades is copied, the other two distinct (as at
+          Brunswick Square, one side open); false: every facade its own
+        enum: [true, false, pair]
+        default: true
       distinguishing_objects: {type: integer, minimum: 0, maximum: 16, default: 2}
       num_images: {type: integer, minimum: 2, default: 36}
       width: {type: integer, minimum: 32, default: 640}

@@ -1,0 +1,145 @@
+"""Repair a folded run: remove the pairs the corrected model contradicts, then re-map once.
+
+The verdict (:func:`semval.registration.verdict.judge`) gives mutually consistent image groups and,
+for each, a correction (similarity, reference frame from group frame) estimated from the
+frames that are neighbours in capture order across the group boundary. Moving every group
+by its correction gives the corrected hypothesis; every verified pair of the database is
+checked against it with the verdict's epipolar test, and the pairs it contradicts (agree <
+``min_agree``: the doppelganger pairs, which the fold satisfied) are deleted from a copy of
+the database. The run is then mapped again with the same mapper and seed
+(:func:`semval.sfm.mapping.reconstruct`). A run with a single group is not touched (no re-mapping:
+the repaired run is a copy of the raw model and says so), so a correct model cannot be harmed.
+"""
+
+from __future__ import annotations
+
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from semval import logger
+from semval.io import atomic_directory, atomic_file, write_table
+from semval.registration.verdict import (
+    RegistrationOptions,
+    Verdict,
+    _focal,
+    _normalised,
+    _poses,
+    epipolar_agreement,
+    read_pairs,
+    read_verdict,
+)
+from semval.sfm.mapping import load_model, read_run_result, reconstruct, write_run_result
+
+REPAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inliers", "agree_raw",
+                  "agree_corrected", "same_group", "reason")
+
+
+def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict) -> dict[str, dict]:
+    """Model poses with every group moved by its correction; images of groups without one are left out."""
+    poses = _poses(rec)
+    out = {}
+    for d in verdict.groups.values():
+        C = d["correction"]
+        if C is None:
+            continue
+        s = np.cbrt(np.linalg.det(C[:3, :3]))
+        Rc = C[:3, :3] / s
+        for n in d["images"]:
+            p = dict(poses[n])
+            c = s * Rc @ p["centre"] + C[:3, 3]
+            R = p["R"] @ Rc.T
+            p.update(R=R, t=-R @ c, centre=c)
+            out[n] = p
+    return out
+
+
+def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
+                 opts: RegistrationOptions) -> pd.DataFrame:
+    """Verified pairs contradicted by the corrected model (empty when the run has one group)."""
+    cols = list(REPAIR_COLUMNS)
+    if len(verdict.groups) < 2:
+        return pd.DataFrame(columns=cols)
+    names, pairs, keypoints, matches = read_pairs(database)
+    poses = corrected_poses(rec, verdict)
+    raw = verdict.pairs.set_index(["image_id1", "image_id2"])["agree"]
+    group = verdict.images.set_index("image_name")["group"]
+    order = {n: k for k, n in enumerate(sorted(verdict.images.loc[verdict.images["registered"], "image_name"]))}
+    rows = []
+    for i, j, n in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False):
+        a, b = poses.get(names[i]), poses.get(names[j])
+        if a is None or b is None:
+            # An image whose group has no correction has no usable pose: with capture order it
+            # keeps only its sequence neighbours' pairs (the prior the grouping uses), else all.
+            if (verdict.ordered and names[i] in order and names[j] in order
+                    and abs(order[names[i]] - order[names[j]]) > opts.sequence_window):
+                rows.append((i, j, names[i], names[j], int(n), float(raw.get((i, j), np.nan)), np.nan,
+                             bool(group[names[i]] == group[names[j]]),
+                             "unplaced image, not a sequence neighbour"))
+            continue
+        if (verdict.ordered and names[i] in order and names[j] in order
+                and abs(order[names[i]] - order[names[j]]) <= opts.sequence_window):
+            continue  # sequence neighbours are the prior the grouping rests on: never blamed
+        m = matches[(i, j)]
+        agree = epipolar_agreement(_normalised(a["camera"], keypoints[i][m[:, 0]]),
+                                   _normalised(b["camera"], keypoints[j][m[:, 1]]),
+                                   a["R"], a["t"], b["R"], b["t"], _focal(a["camera"]), opts.epipolar_px)
+        if agree < opts.min_agree:
+            same = bool(group[names[i]] == group[names[j]])
+            rows.append((i, j, names[i], names[j], int(n), float(raw.get((i, j), np.nan)), agree, same,
+                         "contradicted by corrected model" + (" (within group)" if same else
+                                                              " (between groups)")))
+    return pd.DataFrame(rows, columns=cols)
+
+
+def edit_database(database: Path, out: Path, removed: pd.DataFrame) -> int:
+    """Write a copy of ``database`` to ``out`` (atomically) without the ``removed`` pairs'
+    matches and two-view geometries; returns the verified pairs left."""
+    with atomic_file(Path(out)) as tmp:
+        shutil.copyfile(database, tmp)
+        with pycolmap.Database.open(str(tmp)) as db:
+            for i, j in removed[["image_id1", "image_id2"]].itertuples(index=False):
+                db.delete_two_view_geometry(int(i), int(j))
+                db.delete_matches(int(i), int(j))
+            return int(db.num_verified_image_pairs())
+
+
+def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
+                 registration_pairs: Path, registration_groups: Path, output_model: Path, output_result: Path,
+                 output_table: Path, output_database: Path, threads: int, options: RegistrationOptions):
+    """The repair stage: ``{run}-repaired``, mapped with the run's mapper and seed from a copy of
+    its database without the pairs the verdict blames, or the raw model copied when it blames none."""
+    base = read_run_result(base_result)
+    rec = load_model(model_dir)
+    verdict = read_verdict(registration, registration_pairs, registration_groups)
+    removed = blamed_pairs(database, rec, verdict, options) if rec is not None else blamed_pairs_none()
+    write_table(removed, output_table)
+    if removed.empty:
+        copy_database(database, output_database)
+        with atomic_directory(Path(output_model)) as tmp:
+            for source in sorted(Path(model_dir).iterdir()):
+                shutil.copy2(source, tmp / source.name)
+        result = replace(base, repair="nothing to repair (one consistent image group): raw model copied")
+    else:
+        left = edit_database(database, output_database, removed)
+        result = reconstruct(output_database, image_dir, output_model, base.mapper, base.seed, threads)
+        result.repair = (f"{len(removed)} verified pairs the verdict blames removed ({left} left), "
+                         f"re-mapped with the {base.mapper} mapper and seed {base.seed}")
+    write_run_result(result, output_result)
+    logger.info("%s: %s; %s %s", Path(output_model).parent.name, result.repair, result.status, result.reason)
+    return result
+
+
+def blamed_pairs_none() -> pd.DataFrame:
+    return pd.DataFrame(columns=REPAIR_COLUMNS)
+
+
+def copy_database(database: Path, output: Path) -> None:
+    """The unchanged database of a run with nothing to repair: a copy, not a link, as COLMAP
+    writes to every database it opens and the scene's must stay untouched."""
+    with atomic_file(Path(output)) as tmp:
+        shutil.copyfile(database, tmp)

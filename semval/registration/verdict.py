@@ -1,0 +1,557 @@
+"""Registration verdict without ground truth: which images of a run are mis-registered (folded)?
+
+Evidence lives in the match graph. Every verified pair of the database (its two-view inlier
+matches) is checked against the run's model:
+
+* **epipolar agreement** ``agree``: the fraction of the pair's inlier matches whose Sampson
+  error under the model's relative pose (intrinsics included, via ``Camera.cam_from_img``) is
+  below ``epipolar_px`` (COLMAP's own two-view verification threshold, 4 px). The matches
+  were verified with that tolerance against their own two-view geometry, so a pair the model
+  places correctly keeps nearly all of them; a pair the model contradicts keeps few.
+* **shared points** ``shared``: the fraction of inlier matches both of whose keypoints observe
+  the same 3D point; ``conflicting``: both triangulated, to different points (missing /
+  conflicting correspondences).
+
+A pair with at least ``min_inliers`` inliers and ``agree < min_agree`` is **contradicted**.
+
+Groups. When the image names are in capture order (most consecutive pairs verified), the
+sequence is the backbone: consecutive registered frames are cut where their pair is
+contradicted, giving segments. A cut link is a junction across which the two-view geometry
+says the frames are neighbours while the model says not; the 3D points the two frames'
+matched keypoints observe give a similarity transform between the segments (the correction),
+refined over every pair between them. Transforms are chained along the sequence; segments
+whose chained transforms agree (camera centres within ``group_tolerance`` of the camera
+extent, rotation within ``group_rotation_deg``) are one group. Without capture order every
+registered image is one group (the geometric cue is still reported per image).
+
+The reference group is the largest (ties: lower semantic conflict, then first in sequence);
+images of other groups are ``misregistered``, their verdict ``ambiguous`` when the reference
+won only by a tie.
+
+Repair (:mod:`semval.registration.repair`) moves each group by its correction and removes the pairs that
+the corrected model contradicts.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from semval import logger
+from semval.config import options_from_config
+from semval.evaluation.cameras import align_to, camera_errors
+from semval.io import write_table, write_text
+
+
+@dataclass(frozen=True)
+class RegistrationOptions:
+    """The config's ``registration:`` block (defaults and why they hold for any scene: the schema)."""
+
+    epipolar_px: float  # Sampson error tolerance
+    min_agree: float  # a pair keeping fewer of its inliers under the model is contradicted
+    min_inliers: int  # pairs with fewer verified inliers are not judged
+    ordered_fraction: float  # names are in capture order when this share of consecutive pairs is verified
+    group_tolerance: float  # segments are one group when their correction moves centres less (x extent)
+    group_rotation_deg: float  # ... and rotates them less
+    sequence_window: int  # frames this close in capture order are taken as true neighbours
+    min_correspondences: int  # 3D-3D correspondences needed to estimate a correction
+    sim3_tolerance: float  # RANSAC threshold of a correction, fraction of the point extent
+    image_contradicted: float  # a segment without a correction stands apart above this contradicted share
+
+    @classmethod
+    def from_config(cls, block: dict | None = None) -> RegistrationOptions:
+        return options_from_config(cls, "registration", block)
+
+
+@dataclass
+class Verdict:
+    images: pd.DataFrame  # the registration table (one row per scene image)
+    pairs: pd.DataFrame  # per verified pair: image names, inliers, agree, shared, conflicting, contradicted
+    groups: dict[int, dict] = field(default_factory=dict)  # id -> images, correction (4x4 ref_from_group), size
+    reference: int = -1
+    ordered: bool = False
+    seconds: float = 0.0
+
+
+# --------------------------------------------------------------------------- database
+
+
+def read_pairs(database: Path) -> tuple[dict[int, str], pd.DataFrame, dict[int, np.ndarray], dict]:
+    """Image names by id, the verified pairs (id1, id2, inliers) with their inlier matches, keypoints.
+
+    COLMAP writes to any database it opens, so a private copy is read: the run's database (the
+    scene's, shared by every run) keeps its content and timestamp.
+    """
+    with tempfile.TemporaryDirectory(prefix=".registration-", dir=Path(database).parent) as scratch:
+        private = Path(scratch) / "database.db"
+        shutil.copyfile(database, private)
+        return _read_pairs(private)
+
+
+def _read_pairs(database: Path) -> tuple[dict[int, str], pd.DataFrame, dict[int, np.ndarray], dict]:
+    with pycolmap.Database.open(str(database)) as db:
+        names = {int(im.image_id): im.name for im in db.read_all_images()}
+        pair_ids, geometries = db.read_two_view_geometries()
+        rows, matches = [], {}
+        for pid, tvg in zip(pair_ids, geometries):
+            m = np.asarray(tvg.inlier_matches)
+            if len(m) == 0:
+                continue
+            i, j = pycolmap.pair_id_to_image_pair(int(pid))
+            rows.append((int(i), int(j), len(m), int(tvg.config)))
+            matches[(int(i), int(j))] = m
+        keypoints = {i: np.asarray(db.read_keypoints(i))[:, :2] for i in names}
+    pairs = pd.DataFrame(rows, columns=["image_id1", "image_id2", "inliers", "config"])
+    return names, pairs, keypoints, matches
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def robust_extent(xyz: np.ndarray) -> float:
+    """Diagonal of the 5-95 percentile box (a camera thrown km away must not set the unit)."""
+    if len(xyz) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.percentile(xyz, 95, axis=0) - np.percentile(xyz, 5, axis=0)))
+
+
+def _skew(t: np.ndarray) -> np.ndarray:
+    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+
+
+def _poses(rec: pycolmap.Reconstruction) -> dict[str, dict]:
+    """Per registered image name: id, R (cam_from_world), t, centre, camera, point3D ids per keypoint."""
+    out = {}
+    for image_id in rec.reg_image_ids():
+        im = rec.image(image_id)
+        pose = im.cam_from_world()
+        p3d = np.fromiter((p.point3D_id if p.has_point3D() else -1 for p in im.points2D), np.int64,
+                          count=len(im.points2D))
+        out[im.name] = {"image_id": int(image_id), "R": np.asarray(pose.rotation.matrix()), "t": np.asarray(pose.translation),
+                        "camera": rec.cameras[im.camera_id], "p3d": p3d}
+    for v in out.values():
+        v["centre"] = -v["R"].T @ v["t"]
+    return out
+
+
+def epipolar_agreement(xi: np.ndarray, xj: np.ndarray, Ri, ti, Rj, tj, focal: float,
+                       tol_px: float) -> float:
+    """Fraction of normalised correspondences (xi -> xj) within ``tol_px`` Sampson error."""
+    R = Rj @ Ri.T
+    t = tj - R @ ti
+    norm = np.linalg.norm(t)
+    hi = np.c_[xi, np.ones(len(xi))]
+    hj = np.c_[xj, np.ones(len(xj))]
+    if norm < 1e-9:  # coincident centres: rotation transfer error
+        p = hi @ R.T
+        err = np.linalg.norm(p[:, :2] / p[:, 2:3] - xj, axis=1) * focal
+        return float((err < tol_px).mean())
+    E = _skew(t / norm) @ R
+    Ex = hi @ E.T
+    Etx = hj @ E
+    num = np.einsum("ij,ij->i", hj, Ex) ** 2
+    den = Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2 + Etx[:, 1] ** 2
+    err = np.sqrt(num / np.maximum(den, 1e-18)) * focal
+    return float((err < tol_px).mean())
+
+
+def _focal(camera: pycolmap.Camera) -> float:
+    return float(np.mean([camera.params[i] for i in camera.focal_length_idxs()]))
+
+
+def _normalised(camera, keypoints: np.ndarray) -> np.ndarray:
+    return np.asarray(camera.cam_from_img(np.ascontiguousarray(keypoints, dtype=np.float64)))
+
+
+def pair_table(names: dict[int, str], pairs: pd.DataFrame, keypoints, matches, poses: dict,
+               opts: RegistrationOptions) -> pd.DataFrame:
+    """Per verified pair with both images registered: agree, shared, conflicting, contradicted."""
+    rows = []
+    cache: dict[str, np.ndarray] = {}
+
+    def norm_kp(i):
+        n = names[i]
+        if n not in cache:
+            cache[n] = _normalised(poses[n]["camera"], keypoints[i])
+        return cache[n]
+
+    for i, j, inliers in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False):
+        ni, nj = names[i], names[j]
+        if ni not in poses or nj not in poses:
+            continue
+        m = matches[(i, j)]
+        a, b = poses[ni], poses[nj]
+        agree = epipolar_agreement(norm_kp(i)[m[:, 0]], norm_kp(j)[m[:, 1]], a["R"], a["t"], b["R"],
+                                   b["t"], _focal(a["camera"]), opts.epipolar_px)
+        pi, pj = a["p3d"][m[:, 0]], b["p3d"][m[:, 1]]
+        both = (pi >= 0) & (pj >= 0)
+        rows.append((i, j, ni, nj, int(inliers), agree, float((both & (pi == pj)).mean()),
+                     float((both & (pi != pj)).mean())))
+    table = pd.DataFrame(rows, columns=["image_id1", "image_id2", "image_name1", "image_name2",
+                                        "inliers", "agree", "shared", "conflicting"])
+    table["contradicted"] = (table["inliers"] >= opts.min_inliers) & (table["agree"] < opts.min_agree)
+    return table
+
+
+def _correspondences(rec: pycolmap.Reconstruction, poses: dict, matches, names, pairs_between):
+    """3D-3D correspondences (point in image 1's model, point in image 2's) over the given pairs."""
+    src, tgt = [], []
+    for i, j in pairs_between:
+        m = matches[(i, j)]
+        pi, pj = poses[names[i]]["p3d"][m[:, 0]], poses[names[j]]["p3d"][m[:, 1]]
+        ok = (pi >= 0) & (pj >= 0) & (pi != pj)
+        for p, q in zip(pi[ok], pj[ok]):
+            src.append(rec.points3D[int(q)].xyz)  # in j's group
+            tgt.append(rec.points3D[int(p)].xyz)  # in i's group
+    return np.array(src).reshape(-1, 3), np.array(tgt).reshape(-1, 3)
+
+
+def _sim3_matrix(al) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = al.scale * al.rotation
+    T[:3, 3] = al.translation
+    return T
+
+
+def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
+    return X @ T[:3, :3].T + T[:3, 3]
+
+
+def _rotation_deg(T: np.ndarray) -> float:
+    R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+# --------------------------------------------------------------------------- verdict
+
+
+def is_ordered(names: dict[int, str], pairs: pd.DataFrame, opts: RegistrationOptions) -> bool:
+    order = sorted(names, key=lambda i: names[i])
+    strong = {(min(i, j), max(i, j)) for i, j, n in pairs[["image_id1", "image_id2", "inliers"]]
+              .itertuples(index=False) if n >= opts.min_inliers}
+    links = [(min(a, b), max(a, b)) for a, b in zip(order, order[1:])]
+    return bool(links) and np.mean([l in strong for l in links]) >= opts.ordered_fraction
+
+
+def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: RegistrationOptions,
+          semantic: pd.DataFrame | None = None, gt: pycolmap.Reconstruction | None = None,
+          observations: pd.DataFrame | None = None, threshold_fraction: float | None = None) -> Verdict:
+    """The registration verdict of one run.
+
+    Optional evidence reported per image (and, for ``semantic``, breaking ties of the largest
+    groups): ``semantic`` (reprojection_images table: image_name, conflict_score) and
+    ``observations`` (observation table: image_name, occluded) for the occlusion cue.
+    """
+    started = time.perf_counter()
+    names, pairs, keypoints, matches = read_pairs(database)
+    by_name = {n: i for i, n in names.items()}
+    poses = _poses(rec) if rec is not None else {}
+    table = pair_table(names, pairs, keypoints, matches, poses, opts)
+    ordered = is_ordered(names, pairs, opts)
+    reg = sorted((n for n in poses), key=lambda n: n)
+    contradicted = {(r.image_name1, r.image_name2) for r in table.itertuples() if r.contradicted}
+    key = lambda a, b: (a, b) if by_name[a] < by_name[b] else (b, a)  # noqa: E731
+    verified = {(r.image_name1, r.image_name2) for r in table.itertuples() if r.inliers >= opts.min_inliers}
+    centres = np.stack([poses[n]["centre"] for n in reg]) if reg else np.zeros((0, 3))
+    extent = robust_extent(centres)
+    pts = np.array([p.xyz for p in rec.points3D.values()]) if rec is not None and rec.num_points3D() else np.zeros((0, 3))
+    extent_points = robust_extent(pts) if len(pts) else 1.0
+
+    # Segments along the capture order, cut at contradicted consecutive links.
+    segments: list[list[str]] = [[]]
+    cuts: list[tuple[str, str]] = []
+    link_far = {}
+    if ordered and reg:
+        steps = [np.linalg.norm(poses[a]["centre"] - poses[b]["centre"]) for a, b in zip(reg, reg[1:])]
+        step = np.median(steps) if steps else 0
+        for a, b in zip(reg, reg[1:]):
+            segments[-1].append(a)
+            link_far[b] = np.linalg.norm(poses[a]["centre"] - poses[b]["centre"]) / max(step, 1e-12)
+            if key(a, b) in contradicted:
+                cuts.append((a, b))
+                segments.append([])
+        segments[-1].append(reg[-1])
+    else:
+        segments = [reg]
+
+    # Chain corrections (segment frame -> first segment's frame) along the sequence. Segment t
+    # is related to the nearest earlier segment r with a known correction through the verified
+    # pairs straddling the cut within ``sequence_window`` frames (the sequence prior: frames that
+    # close in capture order are true neighbours), so a lone unusable frame does not break it.
+    seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
+    pos = {n: k for k, n in enumerate(reg)}
+    chained: list[np.ndarray | None] = [np.eye(4)]
+    for t in range(1, len(segments)):
+        T_t = None
+        first = pos[segments[t][0]]
+        for r in range(t - 1, -1, -1):
+            if pos[segments[r][-1]] < first - opts.sequence_window:
+                break
+            if chained[r] is None:
+                continue
+            window = [(by_name[x], by_name[y]) for x, y in verified
+                      if {seg_of.get(x), seg_of.get(y)} == {r, t}
+                      and abs(pos[x] - pos[y]) <= opts.sequence_window]
+            between = [(by_name[x], by_name[y]) for x, y in verified
+                       if {seg_of.get(x), seg_of.get(y)} == {r, t}]
+            T = _segment_correction(rec, poses, matches, names, window, between, seg_of, r,
+                                    extent_points, opts)
+            if T is not None:
+                T_t = chained[r] @ T
+                break
+        if T_t is None and t >= 1:
+            # No correction can be estimated across this cut: the segment stands apart only
+            # when most of the inlier mass of its verified pairs to other frames contradicts
+            # the model; otherwise the cut is taken as a spurious contradiction.
+            inside = set(segments[t])
+            cross = table[(table["inliers"] >= opts.min_inliers)
+                          & (table["image_name1"].isin(inside) != table["image_name2"].isin(inside))]
+            frac = float((cross["inliers"] * cross["contradicted"]).sum() / max(cross["inliers"].sum(), 1))
+            if frac < opts.image_contradicted:
+                T_t = chained[t - 1]
+        chained.append(T_t)
+
+    # Cluster segments by chained correction: one group when the corrections agree (centres
+    # within group_tolerance x extent, rotation within group_rotation_deg), or (loop closure)
+    # when they agree in rotation and a verified pair between them is consistent with the
+    # model: chained translations drift over several junctions, rotations much less.
+    consistent_between = set()
+    for r in table.itertuples():
+        if r.inliers >= opts.min_inliers and not r.contradicted:
+            a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)
+            if a is not None and b is not None and a != b:
+                consistent_between.add((min(a, b), max(a, b)))
+    parent = list(range(len(segments)))
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for s_ in range(len(segments)):
+        for r_ in range(s_):
+            Ts, Tr = chained[s_], chained[r_]
+            if Ts is None or Tr is None or find(s_) == find(r_):
+                continue
+            D = np.linalg.inv(Tr) @ Ts
+            if _rotation_deg(D) >= opts.group_rotation_deg:
+                continue
+            cs = np.stack([poses[n]["centre"] for n in segments[s_]])
+            moved = np.linalg.norm(_apply(D, cs) - cs, axis=1).max()
+            if moved < opts.group_tolerance * max(extent, 1e-12) or (r_, s_) in consistent_between:
+                parent[find(s_)] = find(r_)
+    roots = sorted({find(x) for x in range(len(segments))})
+    gid_of_root = {root: g for g, root in enumerate(roots)}
+    groups: dict[int, dict] = {}
+    for s_, seg in enumerate(segments):
+        root = find(s_)
+        g = groups.setdefault(gid_of_root[root], {"images": [], "correction": chained[root]})
+        g["images"].extend(seg)
+
+    # Per-image cues.
+    img = pd.DataFrame({"image_name": sorted(names.values())})
+    strong = table[table["inliers"] >= opts.min_inliers]
+    long = pd.concat([strong.rename(columns={"image_name1": "image_name"})[["image_name", "inliers", "contradicted"]],
+                      strong.rename(columns={"image_name2": "image_name"})[["image_name", "inliers", "contradicted"]]])
+    long["w"] = long["inliers"] * long["contradicted"]
+    per = long.groupby("image_name").agg(w=("w", "sum"), n=("inliers", "sum"))
+    img["geometric_score"] = img["image_name"].map(per["w"] / per["n"]).astype(float)
+    img["sequence_score"] = img["image_name"].map(lambda n: link_far.get(n, np.nan)).astype(float)
+    if semantic is not None and len(semantic):
+        img["semantic_score"] = img["image_name"].map(semantic.set_index("image_name")["conflict_score"]).astype(float)
+    else:
+        img["semantic_score"] = np.nan
+    if observations is not None and "occluded" in observations:
+        img["occlusion_score"] = img["image_name"].map(observations.groupby("image_name")["occluded"].mean()).astype(float)
+    else:
+        img["occlusion_score"] = np.nan
+    img["registered"] = img["image_name"].isin(poses)
+    gmap = {n: g for g, d in groups.items() for n in d["images"]}
+    img["group"] = img["image_name"].map(gmap).fillna(-1).astype(int)
+
+    # Reference group: largest; ties broken by semantic conflict, then sequence position.
+    sizes = {g: len(d["images"]) for g, d in groups.items()}
+    sem = img.groupby("group")["semantic_score"].mean()
+    ranked = sorted(groups, key=lambda g: (-sizes[g], np.nan_to_num(sem.get(g, np.nan), nan=0.0), g))
+    reference = ranked[0] if ranked else -1
+    tie = len(ranked) > 1 and sizes[ranked[1]] == sizes[ranked[0]]
+    img["misregistered"] = img["registered"] & (img["group"] != reference)
+    img["verdict"] = np.where(~img["registered"], "unregistered",
+                              np.where(img["misregistered"], "ambiguous" if tie else "misregistered", "ok"))
+    for g, d in groups.items():
+        d["size"] = sizes[g]
+    if gt is not None and rec is not None:
+        img = add_ground_truth(img, rec, gt, threshold_fraction)
+    return Verdict(img, table, groups, reference, ordered, round(time.perf_counter() - started, 3))
+
+
+def _segment_correction(rec, poses, matches, names, window, between, seg_of, s, extent_points, opts):
+    """Correction mapping another segment into segment s's frame from the ``window`` pairs
+    (straddling the cut), refined over all verified pairs ``between`` the two segments."""
+    def oriented(pairs):
+        # correspondences are returned as (point in pair's 2nd image's group -> 1st image's group);
+        # orient each pair so that its first image is in segment s.
+        out_ref, out_grp = [], []
+        for i, j in pairs:
+            if seg_of.get(names[i]) == s:
+                src, tgt = _correspondences(rec, poses, matches, names, [(i, j)])
+            else:
+                tgt, src = _correspondences(rec, poses, matches, names, [(i, j)])
+            out_ref.append(tgt)
+            out_grp.append(src)
+        if not out_ref:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        return np.concatenate(out_grp), np.concatenate(out_ref)
+
+    src, tgt = oriented([(min(i, j), max(i, j)) for i, j in window])
+    thr = opts.sim3_tolerance * extent_points
+    al = align_to(src, tgt, thr) if len(src) >= opts.min_correspondences else None
+    if al is None or al.inliers < opts.min_correspondences:
+        # The mapper kept no 3D point on the group side of the straddling matches (global
+        # mapping drops inconsistent tracks): place the group's straddling frames by PnP
+        # against the reference segment's points instead.
+        return _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts)
+    T = _sim3_matrix(al)
+    src2, tgt2 = oriented([(min(i, j), max(i, j)) for i, j in between])
+    if len(src2) >= opts.min_correspondences:
+        keep = np.linalg.norm(_apply(T, src2) - tgt2, axis=1) < 2 * thr
+        if keep.sum() >= max(opts.min_correspondences, al.inliers):
+            al2 = align_to(src2[keep], tgt2[keep], thr)
+            if al2 is not None and al2.inliers >= al.inliers:
+                T = _sim3_matrix(al2)
+    return T
+
+
+def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.ndarray | None:
+    """ref_from_group similarity from absolute poses (PnP on segment s's 3D points) of the
+    group's frames in ``window``: rotation = chordal mean of the per-frame corrections, scale
+    from the frames' baselines, translation = mean residual."""
+    per_frame: dict[int, tuple[list, list]] = {}
+    for i, j in window:
+        ref, grp = (i, j) if seg_of.get(names[i]) == s else (j, i)
+        m = matches[(i, j)]
+        mr, mg = (m[:, 0], m[:, 1]) if ref == i else (m[:, 1], m[:, 0])
+        p3 = poses[names[ref]]["p3d"][mr]
+        ok = p3 >= 0
+        xy, ids = per_frame.setdefault(grp, ([], []))
+        xy.append(mg[ok])
+        ids.append(p3[ok])
+    est, model = [], []
+    for grp, (kp_idx, ids) in per_frame.items():
+        kp_idx, ids = np.concatenate(kp_idx), np.concatenate(ids)
+        _, first = np.unique(kp_idx, return_index=True)
+        kp_idx, ids = kp_idx[first], ids[first]
+        if len(ids) < max(opts.min_correspondences, 12):
+            continue
+        im = rec.image(poses[names[grp]]["image_id"])
+        xy = np.array([im.points2D[int(k)].xy for k in kp_idx])
+        xyz = np.array([rec.points3D[int(p)].xyz for p in ids])
+        options = pycolmap.AbsolutePoseEstimationOptions()
+        options.ransac.random_seed = 0
+        answer = pycolmap.estimate_and_refine_absolute_pose(xy, xyz, rec.cameras[im.camera_id], options)
+        if answer is None or int(answer["num_inliers"]) < opts.min_correspondences:
+            continue
+        pose = answer["cam_from_world"]
+        R2 = np.asarray(pose.rotation.matrix())
+        est.append((R2, -R2.T @ np.asarray(pose.translation)))
+        model.append((poses[names[grp]]["R"], poses[names[grp]]["centre"]))
+    if not est:
+        return None
+    M = sum(R2.T @ R for (R2, _), (R, _) in zip(est, model))
+    U, _, Vt = np.linalg.svd(M)
+    Rc = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    ce = np.array([c for _, c in est])
+    cm = np.array([c for _, c in model])
+    ratios = [np.linalg.norm(ce[a] - ce[b]) / np.linalg.norm(cm[a] - cm[b])
+              for a in range(len(ce)) for b in range(a + 1, len(ce)) if np.linalg.norm(cm[a] - cm[b]) > 1e-9]
+    scale = float(np.median(ratios)) if ratios else 1.0
+    T = np.eye(4)
+    T[:3, :3] = scale * Rc
+    T[:3, 3] = (ce - cm @ T[:3, :3].T).mean(axis=0)
+    return T
+
+
+def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> pd.DataFrame:
+    """gt_centre_error, gt_rotation_error_deg, gt_misregistered (centre error above the
+    threshold gt_fraction_within uses: ``evaluation.threshold_fraction`` of the GT extent)."""
+    per, summary = camera_errors(rec, gt, threshold_fraction)
+    img = img.merge(per.rename(columns={"centre_error": "gt_centre_error",
+                                        "rotation_error_deg": "gt_rotation_error_deg"}),
+                    on="image_name", how="left")
+    img["gt_misregistered"] = img["registered"] & ~(img["gt_centre_error"] < summary["threshold"])
+    return img
+
+
+def verdict_scores(img: pd.DataFrame, tied: list[int] | None = None) -> dict:
+    """Precision/recall of ``misregistered`` vs ``gt_misregistered`` over registered images.
+
+    ``tied``: groups of the reference's size; in such an even split either may be called the
+    reference (the groups are what must be right), so the best of them is scored.
+    """
+    r = img[img["registered"]]
+    best = None
+    for ref in (tied or [None]):
+        called = r["misregistered"] if ref is None else (r["group"] != ref)
+        tp = int((called & r["gt_misregistered"]).sum())
+        fp = int((called & ~r["gt_misregistered"]).sum())
+        fn = int((~called & r["gt_misregistered"]).sum())
+        score = {"tp": tp, "fp": fp, "fn": fn, "gt_misregistered": tp + fn, "called": tp + fp,
+                 "precision": tp / (tp + fp) if tp + fp else 1.0, "recall": tp / (tp + fn) if tp + fn else 1.0}
+        if best is None or score["fp"] + score["fn"] < best["fp"] + best["fn"]:
+            best = score
+    return best
+
+
+# --------------------------------------------------------------------------- files and the stage
+
+
+def write_verdict(verdict: Verdict, table: Path, pairs: Path, groups: Path) -> None:
+    """registration.parquet (per image), its pair table, and the groups with their corrections."""
+    write_table(verdict.images, table)
+    write_table(verdict.pairs, pairs)
+    record = {"reference": int(verdict.reference), "ordered": bool(verdict.ordered), "seconds": verdict.seconds,
+              "groups": {str(g): {"images": list(d["images"]), "size": int(d["size"]),
+                                  "correction": None if d["correction"] is None else np.asarray(d["correction"]).tolist()}
+                         for g, d in verdict.groups.items()}}
+    write_text(groups, json.dumps(record, indent=2))
+
+
+def read_verdict(table: Path, pairs: Path, groups: Path) -> Verdict:
+    record = json.loads(Path(groups).read_text())
+    parsed = {int(g): {"images": d["images"], "size": d["size"],
+                       "correction": None if d["correction"] is None else np.asarray(d["correction"])}
+              for g, d in record["groups"].items()}
+    return Verdict(pd.read_parquet(table), pd.read_parquet(pairs), parsed, record["reference"],
+                   record["ordered"], record["seconds"])
+
+
+def registration_stage(scene: str, run: str, database: Path, model_dir: Path, reprojection_images: Path,
+                       observations: Path, ground_truth: Path | None, table: Path, pairs: Path, groups: Path,
+                       options: RegistrationOptions, threshold_fraction: float) -> Verdict:
+    """The registration stage: the run's per-image verdict and the evidence behind it."""
+    from semval.evaluation.ground_truth import load_ground_truth
+    from semval.sfm.mapping import load_model
+
+    rec = load_model(model_dir)
+    semantic = pd.read_parquet(reprojection_images)
+    occluded = pd.read_parquet(observations, columns=None)
+    gt = load_ground_truth(Path(ground_truth)) if ground_truth else None
+    verdict = judge(database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
+                    gt=gt, observations=occluded if "occluded" in occluded else None,
+                    threshold_fraction=threshold_fraction)
+    write_verdict(verdict, table, pairs, groups)
+    flagged = int(verdict.images["misregistered"].sum())
+    logger.info("%s/%s: %d group(s), %d of %d registered images suspected mis-registered%s (%.2f s)",
+                scene, run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
+                "" if verdict.ordered else "; images not in capture order: geometric groups not formed",
+                verdict.seconds)
+    return verdict

@@ -1,0 +1,71 @@
+# The registration verdict of every run (which images a fold mis-registered) and, with
+# runs.repair, the repaired run {run}-repaired mapped without the pairs the verdict blames.
+
+
+rule registration:
+    input:
+        database=run_database,
+        model="results/{scene}/runs/{run}/sparse",
+        reprojection=rules.validate.output.reprojection_images,
+        observations=rules.validate.output.observations,
+        ground_truth=lambda wc: ground_truth_input(wc) if has_ground_truth(wc.scene) else [],
+    output:
+        table="results/{scene}/runs/{run}/registration.parquet",
+        pairs="results/{scene}/runs/{run}/registration_pairs.parquet",
+        groups="results/{scene}/runs/{run}/registration.json",
+    params:
+        options=block_json("registration"),
+        evaluation=block_json("evaluation"),
+        ground_truth=registration_ground_truth,
+    log:
+        "results/{scene}/logs/registration-{run}.log",
+    benchmark:
+        "results/{scene}/benchmarks/registration-{run}.tsv"
+    threads: 1
+    resources:
+        mem_mb=scaled_mem(1500, 10),
+        runtime=scaled_runtime(5, 0.02),
+    conda:
+        CONDA_ENV
+    shell:
+        "semval --log {log} registration --scene {wildcards.scene:q} --run {wildcards.run}"
+        " --database {input.database} --model {input.model} --reprojection {input.reprojection}"
+        " --observations {input.observations} {params.ground_truth} --options {params.options:q}"
+        " --evaluation {params.evaluation:q} --table {output.table} --pairs {output.pairs}"
+        " --groups {output.groups}"
+
+
+rule repair:
+    input:
+        database=lambda wc: database_of(wc.scene, wc.base),
+        images=rules.ingest.output.images,
+        model="results/{scene}/runs/{base}/sparse",
+        result="results/{scene}/runs/{base}/reconstruction.json",
+        registration="results/{scene}/runs/{base}/registration.parquet",
+        pairs="results/{scene}/runs/{base}/registration_pairs.parquet",
+        groups="results/{scene}/runs/{base}/registration.json",
+    output:
+        model=directory("results/{scene}/runs/{base}-repaired/sparse"),
+        result="results/{scene}/runs/{base}-repaired/reconstruction.json",
+        table="results/{scene}/runs/{base}-repaired/repair.parquet",
+        database="results/{scene}/runs/{base}-repaired/database.db",
+    wildcard_constraints:
+        base=alternatives(MAPPED_RUNS),
+    params:
+        options=block_json("registration"),
+    log:
+        "results/{scene}/logs/repair-{base}.log",
+    benchmark:
+        "results/{scene}/benchmarks/repair-{base}.tsv"
+    threads: config["threads"]["mapping"]
+    resources:
+        mem_mb=scaled_mem(4000, 8),
+        runtime=scaled_runtime(10, 0.5),
+    conda:
+        CONDA_ENV
+    shell:
+        "semval --log {log} repair --database {input.database} --images {input.images}"
+        " --model {input.model} --result {input.result} --registration {input.registration}"
+        " --pairs {input.pairs} --groups {input.groups} --options {params.options:q}"
+        " --output {output.model} --output-result {output.result} --table {output.table}"
+        " --output-database {output.database} --threads {threads}"
