@@ -24,7 +24,7 @@ from semval import logger
 from semval.io import write_text
 from semval.report.tables import STAGE_TITLES, _format, tables_by_scene
 
-SECTIONS = ("tables", "top-down", "matches", "gating", "classes", "ground-truth", "variability",
+SECTIONS = ("registration", "tables", "top-down", "matches", "gating", "classes", "ground-truth", "variability",
             "ranking")
 
 # Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
@@ -82,6 +82,15 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
 
     def heading(key: str, title: str) -> None:
         parts.append(f"<h3 id='{html.escape(scene)}-{key}'>{html.escape(title)}</h3>")
+
+    heading("registration", "Registration verdict: which images each run mis-registered")
+    verdicts = {run: t for run in runs if (t := _read(scene_dir / "runs" / run / "registration.parquet")) is not None}
+    if verdicts:
+        parts.append(_table_html(verdict_table(verdicts), "Per run: registered images, images the verdict "
+                                 "suspects (groups of mutually consistent images other than the largest), and "
+                                 "with ground truth the images really off", index=False))
+    else:
+        parts.append(_note("no registration verdicts"))
 
     heading("tables", "Reconstruction statistics")
     frame = statistics[statistics.scene == scene] if statistics is not None else None
@@ -178,6 +187,42 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
         parts.append(_note("no ranking"))
     parts.append("</section>")
     return "\n".join(parts)
+
+
+def verdict_table(verdicts: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """One row per run (a repaired run right after its base run): the verdict in words."""
+    rows = []
+    for run in sorted(verdicts, key=lambda r: (r.removesuffix("-repaired"), r.endswith("-repaired"))):
+        table = verdicts[run]
+        registered = table[table.registered]
+        suspected = registered[registered.misregistered]
+        row = {"run": run, "registered": f"{len(registered)} of {len(table)}",
+               "image groups": registered.group.nunique(),
+               "suspected mis-registered": f"{len(suspected)}" + (" (ambiguous: tied groups)"
+                                                                  if (suspected.verdict == "ambiguous").any() else ""),
+               "which": _name_ranges(suspected.image_name.tolist(), table.image_name.tolist())}
+        if "gt_misregistered" in table:
+            row["really off (GT)"] = int(registered.gt_misregistered.sum())
+        row["state"] = ("folded: images in several groups" if len(suspected)
+                        else "failed" if registered.empty else "consistent")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _name_ranges(names: list[str], everything: list[str]) -> str:
+    """The suspected images as runs of consecutive scene images: ``a..b, c, d..e``."""
+    order = sorted(everything)
+    chosen = set(names)
+    runs, current = [], []
+    for name in order:
+        if name in chosen:
+            current.append(name)
+        elif current:
+            runs.append(current)
+            current = []
+    if current:
+        runs.append(current)
+    return ", ".join(r[0] if len(r) == 1 else f"{r[0]}..{r[-1]}" for r in runs)
 
 
 def gating_comparison(statistics: pd.DataFrame) -> pd.DataFrame:

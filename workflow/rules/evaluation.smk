@@ -68,6 +68,7 @@ rule report:
         scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
         observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
         models=[f for scene in SCENES for f in run_files(scene, "sparse")],
+        registration=[f for scene in SCENES for f in run_files(scene, "registration.parquet")],
         classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
         databases=expand("results/{scene}/database.db", scene=SCENES),
         gating=gated_files("gating.parquet"),
