@@ -14,6 +14,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -31,6 +32,28 @@ from semval.synthetic.scene import SyntheticOptions  # noqa: E402
 
 THRESHOLD = EvaluationOptions.from_config().threshold_fraction
 REGISTRATION = RegistrationOptions.from_config()
+SENSITIVITY = False
+# Each registration threshold at half and double its default (or a plausible range).
+VARIANTS = {"min_agree": [0.3, 0.7], "min_inliers": [15, 60], "epipolar_px": [2.0, 8.0],
+            "sequence_window": [2, 5], "group_rotation_deg": [5.0, 20.0], "group_tolerance": [0.05, 0.2]}
+
+
+def tied_scores(verdict) -> dict:
+    """The verdict's precision/recall; in an even split the better tied reference is scored."""
+    registered = verdict.images[verdict.images.registered]
+    sizes = registered.groupby("group").size()
+    return verdict_scores(verdict.images, sorted(sizes[sizes == sizes.max()].index)) if len(sizes) else {}
+
+
+def sensitivity(db: Path, rec, gt) -> dict:
+    """(tp, fp, fn) of the verdict under each variant of one registration threshold."""
+    out = {}
+    for key, values in VARIANTS.items():
+        for value in values:
+            scores = tied_scores(judge(db, rec, replace(REGISTRATION, **{key: value}), gt=gt,
+                                       threshold_fraction=THRESHOLD))
+            out[f"{key}={value}"] = (scores.get("tp", 0), scores.get("fp", 0), scores.get("fn", 0))
+    return out
 
 
 def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruction, threads: int) -> dict:
@@ -48,8 +71,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
                           threads, REGISTRATION)
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]
-    sizes = registered.groupby("group").size()
-    scores = verdict_scores(verdict.images, sorted(sizes[sizes == sizes.max()].index)) if len(sizes) else {}
+    scores = tied_scores(verdict)
     fixed = load_model(repaired / "sparse")
     summary = camera_errors(fixed, gt, THRESHOLD)[1] if fixed is not None else {}
     return {"groups": len(verdict.groups), "gt_misregistered": scores.get("gt_misregistered"),
@@ -59,7 +81,9 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
             "repaired_median_centre_error_m": summary.get("median_centre_error"),
             "repaired_max_centre_error_m": summary.get("max_centre_error"),
             "repaired_fraction_within": summary.get("fraction_within"),
-            "repair_seconds": round(repair_seconds, 1), "remapped": not result.repair.startswith("nothing")}
+            "repair_seconds": round(repair_seconds, 1), "remapped": not result.repair.startswith("nothing"),
+            "tp_fp_fn": (scores.get("tp", 0), scores.get("fp", 0), scores.get("fn", 0)),
+            "sensitivity": sensitivity(db, rec, gt) if SENSITIVITY else {}}
 
 
 def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[int], mappers: list[str],
@@ -111,7 +135,11 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--out", type=Path, default=Path("bench/out/fold_study.json"))
+    parser.add_argument("--sensitivity", action="store_true",
+                        help="also re-judge every raw run with each registration threshold varied")
     args = parser.parse_args()
+    global SENSITIVITY
+    SENSITIVITY = args.sensitivity
     rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,
                  args.width, args.height)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -129,6 +157,21 @@ def main() -> None:
               f"{(r['verdict_recall'] or nan):>5.2f} {r['verdict_seconds']:>9.2f} | "
               f"{r['repaired_registered']:>3}/{r['images']:<4} {(r['repaired_median_centre_error_m'] or nan):>8.3f} "
               f"{(r['repaired_max_centre_error_m'] or nan):>8.2f} {(r['repaired_fraction_within'] or 0):>6.2f}")
+
+
+    def pooled(triples) -> str:
+        tp, fp, fn = (sum(x[i] for x in triples) for i in range(3))
+        return f"tp {tp:>4} fp {fp:>3} fn {fn:>3}  precision {tp / max(tp + fp, 1):.3f}  recall {tp / max(tp + fn, 1):.3f}"
+
+    print(f"\npooled verdict over {len(rows)} runs: {pooled([r['tp_fp_fn'] for r in rows])}")
+    folded = [r for r in rows if (r["gt_misregistered"] or 0) > 0]
+    print(f"repaired runs within 0.95: {sum((r['repaired_fraction_within'] or 0) >= 0.95 for r in rows)} of "
+          f"{len(rows)} ({sum((r['repaired_fraction_within'] or 0) >= 0.95 for r in folded)} of {len(folded)} folded)")
+    print(f"verdict time / mapping time: at most {max(r['verdict_seconds'] / max(r['seconds'], 1e-9) for r in rows):.3f}")
+    if rows and rows[0]["sensitivity"]:
+        print("\nsensitivity (pooled over the raw runs):")
+        for variant in rows[0]["sensitivity"]:
+            print(f"  {variant:<24} {pooled([r['sensitivity'][variant] for r in rows])}")
 
 
 if __name__ == "__main__":

@@ -139,7 +139,7 @@ def cmd_summary(args) -> None:
     from semval.report.summary import summarise
 
     print(summarise(args.results), flush=True)
-    print_ranking(args.results)
+    print(print_ranking(args.results), flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:

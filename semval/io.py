@@ -102,3 +102,8 @@ def write_text(path: Path, text: str) -> None:
 def write_table(frame: pd.DataFrame, path: Path) -> None:
     """Write a Parquet table atomically (categorical columns stay categorical)."""
     write_bytes(path, frame.to_parquet(index=False))
+
+
+def read_manifest(path: Path) -> pd.DataFrame:
+    """A scene's manifest.csv (the ingest stage's image list: name, width, height, sha1)."""
+    return pd.read_csv(path, dtype={"name": str, "sha1": str})

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from semval.io import InputError
-from semval.sfm.ingest import ingest_folder, ingest_scene, ingest_video, read_manifest
+from semval.io import InputError, read_manifest
+from semval.sfm.ingest import ingest_folder, ingest_scene, ingest_video
 
 
 def _images(folder, n=3, size=(64, 48)):

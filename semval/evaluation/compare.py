@@ -39,8 +39,7 @@ import pycolmap
 from semval import logger
 from semval.evaluation.cameras import align_to, camera_poses, scene_extent
 from semval.evaluation.options import EvaluationOptions
-from semval.io import write_table
-from semval.sfm.ingest import read_manifest
+from semval.io import read_manifest, write_table
 
 PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_relative_error",
                 "max_relative_error", "fraction_within")

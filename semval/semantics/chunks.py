@@ -7,7 +7,7 @@ from pathlib import Path
 import pandas as pd
 
 from semval import logger
-from semval.io import InputError, atomic_directory, link_or_copy, write_table
+from semval.io import InputError, atomic_directory, link_or_copy, read_manifest, write_table
 from semval.semantics import (
     SegmentationConfig,
     chunk_items,
@@ -15,7 +15,6 @@ from semval.semantics import (
     segment_chunk,
 )
 from semval.semantics.stage import OUTPUT_DIRS
-from semval.sfm.ingest import read_manifest
 
 
 def scene_segmentation(scene_cfg: dict, synthetic_dir: Path | None = None) -> dict:

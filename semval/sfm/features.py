@@ -84,7 +84,7 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
 def features_stage(scene: str, scene_cfg: dict, image_dir: Path, manifest: Path, database: Path,
                    summary_path: Path, synthetic_dir: Path | None, threads: int) -> dict:
     """The features stage: the scene's matched database and a JSON summary of it."""
-    from semval.sfm.ingest import read_manifest
+    from semval.io import read_manifest
 
     opts = FeatureOptions.from_scene(scene_cfg)
     if "synthetic" in scene_cfg and not opts.camera_params:

@@ -108,10 +108,6 @@ def write_manifest(manifest: pd.DataFrame, path: Path) -> None:
     write_bytes(Path(path), manifest.to_csv(index=False).encode())
 
 
-def read_manifest(path: Path) -> pd.DataFrame:
-    return pd.read_csv(path, dtype={"name": str, "sha1": str})
-
-
 def video_frame_count(video: Path, fps: float | None, max_frames: int | None) -> int:
     """Frames ``ingest_video`` will take, from the container's frame count (0 if unreadable)."""
     capture = cv2.VideoCapture(str(video))
