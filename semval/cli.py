@@ -135,11 +135,11 @@ def cmd_report(args) -> None:
 
 
 def cmd_summary(args) -> None:
-    from semval.report.html import print_ranking
+    from semval.report.html import ranking_summary
     from semval.report.summary import summarise
 
     print(summarise(args.results), flush=True)
-    print(print_ranking(args.results), flush=True)
+    print(ranking_summary(args.results), flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:

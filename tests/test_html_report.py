@@ -12,7 +12,7 @@ from test_scoring import _gt_and_points, _obs, _run
 from semval.evaluation.compare import compare_scene
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import score_run
-from semval.report.html import SECTIONS, build_report, print_ranking
+from semval.report.html import SECTIONS, build_report, ranking_summary
 from semval.statistics import rows_to_frame, statistics_row
 
 
@@ -91,7 +91,7 @@ def test_report_renders_every_section(tmp_path):
     assert pngs == ["classes.png", "matches.png", "precision_recall.png", "topdown-global-seed0.png",
                     "topdown-incremental-seed0.png", "variability.png"]
     assert "src='http" not in page and "<link" not in page  # self-contained
-    text = print_ranking(results)
+    text = ranking_summary(results)
     assert str(index) in text and "1. incremental-seed0" in text and "GT-best: yes" in text
 
 

@@ -272,7 +272,7 @@ def build_report(results: Path, output: Path, figures: Path, statistics: Path, s
     return Path(output)
 
 
-def print_ranking(results: Path = Path("results"), report: Path | None = None) -> str:
+def ranking_summary(results: Path = Path("results"), report: Path | None = None) -> str:
     """The lines ``make demo`` ends with: the report's path and every scene's run ranking."""
     from semval.evaluation.compare import ranking_text
 
