@@ -112,3 +112,109 @@ def test_a_correct_model_gets_no_verdict_and_its_repaired_run_is_a_copy(tmp_path
     assert within["repaired"] == 1.0
     for name in ("cameras.bin", "images.bin", "points3D.bin"):
         assert (run / "sparse" / name).read_bytes() == (tmp_path / "repaired" / "sparse" / name).read_bytes()
+
+
+# ---------------------------------------------------------------------------- hand-built fold
+
+RING, F_PX, W_PX, H_PX = 4.0, 200.0, 320, 240
+
+
+def _ring_pose(i: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """cam_from_world rotation and camera centre of frame i of n on a ring, looking outward."""
+    a = 2 * np.pi * i / n
+    z = np.array([np.cos(a), np.sin(a), 0.0])
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    y = np.cross(z, x)
+    return np.stack([x, y, z]), np.array([RING * np.cos(a), RING * np.sin(a), 1.6])
+
+
+def _hand_fold(tmp_path, folded: set[int], n: int = 16):
+    """A database and a model of a ring of n frames in a 20 m square of walls; the frames in
+    ``folded`` are placed, with every point they see, turned 180 degrees about the square's
+    centre (how a doppelganger fold looks: internally consistent, wrong as a whole)."""
+    import pycolmap
+
+    rng = np.random.default_rng(0)
+    s = np.linspace(-10, 10, 40)
+    u, h = np.meshgrid(s, np.linspace(0.2, 8, 12))
+    u, h = u.ravel() + rng.uniform(-0.2, 0.2, u.size), h.ravel()
+    walls = [np.c_[u, np.full_like(u, side), h] for side in (-10, 10)]
+    walls += [np.c_[np.full_like(u, side), u, h] for side in (-10, 10)]
+    points = np.concatenate(walls)
+    turn = np.diag([-1.0, -1.0, 1.0])  # 180 degrees about the vertical through the centre
+    camera = pycolmap.Camera.create_from_model_name(1, "PINHOLE", F_PX, W_PX, H_PX)
+    camera.params = [F_PX, F_PX, W_PX / 2, H_PX / 2]
+    seen, keypoints = [], []
+    for i in range(n):
+        R, c = _ring_pose(i, n)
+        cam = (points - c) @ R.T
+        xy = F_PX * cam[:, :2] / cam[:, 2:] + [W_PX / 2, H_PX / 2]
+        visible = np.flatnonzero((cam[:, 2] > 0.5) & (xy[:, 0] > 0) & (xy[:, 0] < W_PX)
+                                 & (xy[:, 1] > 0) & (xy[:, 1] < H_PX))
+        seen.append(visible)
+        keypoints.append(xy[visible])
+    database = tmp_path / "database.db"
+    with pycolmap.Database.open(str(database)) as db:
+        camera_id = db.write_camera(camera)
+        for i in range(n):
+            image_id = db.write_image(pycolmap.Image(name=f"frame_{i:04d}.jpg", camera_id=camera_id))
+            kp = np.zeros((len(keypoints[i]), 6), np.float32)
+            kp[:, :2], kp[:, 2], kp[:, 5] = keypoints[i], 1.0, 1.0
+            db.write_keypoints(image_id, kp)
+        for i in range(n):
+            for j in range(i + 1, min(i + 3, n)):
+                shared, a, b = np.intersect1d(seen[i], seen[j], return_indices=True)
+                matches = np.stack([a, b], axis=1).astype(np.uint32)
+                db.write_matches(i + 1, j + 1, matches)
+                geometry = pycolmap.TwoViewGeometry()
+                geometry.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+                geometry.inlier_matches = matches
+                db.write_two_view_geometry(i + 1, j + 1, geometry)
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(camera)
+    for i in range(n):
+        R, c = _ring_pose(i, n)
+        if i in folded:
+            R, c = R @ turn.T, turn @ c
+        image = pycolmap.Image(name=f"frame_{i:04d}.jpg", keypoints=keypoints[i].astype(np.float64),
+                               camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(R), -R @ c))
+    for group in (set(range(n)) - folded, folded):
+        for k in range(len(points)):
+            track = pycolmap.Track()
+            for i in sorted(group):
+                where = np.flatnonzero(seen[i] == k)
+                if len(where):
+                    track.add_element(i + 1, int(where[0]))
+            if track.length() >= 2:
+                rec.add_point3D(turn @ points[k] if group is folded else points[k], track)
+    return database, rec
+
+
+def _judge_hand(tmp_path, folded):
+    from semval.registration.verdict import RegistrationOptions, judge
+
+    database, rec = _hand_fold(tmp_path, folded)
+    return judge(database, rec, RegistrationOptions.from_config())
+
+
+def test_a_hand_built_fold_is_judged_exactly(tmp_path):
+    folded = set(range(4, 10))
+    verdict = _judge_hand(tmp_path, folded)
+    table = verdict.images.set_index("image_name")
+    assert verdict.ordered and len(verdict.groups) == 2
+    called = {int(name[6:10]) for name in table.index[table.misregistered]}
+    assert called == folded
+    assert set(table.verdict) == {"ok", "misregistered"}
+    # the junction pairs contradict the model, the pairs inside each side do not
+    contradicted = {(int(a[6:10]), int(b[6:10])) for a, b in
+                    verdict.pairs.loc[verdict.pairs.contradicted, ["image_name1", "image_name2"]].itertuples(index=False)}
+    assert contradicted and all((i in folded) != (j in folded) for i, j in contradicted)
+    assert table.loc["frame_0004.jpg", "sequence_score"] > 5  # 8 m jump against ~1.6 m steps
+
+
+def test_a_hand_built_correct_ring_gets_no_verdict(tmp_path):
+    verdict = _judge_hand(tmp_path, set())
+    assert verdict.ordered and len(verdict.groups) == 1
+    assert not verdict.images.misregistered.any() and (verdict.images.verdict == "ok").all()
+    assert not verdict.pairs.contradicted.any()
