@@ -52,6 +52,11 @@ def _scene(results):
         obs["drop_static"] = (obs.label_id == 13).to_numpy()
         obs["drop_validated"] = obs.drop_consistent | obs.drop_static
         obs.to_parquet(run_dir / "observations.parquet")
+        # the swapped run's verdict: images 3 and 4 in a second group
+        group = [int(n in ("im3.jpg", "im4.jpg")) if swap else 0 for n in names]
+        pd.DataFrame({"image_name": names, "registered": True, "group": group,
+                      "misregistered": [g == 1 for g in group], "verdict": ["misregistered" if g else "ok" for g in group],
+                      "gt_misregistered": [g == 1 for g in group]}).to_parquet(run_dir / "registration.parquet")
         score_run("tiny", run, run_dir / "sparse", run_dir / "observations.parquet", scene / "gt",
                   run_dir / "scoring.parquet", EvaluationOptions.from_config())
         fields = dict(scene="tiny", run=run, mapper=run.split("-")[0], seed=0)
@@ -84,6 +89,7 @@ def test_report_renders_every_section(tmp_path):
     assert "this scene has no ground truth" not in page
     # Every section has content except gating, which these inputs do not run.
     assert page.count("class='note'") == 1 and "no gated runs" in page
+    assert "folded: images in several groups" in page and "im3.jpg..im4.jpg" in page
     images = re.findall(r"src='data:image/png;base64,([^']+)'", page)
     assert len(images) == 2 + 4  # two top-down views, matches, classes, precision/recall, heatmap
     assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)

@@ -144,7 +144,8 @@ def test_tiny_workflow_on_slurm_matches_a_local_run(slurm_cluster, tmp_path):
     # Identical statistics, table by table.
     local_tables, cluster_tables = _statistics(local), _statistics(cluster)
     assert sorted(local_tables) == sorted(cluster_tables)
-    assert "results/statistics.parquet" in local_tables and len(local_tables) == 2
+    # the aggregate, the run's and its repaired run's
+    assert "results/statistics.parquet" in local_tables and len(local_tables) == 3
     for name, table in local_tables.items():
         assert len(table) > 1 and "raw" in set(table.stage), name
         pd.testing.assert_frame_equal(cluster_tables[name], table, check_exact=True, obj=name)
