@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pycolmap
 
 from semval import logger
@@ -226,8 +227,9 @@ def _apply(T: np.ndarray, X: np.ndarray) -> np.ndarray:
 
 
 def _rotation_deg(T: np.ndarray) -> float:
+    """The rotation angle of similarity ``T`` (scale divided out)."""
     R = T[:3, :3] / np.cbrt(np.linalg.det(T[:3, :3]))
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    return float(np.degrees(pycolmap.Rotation3d(R).angle_to(pycolmap.Rotation3d())))
 
 
 # --------------------------------------------------------------------------- verdict
@@ -543,7 +545,9 @@ def registration_stage(scene: str, run: str, database: Path, model_dir: Path, re
 
     rec = load_model(model_dir)
     semantic = pd.read_parquet(reprojection_images)
-    occluded = pd.read_parquet(observations, columns=None)
+    # only the occlusion cue's two columns (a failed run's empty table has no ``occluded``)
+    columns = [c for c in ("image_name", "occluded") if c in pq.read_schema(observations).names]
+    occluded = pd.read_parquet(observations, columns=columns)
     gt = load_ground_truth(Path(ground_truth)) if ground_truth else None
     verdict = judge(database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
                     gt=gt, observations=occluded if "occluded" in occluded else None,
