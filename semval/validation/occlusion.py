@@ -6,7 +6,7 @@ have been made, so the point is erroneous. Here:
 
 * One ray per observation, from the image's projection centre (pycolmap pose) to the point,
   all rays in one ``RaycastingScene.cast_rays`` call against the opaque surfaces
-  (:mod:`semval.surfaces`). Transparent-group surfaces (vegetation, sky, window...) are never
+  (:mod:`semval.validation.surfaces`). Transparent-group surfaces (vegetation, sky, window...) are never
   put into the scene, so they cannot occlude.
 * The observation is **occluded** when the first hit lies before the point by more than
   ``tolerance`` (a sparse point cloud gives surfaces a thickness), not counting the surface
@@ -185,7 +185,7 @@ def flag_points(obs: pd.DataFrame, occluded: np.ndarray, options: OcclusionOptio
 
 
 class OcclusionCheck:
-    """The occlusion validator: ``check(obs, active=None) -> drop mask`` (semval.validators form).
+    """The occlusion validator: ``check(obs, active=None) -> drop mask`` (semval.validation.validators form).
 
     Rays are cast once per table (``occluded`` is kept), so running the check as its own
     stage and again inside the ``validated`` sequence costs one cast.

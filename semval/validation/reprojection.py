@@ -8,7 +8,7 @@ on the wrong class there (a facade point on sky, on the other side's road...). S
 * Every 3D point with a majority label is projected into **every** registered image with
   pycolmap's camera model (``Camera.img_from_cam``: distortion included). It counts for an
   image when it is in front of the camera, inside the frame, not occluded by the opaque
-  surfaces (:class:`semval.occlusion.OccluderScene`, the same rule as the occlusion check)
+  surfaces (:class:`semval.validation.occlusion.OccluderScene`, the same rule as the occlusion check)
   and the pixel's label is usable (a known class, not in ``ignore_ids``: e.g. people and
   cars, which hide a facade without contradicting it).
 * A **conflict** is a usable pixel whose label differs from the point's majority label.

@@ -1,6 +1,6 @@
 """The validate stage: label every observation of a run, apply the validators, write corrected models.
 
-Stages, each a drop mask over the observation table (semval.validators), each model
+Stages, each a drop mask over the observation table (semval.validation.validators), each model
 written from the raw one as in the seed report's separate tables: ``consistent``
 (semantic consistency), ``static`` (motion removal), ``unoccluded`` (points seen through
 opaque surfaces built from the run's own points) and ``validated`` (all steps in order).
