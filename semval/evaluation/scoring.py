@@ -222,7 +222,7 @@ def _stage_row(stage: str, validator: str | None, verdict: pd.DataFrame) -> dict
 
 def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_truth: Path,
               output: Path, options: EvaluationOptions) -> pd.DataFrame:
-    """The score_run stage: camera errors (semval.evaluation) and the per-stage scoring table."""
+    """The score_run stage: camera errors (semval.evaluation.cameras) and the per-stage scoring table."""
     from semval.evaluation.cameras import camera_errors
     from semval.evaluation.ground_truth import check_common_images, load_ground_truth
     from semval.sfm.mapping import load_model
