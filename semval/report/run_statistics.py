@@ -1,4 +1,6 @@
-"""Per-run statistics rows, equal to COLMAP's model_analyzer summary of a Reconstruction."""
+"""The statistics stage: a run's ``raw`` row, its validated stages' rows, and the verdict and
+GT columns (the rows themselves: :mod:`semval.statistics`)."""
+
 from __future__ import annotations
 
 from pathlib import Path

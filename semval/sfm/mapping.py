@@ -1,4 +1,6 @@
-"""COLMAP stages through pycolmap: features + matching into a database, seeded mapping runs."""
+"""The reconstruct stage: one seeded COLMAP mapping run (incremental or global) through
+pycolmap, its model and its ``reconstruction.json``."""
+
 from __future__ import annotations
 
 import json
