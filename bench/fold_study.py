@@ -24,7 +24,7 @@ import pycolmap  # noqa: E402
 from semval.evaluation.cameras import camera_errors  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.registration.repair import repair_stage  # noqa: E402
-from semval.registration.verdict import RegistrationOptions, judge, verdict_scores, write_verdict  # noqa: E402
+from semval.registration.verdict import RegistrationOptions, gt_scores, judge, write_verdict  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
 from semval.sfm.mapping import load_model, reconstruct, write_run_result  # noqa: E402
 from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
@@ -38,20 +38,13 @@ VARIANTS = {"min_agree": [0.3, 0.7], "min_inliers": [15, 60], "epipolar_px": [2.
             "sequence_window": [2, 5], "group_rotation_deg": [5.0, 20.0], "group_tolerance": [0.05, 0.2]}
 
 
-def tied_scores(verdict) -> dict:
-    """The verdict's precision/recall; in an even split the better tied reference is scored."""
-    registered = verdict.images[verdict.images.registered]
-    sizes = registered.groupby("group").size()
-    return verdict_scores(verdict.images, sorted(sizes[sizes == sizes.max()].index)) if len(sizes) else {}
-
-
 def sensitivity(db: Path, rec, gt) -> dict:
     """(tp, fp, fn) of the verdict under each variant of one registration threshold."""
     out = {}
     for key, values in VARIANTS.items():
         for value in values:
-            scores = tied_scores(judge(db, rec, replace(REGISTRATION, **{key: value}), gt=gt,
-                                       threshold_fraction=THRESHOLD))
+            scores = gt_scores(judge(db, rec, replace(REGISTRATION, **{key: value}), gt=gt,
+                                     threshold_fraction=THRESHOLD).images)
             out[f"{key}={value}"] = (scores.get("tp", 0), scores.get("fp", 0), scores.get("fn", 0))
     return out
 
@@ -71,7 +64,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
                           threads, REGISTRATION)
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]
-    scores = tied_scores(verdict)
+    scores = gt_scores(verdict.images)
     fixed = load_model(repaired / "sparse")
     summary = camera_errors(fixed, gt, THRESHOLD)[1] if fixed is not None else {}
     return {"groups": len(verdict.groups), "gt_misregistered": scores.get("gt_misregistered"),

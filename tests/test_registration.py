@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from semval.registration.verdict import epipolar_agreement, robust_extent, verdict_scores
+from semval.registration.verdict import epipolar_agreement, gt_scores, robust_extent, verdict_scores
 
 
 def _rot_z(deg):
@@ -38,6 +38,7 @@ def test_verdict_scores_even_split_scores_best_tied_reference():
                         "gt_misregistered": [True, True, False, False]})
     assert verdict_scores(img)["precision"] == 0.0
     assert verdict_scores(img, [0, 1])["precision"] == 1.0
+    assert gt_scores(img)["precision"] == 1.0  # the two groups are of one size: a tie
 
 
 def _mapped_scene(root, synthetic: dict, max_image_size: int, mapper: str = "incremental"):
@@ -93,8 +94,7 @@ def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_pat
     verdict, result, within, removed = _judge_and_repair(scene, database, run, tmp_path)
     assert within["raw"] < 0.75, "the raw run was expected to fold"
     assert verdict.ordered and len(verdict.groups) >= 2
-    sizes = verdict.images[verdict.images.registered].groupby("group").size()
-    scores = verdict_scores(verdict.images, sorted(sizes[sizes == sizes.max()].index))
+    scores = gt_scores(verdict.images)
     assert scores["precision"] == 1.0 and scores["recall"] == 1.0 and scores["gt_misregistered"] > 10
     assert len(removed) > 0 and "removed" in result.repair and result.status == "ok"
     assert within["repaired"] >= 0.95

@@ -493,6 +493,13 @@ def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> p
     return img
 
 
+def gt_scores(img: pd.DataFrame) -> dict:
+    """:func:`verdict_scores` with the tie rule: the groups of the largest group's size (the
+    reference is one of them) are all candidate references."""
+    sizes = img[img["registered"]].groupby("group").size()
+    return verdict_scores(img, sorted(sizes[sizes == sizes.max()].index) if len(sizes) else None)
+
+
 def verdict_scores(img: pd.DataFrame, tied: list[int] | None = None) -> dict:
     """Precision/recall of ``misregistered`` vs ``gt_misregistered`` over registered images.
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from semval.io import write_table
-from semval.registration.verdict import verdict_scores
+from semval.registration.verdict import gt_scores
 from semval.statistics import rows_to_frame, statistics_row
 
 
@@ -54,9 +54,6 @@ def registration_columns(verdict: pd.DataFrame) -> dict:
     if "gt_misregistered" in verdict:
         columns["gt_misregistered_images"] = int(registered["gt_misregistered"].sum())
         # in an even split either group may be called the reference: the groups must be right
-        sizes = registered.groupby("group").size()
-        reference = registered.loc[~registered["misregistered"], "group"]
-        tied = sorted(sizes[sizes == sizes[reference.iloc[0]]].index) if len(reference) else None
-        scores = verdict_scores(verdict, tied)
+        scores = gt_scores(verdict)
         columns.update(verdict_precision=scores["precision"], verdict_recall=scores["recall"])
     return columns
