@@ -195,10 +195,19 @@ def ranking_text(ranking: pd.DataFrame) -> str:
             fold = (f"  {int(r.suspected_misregistered_images)} of {int(r.registered_images)} images suspected "
                     "mis-registered" if r.suspected_misregistered_images > 0 else "")
             lines.append(f"  {int(r.rank)}. {r.run:<32} score {r.score:.3f}{fold}{gt}{best}")
-        top = table.sort_values("rank").iloc[0]
-        if pd.notna(top.top_is_gt_best):
-            verdict = "yes" if top.top_is_gt_best else "no"
-            if top.top_is_gt_best and top.gt_images_off > 0:
-                verdict += f", but {int(top.gt_images_off)} of {int(top.scene_images)} of its cameras are off"
+        verdict = top_run_verdict(table)
+        if verdict is not None:
             lines.append(f"  top-ranked run is the GT-best: {verdict}")
     return "\n".join(lines)
+
+
+def top_run_verdict(ranking: pd.DataFrame) -> str | None:
+    """Whether one scene's top-ranked run is the GT-best, in words ("yes, but N of M of its
+    cameras are off"); None without ground truth."""
+    top = ranking.sort_values("rank").iloc[0]
+    if pd.isna(top.top_is_gt_best):
+        return None
+    verdict = "yes" if top.top_is_gt_best else "no"
+    if top.top_is_gt_best and top.gt_images_off > 0:
+        verdict += f", but {int(top.gt_images_off)} of {int(top.scene_images)} of its cameras are off"
+    return verdict

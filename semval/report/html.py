@@ -71,7 +71,7 @@ def scene_runs(results: Path, scene: str, statistics: pd.DataFrame | None) -> li
 
 def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path) -> str:
     """The HTML of one scene's section (figures written under ``figures/{scene}/``)."""
-    from semval.evaluation.compare import variability_matrix, variability_table
+    from semval.evaluation.compare import top_run_verdict, variability_matrix, variability_table
     from semval.report import figures as fg
     from semval.sfm.mapping import load_model
 
@@ -177,11 +177,8 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
         parts.append(_table_html(ranking.reindex(columns=cols),
                                  "runs with suspected mis-registered images rank last; score = registered "
                                  "fraction x (1 - flagged fraction) x (1 - violation fraction)", index=False))
-        top = ranking.sort_values("rank").iloc[0]
-        if pd.notna(top.top_is_gt_best):
-            verdict = "yes" if top.top_is_gt_best else "no"
-            if top.top_is_gt_best and top.gt_images_off > 0:
-                verdict += f", but {int(top.gt_images_off)} of {int(top.scene_images)} of its cameras are off"
+        verdict = top_run_verdict(ranking)
+        if verdict is not None:
             parts.append(f"<p>Top-ranked run is the GT-best run: <b>{html.escape(verdict)}</b></p>")
     else:
         parts.append(_note("no ranking"))
