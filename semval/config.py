@@ -74,9 +74,7 @@ def with_defaults(config: Mapping[str, Any], schema_path: Path = CONFIG_SCHEMA) 
     return filled
 
 
-# Where each block sits in a config: the path of keys from the top.
 _PLACEHOLDER_SCENE = {"images": "."}
-BLOCKS = ("runs", "gating", "validation", "registration", "evaluation", "threads", "scene", "synthetic", "segmentation")
 
 
 def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:
@@ -92,8 +90,9 @@ def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:
         filled = copy.deepcopy(values)
         _filling_validator(SEGMENTATION_SCHEMA).validate(filled)
         return filled
-    if block not in BLOCKS:
-        raise KeyError(f"no config block '{block}' (blocks: {', '.join(BLOCKS)})")
+    top = sorted(set(yaml.safe_load(CONFIG_SCHEMA.read_text())["properties"]) - {"scenes"})
+    if block not in top:  # the top-level blocks are the schema's own
+        raise KeyError(f"no config block '{block}' (blocks: {', '.join([*top, 'scene', 'synthetic', 'segmentation'])})")
     return with_defaults({"scenes": {"scene": dict(_PLACEHOLDER_SCENE)}, block: values})[block]
 
 

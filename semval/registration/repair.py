@@ -116,7 +116,7 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     base = read_run_result(base_result)
     rec = load_model(model_dir)
     verdict = read_verdict(registration, registration_pairs, registration_groups)
-    removed = blamed_pairs(database, rec, verdict, options) if rec is not None else blamed_pairs_none()
+    removed = blamed_pairs(database, rec, verdict, options)  # a failed run has one (empty) group: none
     write_table(removed, output_table)
     if removed.empty:
         copy_database(database, output_database)
@@ -132,10 +132,6 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     write_run_result(result, output_result)
     logger.info("%s: %s; %s %s", Path(output_model).parent.name, result.repair, result.status, result.reason)
     return result
-
-
-def blamed_pairs_none() -> pd.DataFrame:
-    return pd.DataFrame(columns=REPAIR_COLUMNS)
 
 
 def copy_database(database: Path, output: Path) -> None:
