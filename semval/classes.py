@@ -48,3 +48,28 @@ def class_palette(classes: tuple[str, ...]) -> np.ndarray:
     """RGB rows per class id: the Cityscapes colours for Cityscapes classes, a fixed palette otherwise."""
     known = CITYSCAPES_PALETTE if tuple(classes) == CITYSCAPES_CLASSES else None
     return palette_for(len(classes), known)
+
+
+# The order in which a class that is in two groups (Cityscapes' sky: transparent and dynamic)
+# is assigned to one of them when labels are compared by group.
+GROUP_PRECEDENCE: tuple[str, ...] = ("dynamic", "opaque", "ground", "transparent")
+
+
+def group_partition(class_names: tuple[str, ...] | list[str], groups: dict) -> np.ndarray:
+    """A 256-entry lookup: label id -> the id that stands for its class group.
+
+    Classes of one group play one role for every validator (an ADE20K facade is ``wall`` up
+    close and ``building`` or ``house`` from afar: not a contradiction), so labels are
+    compared through this table. A class in no group stands for itself; ``UNLABELLED_ID``
+    stays unlabelled. Each group is represented by its lowest class id.
+    """
+    index = {name: i for i, name in enumerate(class_names)}
+    table = np.arange(256, dtype=np.uint8)
+    assigned = np.zeros(256, dtype=bool)
+    for group in GROUP_PRECEDENCE:
+        ids = sorted(index[name] for name in groups.get(group, ()) if name in index)
+        ids = [i for i in ids if not assigned[i]]
+        if ids:
+            table[ids] = ids[0]
+            assigned[ids] = True
+    return table

@@ -29,7 +29,7 @@ LABEL_OF_COLUMN = [ROAD, BUILDING, CAR, SKY, ROAD, BUILDING, CAR, SKY]
 X_OF_LABEL = {ROAD: 0.5, BUILDING: 1.5, CAR: 2.5, SKY: 3.5}
 POINT_LABELS = [
     [BUILDING, BUILDING, ROAD],  # 1: one inconsistent observation
-    [BUILDING, ROAD],  # 2: a tie; loses all under consistency
+    [BUILDING, ROAD],  # 2: a tie: no observation is shown wrong, kept
     [CAR, CAR, BUILDING],  # 3: dynamic majority: gone from static and validated
     [ROAD, ROAD, ROAD, ROAD],  # 4: clean
     [CAR, CAR, BUILDING, BUILDING, BUILDING],  # 5: consistency keeps 3 buildings
@@ -57,15 +57,15 @@ def test_stage_models_have_the_known_answers(model_and_table, tmp_path):
     masks = stage_masks(obs, validation_steps(DYNAMIC))
     assert list(masks) == ["consistent", "static", "validated"]
     rows, models = write_stage_models(rec, obs, {s: tmp_path / s for s in masks}, masks, **ROW_FIELDS)
-    assert kept_tracks(models["consistent"]) == {1: [1, 2], 3: [1, 2], 4: [1, 2, 3, 4], 5: [3, 4, 5]}
+    assert kept_tracks(models["consistent"]) == {1: [1, 2], 2: [1, 2], 3: [1, 2], 4: [1, 2, 3, 4], 5: [3, 4, 5]}
     assert kept_tracks(models["static"]) == {1: [1, 2, 3], 2: [1, 2], 4: [1, 2, 3, 4], 5: [1, 2, 3, 4, 5]}
-    assert kept_tracks(models["validated"]) == {1: [1, 2], 4: [1, 2, 3, 4], 5: [3, 4, 5]}
+    assert kept_tracks(models["validated"]) == {1: [1, 2], 2: [1, 2], 4: [1, 2, 3, 4], 5: [3, 4, 5]}
     by_stage = {row["stage"]: row for row in rows}
-    assert by_stage["consistent"]["violation_points"] == 4
+    assert by_stage["consistent"]["violation_points"] == 3
     assert by_stage["static"]["violation_points"] == 1
-    assert by_stage["validated"]["violation_points"] == 4
-    assert by_stage["validated"]["points_removed"] == 2
-    assert by_stage["validated"]["observations_removed"] == 17 - 9
+    assert by_stage["validated"]["violation_points"] == 3
+    assert by_stage["validated"]["points_removed"] == 1
+    assert by_stage["validated"]["observations_removed"] == 17 - 11
     frame = rows_to_frame(rows)
     assert tuple(frame.columns) == (*COLUMNS, "violation_points")
     assert rec.num_points3D() == 5 and rec.compute_num_observations() == 17  # raw model untouched
@@ -130,10 +130,11 @@ def test_labelled_ply_of_raw_and_validated_points(model_and_table, tmp_path):
     raw_points = labelled_points(obs)
     assert raw_points["label_id"].tolist() == [BUILDING, 255, CAR, ROAD, BUILDING]
     assert write_labelled_ply(obs, tmp_path / "raw.ply", CITYSCAPES_PALETTE) == 5
-    assert write_labelled_ply(obs, tmp_path / "validated.ply", CITYSCAPES_PALETTE, validated) == 3
+    assert write_labelled_ply(obs, tmp_path / "validated.ply", CITYSCAPES_PALETTE, validated) == 4
     cloud = o3d.io.read_point_cloud(str(tmp_path / "validated.ply"))
-    np.testing.assert_allclose(np.asarray(cloud.points), [[0, 0, 0], [3, 30, 300], [4, 40, 400]])
-    expected_colours = CITYSCAPES_PALETTE[[BUILDING, ROAD, BUILDING]] / 255.0
-    np.testing.assert_allclose(np.asarray(cloud.colors), expected_colours, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(cloud.points), [[0, 0, 0], [1, 10, 100], [3, 30, 300], [4, 40, 400]])
+    colours = np.asarray(cloud.colors)
+    np.testing.assert_allclose(colours[[0, 2, 3]], CITYSCAPES_PALETTE[[BUILDING, ROAD, BUILDING]] / 255.0, atol=1e-6)
+    assert (colours[1] == 0).all()  # the tied point, kept: unlabelled colour
     raw_cloud = o3d.io.read_point_cloud(str(tmp_path / "raw.ply"))
     assert (np.asarray(raw_cloud.colors)[1] == 0).all()  # the tied point: unlabelled colour

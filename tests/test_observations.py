@@ -20,12 +20,13 @@ from hand_models import (
     image_name,
 )
 
-from semval.classes import UNLABELLED_ID
+from semval.classes import UNLABELLED_ID, group_partition
 from semval.io import InputError
 from semval.semantics.outputs import label_loader
 from semval.validation.observations import (
     OBSERVATION_COLUMNS,
     build_observations,
+    group_boundary_distance,
     read_observations,
     write_labelled_points_csv,
     write_observations,
@@ -53,7 +54,7 @@ def test_columns_dtypes_and_values_match_pycolmap():
     rec = edge_model()
     table = build_observations(rec, column_label_maps(COLUMN_LABELS), CLASS_NAMES)
     frame = table.frame
-    assert tuple(frame.columns) == tuple(c for c in OBSERVATION_COLUMNS if c != "confidence")
+    assert tuple(frame.columns) == tuple(c for c in OBSERVATION_COLUMNS if c not in ("confidence", "boundary_distance"))
     assert len(frame) == rec.compute_num_observations()
     assert frame["label"].dtype == "category" and frame["image_name"].dtype == "category"
     assert list(frame["label"].cat.categories) == [*CLASS_NAMES, "unlabelled"]
@@ -189,3 +190,20 @@ def test_sparse_point_ids_are_looked_up(tmp_path):
     frame = build_observations(rec, column_label_maps(COLUMN_LABELS), CLASS_NAMES).frame
     far_rows = frame[frame["point3D_id"] == 10**12]
     assert len(far_rows) == 2 and (far_rows[["X", "Y", "Z"]].to_numpy() == [1.0, 2.0, 3.0]).all()
+
+
+def test_boundary_distance_is_to_the_nearest_other_class_group():
+    # Columns: road road | building building building building building | car; building and
+    # "wall" (the same group) would not make an edge. Image 0 is 8 wide: distances / 8.
+    names = ("road", "building", "wall", "car")
+    groups = {"ground": ("road",), "opaque": ("building", "wall"), "dynamic": ("car",)}
+    partition = group_partition(names, groups)
+    label_map = np.array([[0, 0, 1, 2, 1, 2, 1, 3]] * HEIGHT, np.uint8)
+    distance = group_boundary_distance(label_map, partition)
+    assert distance[0].tolist() == [1, 0, 0, 1, 2, 1, 0, 0]
+    assert np.isinf(group_boundary_distance(np.full((4, 4), 2, np.uint8), partition)).all()
+    rec = hand_model([[(0, 0.5, 2.5), (1, 3.5, 2.5), (2, WIDTH + 1.0, 2.5)]])
+    table = build_observations(rec, {image_name(i): label_map for i in range(3)}, names, partition=partition)
+    frame = table.frame.sort_values("image_id")
+    assert frame.boundary_distance.tolist()[:2] == pytest.approx([1 / WIDTH, 1 / WIDTH])
+    assert np.isnan(frame.boundary_distance.iloc[2])  # outside its image

@@ -40,8 +40,11 @@ def test_figures_plys_and_validators_share_the_majority_rule():
     assert figure.label_id.tolist() == majority.tolist()
     ply = labelled_points(obs).set_index("point3D_id")
     assert figure.set_index("point3D_id").loc[ply.index, "label_id"].tolist() == ply.label_id.tolist()
-    # what consistency keeps of each point carries the label the figure shows
+    # what consistency keeps of a point with a majority carries the label the figure shows;
+    # the tied point keeps both its labels (none is shown wrong) and is shown unlabelled
     kept = ~semantic_consistency(obs)
-    assert set(obs.label_id[kept]) == {2} and figure.label_id.iloc[0] == 2
+    codes, _ = point_codes(obs)
+    assert set(obs.label_id[kept & (codes == 0)]) == {2} and figure.label_id.iloc[0] == 2
+    assert set(obs.label_id[kept & (codes == 1)]) == {0, 13} and figure.label_id.iloc[1] == UNLABELLED_ID
     removed = point_table(obs.assign(drop_validated=semantic_consistency(obs))).set_index("point3D_id").removed
-    assert removed.to_dict() == {7: False, 3: True, 9: True, 5: True}
+    assert removed.to_dict() == {7: False, 3: False, 9: True, 5: True}

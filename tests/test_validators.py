@@ -9,7 +9,9 @@ import pytest
 from hand_models import BUILDING, CAR, CLASS_NAMES, GROUPS, ROAD, SKY, votes_frame
 
 from semval.classes import UNLABELLED_ID as UNL
+from semval.classes import group_partition
 from semval.validation.validators import (
+    LabelEvidence,
     apply_in_sequence,
     group_label_ids,
     label_votes,
@@ -33,19 +35,46 @@ def test_consistency_drops_the_minority_observation():
 
 
 def test_two_observation_point_losing_one_is_dropped_entirely():
-    frame = votes_frame([[BUILDING, ROAD], [BUILDING, BUILDING, BUILDING, ROAD]])
-    drop = semantic_consistency(frame)
-    assert drops_per_point(frame, drop) == [[True, True], [False, False, False, True]]
+    frame = votes_frame([[BUILDING, BUILDING, ROAD], [BUILDING, BUILDING, BUILDING, ROAD]])
+    drop = semantic_consistency(frame, min_track_length=3)
+    assert drops_per_point(frame, drop) == [[True, True, True], [False, False, False, True]]
     assert violation_points(frame, drop) == 2
 
 
-def test_tied_point_is_dropped_entirely_as_ambiguous():
-    frame = votes_frame([[ROAD, ROAD, BUILDING, BUILDING], [SKY, CAR, ROAD]])
-    drop = semantic_consistency(frame)
-    assert drop.all()
+def test_tied_point_keeps_its_observations_as_none_is_shown_wrong():
+    frame = votes_frame([[ROAD, ROAD, BUILDING, BUILDING], [SKY, CAR, ROAD], [BUILDING, ROAD]])
     votes = label_votes(frame)
-    assert votes.tied.tolist() == [True, True]
-    assert votes.majority.tolist() == [UNL, UNL]
+    assert votes.tied.tolist() == [True, True, True]
+    assert votes.majority.tolist() == [UNL, UNL, UNL]
+    assert not semantic_consistency(frame).any()
+    # by class group sky and car are one (dynamic): a majority of two against the road
+    grouped = LabelEvidence(group_partition(CLASS_NAMES, GROUPS), 0.0)
+    assert drops_per_point(frame, semantic_consistency(frame, evidence=grouped))[1] == [False, False, True]
+
+
+def test_labels_of_one_group_do_not_contradict_each_other():
+    names = ("road", "building", "wall", "vegetation")
+    groups = {"opaque": ("building", "wall"), "transparent": ("vegetation",), "ground": ("road",)}
+    frame = votes_frame([[1, 2, 2], [1, 1, 3], [0, 2, 1]])
+    by_class = semantic_consistency(frame)
+    by_group = semantic_consistency(frame, evidence=LabelEvidence(group_partition(names, groups), 0.0))
+    assert drops_per_point(frame, by_class) == [[True, False, False], [False, False, True], [False] * 3]
+    assert drops_per_point(frame, by_group) == [[False] * 3, [False, False, True], [True, False, False]]
+
+
+def test_labels_near_a_class_edge_neither_vote_nor_are_dropped():
+    frame = votes_frame([[BUILDING, BUILDING, ROAD], [BUILDING, ROAD, ROAD], [CAR, CAR, BUILDING], [CAR, CAR]])
+    # the road observation of point 1, the roads of point 2, the cars of points 3 and 4 are at an edge
+    frame["boundary_distance"] = np.array([0.1, 0.1, 0.001, 0.1, 0.002, 0.003, 0.001, 0.002, 0.1, 0.0, 0.0],
+                                          np.float32)
+    evidence = LabelEvidence(None, 0.01)
+    assert not semantic_consistency(frame, evidence=evidence).any()
+    # all vote: the minority of points 1 and 3 and the building of point 2 are dropped
+    assert violation_points(frame, semantic_consistency(frame)) == 3
+    # motion: point 3's only evidence is static, point 4 has none and is judged by all its labels
+    assert drops_per_point(frame, motion_removal(frame, DYNAMIC, evidence=evidence)) == [
+        [False] * 3, [False] * 3, [False] * 3, [True] * 2]
+    assert drops_per_point(frame, motion_removal(frame, DYNAMIC))[2] == [True] * 3
 
 
 def test_unlabelled_observations_do_not_vote_and_are_dropped():

@@ -26,6 +26,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -39,7 +40,7 @@ UNLABELLED = "unlabelled"
 
 OBSERVATION_COLUMNS: tuple[str, ...] = (
     "point3D_id", "image_id", "image_name", "point2D_idx", "x", "y", "X", "Y", "Z",
-    "label_id", "label", "confidence",
+    "label_id", "label", "confidence", "boundary_distance",
 )
 
 # Appendix "Semantically Labelled 3D Points" layout: CSV column <- observation column.
@@ -126,12 +127,18 @@ def build_observations(
     labels: PixelMaps,
     class_names: Sequence[str],
     confidences: PixelMaps | None = None,
+    partition: np.ndarray | None = None,
 ) -> ObservationTable:
     """The labelled observation table of ``model`` (columns ``OBSERVATION_COLUMNS``).
 
     ``labels`` gives each image's label map (class ids indexing ``class_names``) at the image's
     resolution; ``confidences`` optionally gives same-sized per-pixel confidences, sampled at
-    the same pixel (NaN outside the image). Rows are in image order, then keypoint order.
+    the same pixel (NaN outside the image). With ``partition`` (label id -> group id,
+    :func:`semval.classes.group_partition`) the table gets ``boundary_distance``: how far the
+    keypoint's pixel is from the nearest pixel of another class group, as a fraction of the
+    image's longer side (segmentation is least reliable at class edges, where keypoints
+    cluster; inf in an image of one group, NaN outside the image). Rows are in image order,
+    then keypoint order.
     """
     if UNLABELLED in class_names:
         raise InputError(f"class name '{UNLABELLED}' is reserved for observations without a label")
@@ -142,6 +149,7 @@ def build_observations(
     label_id = np.full(n_obs, UNLABELLED_ID, dtype=np.uint8)
     confidence = np.full(n_obs, np.nan, dtype=np.float32) if confidences is not None else None
     inside = np.zeros(n_obs, dtype=bool)
+    boundary = np.full(n_obs, np.nan, dtype=np.float32) if partition is not None else None
     unknown_label = 0
 
     bounds = np.searchsorted(data.image_index, np.arange(len(data.image_ids) + 1))
@@ -167,6 +175,10 @@ def build_observations(
         image_labels = np.full(len(x), UNLABELLED_ID, dtype=np.uint8)
         image_labels[np.flatnonzero(in_image)[known]] = values[known]
         label_id[rows] = image_labels
+        if boundary is not None:
+            image_boundary = np.full(len(x), np.nan, dtype=np.float32)
+            image_boundary[in_image] = group_boundary_distance(label_map, partition)[row, col] / max(width, height)
+            boundary[rows] = image_boundary
         if confidence is not None:
             if confidence_map.shape != (height, width):
                 raise InputError(f"confidence map of {data.image_names[i]} is not {width}x{height}")
@@ -189,9 +201,26 @@ def build_observations(
     }
     if confidence is not None:
         columns["confidence"] = confidence
+    if boundary is not None:
+        columns["boundary_distance"] = boundary
     frame = pd.DataFrame(columns, copy=False)
     return ObservationTable(
         frame=frame, outside_image=int(n_obs - np.count_nonzero(inside)), unknown_label=unknown_label)
+
+
+def group_boundary_distance(label_map: np.ndarray, partition: np.ndarray) -> np.ndarray:
+    """Per pixel, the distance in pixels to the nearest pixel of another class group (inf: none)."""
+    groups = cv2.LUT(np.ascontiguousarray(label_map, dtype=np.uint8), partition.astype(np.uint8))
+    edge = np.zeros(groups.shape, dtype=bool)
+    across = groups[:, 1:] != groups[:, :-1]
+    edge[:, 1:] |= across
+    edge[:, :-1] |= across
+    across = groups[1:] != groups[:-1]
+    edge[1:] |= across
+    edge[:-1] |= across
+    if not edge.any():
+        return np.full(groups.shape, np.inf, dtype=np.float32)
+    return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
 def write_observations(frame: pd.DataFrame, path: Path) -> None:

@@ -49,10 +49,17 @@ class LabelVotes:
         return (self.counts == self.top[:, None]) & (self.top[:, None] > 0)
 
 
-def label_votes(obs: pd.DataFrame, active: np.ndarray | None = None) -> LabelVotes:
-    """Count the label votes of every point's active observations (one bincount)."""
+def label_votes(obs: pd.DataFrame, active: np.ndarray | None = None,
+                partition: np.ndarray | None = None) -> LabelVotes:
+    """Count the label votes of every point's active observations (one bincount).
+
+    With ``partition`` (:func:`semval.classes.group_partition`) labels vote by class group:
+    ``majority`` is then the id that stands for the winning group.
+    """
     codes, _ = point_codes(obs)
     label_id = obs["label_id"].to_numpy()
+    if partition is not None:
+        label_id = partition[label_id]
     voting = label_id != UNLABELLED_ID
     if active is not None:
         voting &= active
@@ -66,6 +73,16 @@ def label_votes(obs: pd.DataFrame, active: np.ndarray | None = None) -> LabelVot
     tied = (counts == top[:, None]).sum(axis=1) > 1
     majority = np.where(tied | (top == 0), UNLABELLED_ID, counts.argmax(axis=1) if num_points else 0)
     return LabelVotes(point_codes=codes, counts=counts, top=top, majority=majority, tied=tied)
+
+
+def reliable_votes(obs: pd.DataFrame, min_boundary_distance: float) -> np.ndarray:
+    """Per observation: its label is evidence (labelled, and not within ``min_boundary_distance``
+    of another class group, as a fraction of the image's longer side). Without a
+    ``boundary_distance`` column every labelled observation is evidence."""
+    labelled = obs["label_id"].to_numpy() != UNLABELLED_ID
+    if "boundary_distance" not in obs or not min_boundary_distance:
+        return labelled
+    return labelled & (obs["boundary_distance"].to_numpy() >= min_boundary_distance)
 
 
 def effective_drop(obs: pd.DataFrame, drop: np.ndarray) -> np.ndarray:

@@ -5,61 +5,90 @@ row, True = drop). ``active`` marks the observations still in the model, so vali
 can run one after another on the same table without copying it (see
 :func:`apply_in_sequence`); inactive rows never vote and are never marked.
 
-Voting rules shared by the validators (documented in the issue and tested):
+Voting rules shared by the validators (documented in the README and tested):
 
-* **Unlabelled observations** (``label_id == UNLABELLED_ID``: keypoint outside the image
-  or a value that is no class) do not vote for a point's label. Semantic consistency drops
-  them, since they cannot be shown to agree with the point's label, so every observation
-  kept by it carries the point's majority label.
-* **Ties**: when two or more labels share the highest vote count the point has no
-  majority. Semantic consistency drops such a point entirely (ambiguous, so a violation);
-  motion removal removes it when any of the tied labels is dynamic (a point as much car
-  as building is not trusted for static mapping).
+* **Evidence** (:class:`LabelEvidence`): an observation's label votes only when it is
+  labelled and its keypoint is not within ``min_boundary_distance`` of another class group
+  in its label map (keypoints lie on class edges, where segmentation is least reliable).
+  Labels are compared by class group (:func:`semval.classes.group_partition`): ``wall``
+  against ``building`` is no conflict, ``building`` against ``vegetation`` is.
+* **Unlabelled observations** (keypoint outside the image, or a value that is no class)
+  never vote, and semantic consistency drops them, since they cannot be shown to agree.
+* **Ties**: when two or more groups share the highest vote count the point has no
+  majority, so no observation can be shown to be the wrong one: semantic consistency keeps
+  them all; motion removal removes the point when any of the tied labels is dynamic (a
+  point as much car as building is not trusted for static mapping).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Collection, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from semval.validation.points import label_votes
+from semval.classes import UNLABELLED_ID
+from semval.validation.points import LabelVotes, label_votes, reliable_votes
 
 Validator = Callable[..., np.ndarray]  # validator(obs, active=mask) -> drop mask
 
 
+@dataclass(frozen=True)
+class LabelEvidence:
+    """Which observations' labels are evidence, and how labels are compared."""
 
-
+    partition: np.ndarray | None  # label id -> group id (group_partition); None: by class
+    min_boundary_distance: float  # of the image's longer side (validation.label_boundary_fraction)
 
 
 def semantic_consistency(
-    obs: pd.DataFrame, min_track_length: int = 2, active: np.ndarray | None = None
+    obs: pd.DataFrame, min_track_length: int = 2, active: np.ndarray | None = None,
+    evidence: LabelEvidence | None = None,
 ) -> np.ndarray:
-    """Drop observations whose label differs from their point's majority label.
+    """Drop observations whose label contradicts their point's majority label.
 
-    A point left with fewer than ``min_track_length`` observations (so also a tied point,
-    or one without labelled observations) loses all of them.
+    Only evidence votes and only evidence can contradict; unlabelled observations are
+    dropped. A point left with fewer than ``min_track_length`` observations loses all of them.
     """
     active = _active_mask(obs, active)
-    votes = label_votes(obs, active)
-    agrees = obs["label_id"].to_numpy() == votes.majority[votes.point_codes]
-    # The kept observations of a point are exactly its ``top`` majority votes.
-    long_enough = (votes.top >= min_track_length) & ~votes.tied
-    return active & ~(agrees & long_enough[votes.point_codes])
+    partition = evidence.partition if evidence is not None else None
+    voting = active & reliable_votes(obs, evidence.min_boundary_distance if evidence is not None else 0.0)
+    votes = label_votes(obs, voting, partition)
+    codes = votes.point_codes
+    labels = obs["label_id"].to_numpy()
+    grouped = partition[labels] if partition is not None else labels
+    has_majority = (votes.top > 0) & ~votes.tied
+    contradicts = voting & has_majority[codes] & (grouped != votes.majority[codes])
+    drop = active & ((labels == UNLABELLED_ID) | contradicts)
+    kept = np.bincount(codes[active & ~drop], minlength=len(votes.top))
+    return active & (drop | (kept < min_track_length)[codes])
 
 
 def motion_removal(
-    obs: pd.DataFrame, dynamic_ids: Collection[int], active: np.ndarray | None = None
+    obs: pd.DataFrame, dynamic_ids: Collection[int], active: np.ndarray | None = None,
+    evidence: LabelEvidence | None = None,
 ) -> np.ndarray:
-    """Drop every observation of points whose majority label (or a tied top label) is dynamic."""
+    """Drop every observation of points whose majority label (or a tied top label) is dynamic.
+
+    The majority is taken over the point's evidence; only a point with no evidence at all
+    (every keypoint on a class edge) is judged by all its labelled observations.
+    """
     active = _active_mask(obs, active)
-    votes = label_votes(obs, active)
+    reliable = active & reliable_votes(obs, evidence.min_boundary_distance if evidence is not None else 0.0)
+    by_evidence = label_votes(obs, reliable)
+    dynamic_point = _dynamic_top(by_evidence, dynamic_ids)
+    if not reliable[active].all():
+        no_evidence = by_evidence.top == 0
+        dynamic_point = np.where(no_evidence, _dynamic_top(label_votes(obs, active), dynamic_ids), dynamic_point)
+    return active & dynamic_point[by_evidence.point_codes]
+
+
+def _dynamic_top(votes: LabelVotes, dynamic_ids: Collection[int]) -> np.ndarray:
     dynamic = np.zeros(votes.counts.shape[1], dtype=bool)
     ids = np.asarray([i for i in dynamic_ids if i < len(dynamic)], dtype=np.intp)
     dynamic[ids] = True
-    dynamic_point = (votes.top_labels & dynamic).any(axis=1)
-    return active & dynamic_point[votes.point_codes]
+    return (votes.top_labels & dynamic).any(axis=1)
 
 
 def apply_in_sequence(obs: pd.DataFrame, validators: Sequence[Validator]) -> np.ndarray:

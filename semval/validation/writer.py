@@ -24,6 +24,7 @@ from semval.io import atomic_directory
 from semval.statistics import statistics_row
 from semval.validation.points import effective_drop, flagged_points, point_codes
 from semval.validation.validators import (
+    LabelEvidence,
     Validator,
     apply_in_sequence,
     motion_removal,
@@ -84,15 +85,16 @@ def table_statistics(obs: pd.DataFrame, drop: np.ndarray | None = None) -> dict[
     }
 
 
-def validation_steps(dynamic_ids: Collection[int], min_track_length: int = 2) -> dict[str, Validator]:
+def validation_steps(dynamic_ids: Collection[int], min_track_length: int = 2,
+                     evidence: LabelEvidence | None = None) -> dict[str, Validator]:
     """The stage name and validator of each validation step, in the validated model's order.
 
     A later step (occlusion, reprojection) is one more entry: it becomes its own stage on the
     raw model and joins the ``validated`` sequence.
     """
     return {
-        "consistent": partial(semantic_consistency, min_track_length=min_track_length),
-        "static": partial(motion_removal, dynamic_ids=tuple(dynamic_ids)),
+        "consistent": partial(semantic_consistency, min_track_length=min_track_length, evidence=evidence),
+        "static": partial(motion_removal, dynamic_ids=tuple(dynamic_ids), evidence=evidence),
     }
 
 
