@@ -26,7 +26,7 @@ OPAQUE = [BUILDING, CITYSCAPES_ID["wall"], CITYSCAPES_ID["fence"]]
 # Cameras on the x axis at y = 0; a building wall in y = 5 spanning x in [-5, 5], z in [-5, 5].
 CENTRES = CameraCentres(np.array([1, 2, 3]), np.array([[0.0, 0, 0], [20.0, 0, 0], [-20.0, 0, 0]]))
 WALL = rectangle([-5, 5, -5], [10, 0, 0], [0, 0, 10], BUILDING)
-OPTIONS = OcclusionOptions(tolerance_fraction=0.02, min_fraction=None, tolerance=0.1)  # the seed's rule
+OPTIONS = OcclusionOptions(tolerance_fraction=0.02, min_fraction=None, min_support=None, tolerance=0.1)  # the seed's rule
 
 
 def table(tracks: list[tuple[tuple[float, float, float], list[int]]]) -> pd.DataFrame:
@@ -44,9 +44,9 @@ def test_a_wall_between_camera_and_point_flags_the_point():
     assert occluded.tolist() == [True, False, False, False]
     assert occlusion(obs, CENTRES, WALL, OPAQUE, OPTIONS).tolist() == [True, True, False, False]
     # With a fraction rule instead, one of two occluded observations is not enough for 0.75.
-    by_fraction = OcclusionOptions(tolerance_fraction=0.02, min_fraction=0.75, tolerance=0.1)
+    by_fraction = OcclusionOptions(tolerance_fraction=0.02, min_fraction=0.75, min_support=None, tolerance=0.1)
     assert not occlusion(obs, CENTRES, WALL, OPAQUE, by_fraction).any()
-    assert occlusion(obs, CENTRES, WALL, OPAQUE, OcclusionOptions(0.02, 0.5, tolerance=0.1)).sum() == 2
+    assert occlusion(obs, CENTRES, WALL, OPAQUE, OcclusionOptions(0.02, 0.5, None, tolerance=0.1)).sum() == 2
 
 
 def test_transparent_surfaces_never_occlude():
@@ -82,7 +82,7 @@ def test_the_ray_continues_behind_the_points_own_surface():
     both = Surfaces.concatenate([WALL, crossing], "planes")
     obs = table([((2, 5.05, 1), [4])])
     assert occluded_observations(obs, centres, OccluderScene(both, OPAQUE), OPTIONS)[0].all()
-    no_skip = OcclusionOptions(0.02, None, tolerance=0.1, max_skips=0)
+    no_skip = OcclusionOptions(0.02, None, None, tolerance=0.1, max_skips=0)
     assert not occluded_observations(obs, centres, OccluderScene(both, OPAQUE), no_skip)[0].any()
 
 
@@ -121,7 +121,7 @@ def test_default_tolerance_scales_with_the_model():
         centres = CameraCentres(CENTRES.image_ids, CENTRES.centres * factor)
         wall = rectangle([-5 * factor, 5 * factor, -5 * factor], [10 * factor, 0, 0], [0, 0, 10 * factor], BUILDING)
         occluded, tolerance = occluded_observations(scaled, centres, OccluderScene(wall, OPAQUE),
-                                                    OcclusionOptions(tolerance_fraction=0.02, min_fraction=None))
+                                                    OcclusionOptions(0.02, min_fraction=None, min_support=None))
         assert np.isclose(tolerance, 0.02 * 10.0 * factor)
         assert occluded.tolist() == [False, True, True]
     tight = occluded_observations(obs, CENTRES, OccluderScene(WALL, OPAQUE), OPTIONS)[0]
@@ -143,3 +143,31 @@ def test_flagged_points_ply(tmp_path):
     body = np.frombuffer(data[data.index(b"end_header\n") + 11:], dtype=[
         ("xyz", "<f8", (3,)), ("rgb", "u1", (3,))])
     assert body["rgb"].tolist() == [[255, 0, 0], [160, 160, 160]]
+
+
+def test_rays_carve_a_doorway_the_plane_spans_but_not_a_wall():
+    """A plane across a facade: its left cell is wall (points on it), its right cell a doorway
+    the cameras saw through to points behind it. Only the wall occludes."""
+    wall = rectangle([-5, 5, -5], [5, 0, 0], [0, 0, 10], BUILDING)
+    doorway = rectangle([0, 5, -5], [5, 0, 0], [0, 0, 10], BUILDING)
+    facade = Surfaces.concatenate([wall, doorway], "planes")
+    assert facade.triangle_cell.tolist() == [0, 0, 1, 1]
+    centres = CameraCentres(np.array([1, 2, 3]), np.array([[0.0, 0, 0], [2.0, 0, 0], [-2.0, 0, 0]]))
+    on_wall = [((x, 5, z), [1, 2, 3]) for x, z in ((-1, 0), (-2, 1), (-3, -1), (-4, 0))]
+    through_door = [((x, 10, z), [1, 2, 3]) for x, z in ((3, 0), (4, 1), (3.5, -1))]
+    behind_wall = [((-3, 10, 0), [1, 3])]
+    obs = table(on_wall + through_door + behind_wall)
+    point = obs.point3D_id.to_numpy()
+
+    as_fitted = OcclusionOptions(0.02, 0.5, None, tolerance=0.1)
+    flagged = np.unique(point[occlusion(obs, centres, facade, OPAQUE, as_fitted)])
+    assert flagged.tolist() == [5, 6, 7, 8]  # the doorway's points too: good points lost
+
+    carving = OcclusionOptions(0.02, 0.5, 0.5, tolerance=0.1)
+    check = OcclusionCheck(centres, facade, OPAQUE, carving)
+    assert np.unique(point[check(obs)]).tolist() == [8]
+    assert check.carved_cells == 1 and check.scene.num_triangles == 2  # what the reprojection check uses
+    # support 12 observations against 2 crossing rays: a wall stays a wall up to a ratio of 6
+    up_to_six = OcclusionOptions(0.02, 0.5, 6.0, tolerance=0.1)
+    assert np.unique(point[occlusion(obs, centres, facade, OPAQUE, up_to_six)]).tolist() == [8]
+    assert not occlusion(obs, centres, facade, OPAQUE, OcclusionOptions(0.02, 0.5, 6.5, tolerance=0.1)).any()

@@ -47,6 +47,7 @@ class OcclusionOptions:
 
     tolerance_fraction: float  # of the median camera-to-point distance
     min_fraction: float | None  # share of occluded observations that flags a point; None: any one
+    min_support: float | None  # a cell occludes when seen as surface this often per crossing ray; None: never carve
     tolerance: float | None = None  # model units, overriding tolerance_fraction (hand-built scenes)
     max_skips: int = 2  # own-surface hits skipped per ray: a fixed part of the rule, not a setting
 
@@ -104,13 +105,19 @@ class OccluderScene:
 
     def occluded(self, starts: np.ndarray, ends: np.ndarray, tolerance: float | np.ndarray,
                  max_skips: int = 2) -> np.ndarray:
-        """Per segment start -> end: an occluder lies before ``end`` by more than ``tolerance``.
+        """Per segment start -> end: an occluder lies before ``end`` by more than ``tolerance``."""
+        return self.first_occluder(starts, ends, tolerance, max_skips) >= 0
+
+    def first_occluder(self, starts: np.ndarray, ends: np.ndarray, tolerance: float | np.ndarray,
+                       max_skips: int = 2) -> np.ndarray:
+        """Per segment start -> end: the row in ``surfaces.triangles`` of the first occluding
+        triangle (-1: none), i.e. one lying before ``end`` by more than ``tolerance``.
 
         Hits whose triangle plane passes within ``tolerance`` of ``end`` are the end point's
         own surface; the ray is continued just behind them, at most ``max_skips`` times.
         """
         n = len(starts)
-        result = np.zeros(n, dtype=bool)
+        result = np.full(n, -1, dtype=np.int64)
         if n == 0 or self.num_triangles == 0:
             return result
         o = (np.asarray(starts, np.float64) - self.origin).astype(np.float32)
@@ -143,10 +150,19 @@ class OccluderScene:
             normals = answer["primitive_normals"].numpy()[before].astype(np.float64)
             hit_point = o[hit_rows] + t_hit[before, None] * d[hit_rows]
             own = np.abs(np.einsum("ij,ij->i", normals, e[hit_rows] - hit_point)) <= tol[hit_rows]
-            result[hit_rows[~own]] = True
+            result[hit_rows[~own]] = answer["primitive_ids"].numpy()[before][~own]
             todo = hit_rows[own]  # continue behind the point's own surface
             t_start[todo] = t_hit[before][own] + t_step[todo]
         return result
+
+    def nearest_triangle(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per point: the row of the closest triangle and the distance to it."""
+        if self.num_triangles == 0 or len(points) == 0:
+            return np.full(len(points), -1, np.int64), np.full(len(points), np.inf)
+        shifted = (np.asarray(points, np.float64) - self.origin).astype(np.float32)
+        answer = self.scene.compute_closest_points(o3d.core.Tensor(shifted))
+        distance = np.linalg.norm(answer["points"].numpy().astype(np.float64) - shifted, axis=1)
+        return answer["primitive_ids"].numpy().astype(np.int64), distance
 
 
 def median_distance(obs: pd.DataFrame, centres: CameraCentres) -> float:
@@ -162,12 +178,53 @@ def occluded_observations(obs: pd.DataFrame, centres: CameraCentres | pycolmap.R
                           ) -> tuple[np.ndarray, float]:
     """The ``occluded`` column (one bool per row) and the tolerance used; all rays in one cast."""
     centres = as_centres(centres)
-    tolerance = options.tolerance
-    if tolerance is None:
-        tolerance = options.tolerance_fraction * median_distance(obs, centres)
-    starts = centres.lookup(obs["image_id"].to_numpy())
-    ends = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
-    return scene.occluded(starts, ends, tolerance, options.max_skips), float(tolerance)
+    tolerance = _tolerance(obs, centres, options)
+    return scene.occluded(*_segments(obs, centres), tolerance, options.max_skips), tolerance
+
+
+def carve(obs: pd.DataFrame, centres: CameraCentres, scene: OccluderScene, tolerance: float,
+          min_support: float, max_rounds: int = 8) -> np.ndarray:
+    """Cells of ``scene.surfaces`` that the observation rays show to be free space.
+
+    A plane fitted to a facade also spans the recesses, doorways and gaps its cameras saw
+    through. Every observation ray that meets a cell before reaching its point is evidence
+    that the cell is open; every observation of a point lying on the cell (within
+    ``tolerance``) is evidence that it is surface. A cell seen as surface fewer than
+    ``min_support`` times per crossing ray is carved. A ray stops at the first cell it
+    meets, so carving repeats on what is left until no cell changes (``max_rounds``).
+    """
+    cell_of = scene.surfaces.triangle_cell
+    num_cells = int(cell_of.max()) + 1 if len(cell_of) else 0
+    codes, ids = point_codes(obs)
+    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)[first_rows(codes)]
+    triangle, distance = scene.nearest_triangle(xyz)
+    on_cell = (triangle >= 0) & (distance <= tolerance)
+    support = np.bincount(cell_of[triangle[on_cell]], weights=np.bincount(codes, minlength=len(ids))[on_cell],
+                          minlength=num_cells)
+    segments = _segments(obs, centres)
+    carved = np.zeros(num_cells, dtype=bool)
+    current = scene
+    for _ in range(max_rounds):
+        first = current.first_occluder(*segments, tolerance)
+        crossed = current.surfaces.triangle_cell[first[first >= 0]]
+        crossings = np.bincount(crossed, minlength=num_cells)
+        newly = ~carved & (support < min_support * crossings)
+        if not newly.any():
+            break
+        carved |= newly
+        current = OccluderScene(scene.surfaces.without_cells(np.flatnonzero(carved)), None, scene.origin)
+    return np.flatnonzero(carved)
+
+
+def _tolerance(obs: pd.DataFrame, centres: CameraCentres, options: OcclusionOptions) -> float:
+    if options.tolerance is not None:
+        return float(options.tolerance)
+    return float(options.tolerance_fraction * median_distance(obs, centres))
+
+
+def _segments(obs: pd.DataFrame, centres: CameraCentres) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centre and point of every observation."""
+    return centres.lookup(obs["image_id"].to_numpy()), obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
 
 
 def flag_points(obs: pd.DataFrame, occluded: np.ndarray, options: OcclusionOptions,
@@ -188,22 +245,33 @@ class OcclusionCheck:
     """The occlusion validator: ``check(obs, active=None) -> drop mask`` (semval.validation.validators form).
 
     Rays are cast once per table (``occluded`` is kept), so running the check as its own
-    stage and again inside the ``validated`` sequence costs one cast.
+    stage and again inside the ``validated`` sequence costs one cast. With
+    ``options.min_support`` the fitted surfaces are first carved by the table's own rays
+    (:func:`carve`); ``scene`` is then what is left, the surfaces every later check (the
+    reprojection check's visibility) and ``surfaces.ply`` use.
     """
 
     def __init__(self, centres: CameraCentres | pycolmap.Reconstruction, surfaces: Surfaces,
                  occluder_ids: Collection[int] | None, options: OcclusionOptions):
         self.centres = as_centres(centres)
-        origin = np.median(self.centres.centres, axis=0) if len(self.centres.centres) else None
-        self.scene = OccluderScene(surfaces, occluder_ids, origin)
+        self.origin = np.median(self.centres.centres, axis=0) if len(self.centres.centres) else None
+        self.fitted = OccluderScene(surfaces, occluder_ids, self.origin)
+        self.scene = self.fitted
         self.options = options
         self._table: pd.DataFrame | None = None
         self.occluded: np.ndarray | None = None
         self.tolerance: float | None = None
+        self.carved_cells = 0
 
     def observe(self, obs: pd.DataFrame) -> np.ndarray:
-        """The ``occluded`` column of ``obs`` (cast on first use for this table)."""
+        """The ``occluded`` column of ``obs`` (carved and cast on first use for this table)."""
         if self._table is not obs or self.occluded is None or len(self.occluded) != len(obs):
+            tolerance = _tolerance(obs, self.centres, self.options)
+            self.scene = self.fitted
+            if self.options.min_support is not None and self.fitted.num_triangles:
+                carved = carve(obs, self.centres, self.fitted, tolerance, self.options.min_support)
+                self.carved_cells = len(carved)
+                self.scene = OccluderScene(self.fitted.surfaces.without_cells(carved), None, self.origin)
             self.occluded, self.tolerance = occluded_observations(obs, self.centres, self.scene, self.options)
             self._table = obs
         return self.occluded

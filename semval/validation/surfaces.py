@@ -86,6 +86,20 @@ class Surfaces:
         return self.surface_label[self.triangle_surface] if len(self.triangles) else np.zeros(0, np.uint8)
 
     @property
+    def triangle_cell(self) -> np.ndarray:
+        """(T,) the cell of each triangle: a plane's occupancy cell (two triangles over four
+        vertices of their own), a mesh triangle on its own."""
+        if self.kind == "mesh":
+            return np.arange(len(self.triangles), dtype=np.int64)
+        return self.triangles[:, 0].astype(np.int64) // 4
+
+    def without_cells(self, cells: np.ndarray) -> Surfaces:
+        """The surfaces without the triangles of ``cells`` (carved free space)."""
+        keep = ~np.isin(self.triangle_cell, np.asarray(cells, dtype=np.int64))
+        return Surfaces(self.vertices, self.triangles[keep], self.triangle_surface[keep],
+                        self.surface_label, self.planes, self.surface_inliers, self.kind)
+
+    @property
     def num_surfaces(self) -> int:
         return len(self.surface_label)
 
@@ -163,9 +177,11 @@ class LabelledPoints:
     label_id: np.ndarray
 
 
-def majority_points(obs: pd.DataFrame, active: np.ndarray | None = None) -> LabelledPoints:
-    """Every point of ``obs`` (with an active observation) and its majority label (255: none)."""
-    votes = label_votes(obs, active)
+def majority_points(obs: pd.DataFrame, active: np.ndarray | None = None,
+                    voting: np.ndarray | None = None, partition: np.ndarray | None = None) -> LabelledPoints:
+    """Every point of ``obs`` (with an active observation) and its majority label (255: none),
+    voted by the ``voting`` observations (default: the active ones), by group with ``partition``."""
+    votes = label_votes(obs, active if voting is None else voting, partition)
     codes = votes.point_codes
     num_points = len(votes.top)
     first = first_rows(codes)
