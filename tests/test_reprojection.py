@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pycolmap
 
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_ID
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, group_partition
 from semval.validation.observations import build_observations
 from semval.validation.occlusion import OccluderScene
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check, robust_z
 from semval.validation.surfaces import rectangle
+from semval.validation.validators import LabelEvidence
 
 BUILDING, SKY, PERSON = CITYSCAPES_ID["building"], CITYSCAPES_ID["sky"], CITYSCAPES_ID["person"]
 W, H, F = 200, 150, 100.0
@@ -121,3 +122,24 @@ def test_occluded_and_ignored_pixels_are_not_evidence():
 def test_robust_z_floors_the_spread():
     z = robust_z(np.array([0.0, 0.0, 0.0, 0.01, 0.5, np.nan]), min_spread=0.05)
     assert np.isclose(z[3], 0.2) and np.isclose(z[4], 10.0) and np.isnan(z[5])
+
+
+def test_labels_compare_by_group_and_class_edges_are_no_evidence():
+    """The facade is 'wall' in the good images' maps and 'building' in the model's majority:
+    one group, no conflict. The bad image sees the facade's points on sky: a conflict, except
+    within the boundary distance of the facade's edge."""
+    wall = CITYSCAPES_ID["wall"]
+    rec, maps = scene(facade_points())
+    partition = group_partition(CITYSCAPES_CLASSES, CITYSCAPES_GROUPS)
+    obs = build_observations(rec, maps, CITYSCAPES_CLASSES, partition=partition).frame
+    relabelled = {name: np.where(m == BUILDING, wall, m).astype(np.uint8) if name != "im0.png" else m
+                  for name, m in maps.items()}
+    by_class = reprojection_check(obs, rec, relabelled, None, TOLERANCE, OPTIONS, num_classes=19)
+    assert by_class.points["conflicts"].sum() > by_class.images.loc[BAD, "conflicts"]
+    by_group = reprojection_check(obs, rec, relabelled, None, TOLERANCE, OPTIONS, num_classes=19,
+                                  evidence=LabelEvidence(partition, 0.0))
+    images = by_group.images.set_index("image_name")
+    assert images.drop(index=f"im{BAD}.png")["conflicts"].max() == 0 and images.loc[f"im{BAD}.png", "outlier"]
+    near_edges = reprojection_check(obs, rec, relabelled, None, TOLERANCE, OPTIONS, num_classes=19,
+                                    evidence=LabelEvidence(partition, 0.05))
+    assert 0 < near_edges.images.loc[BAD, "conflicts"] < by_group.images.loc[BAD, "conflicts"]

@@ -11,7 +11,9 @@ on the wrong class there (a facade point on sky, on the other side's road...). S
   surfaces (:class:`semval.validation.occlusion.OccluderScene`, the same rule as the occlusion check)
   and the pixel's label is usable (a known class, not in ``ignore_ids``: e.g. people and
   cars, which hide a facade without contradicting it).
-* A **conflict** is a usable pixel whose label differs from the point's majority label.
+* A **conflict** is a usable pixel whose class group differs from the point's majority
+  group (labels compared and voted as the validators do, :class:`LabelEvidence`); a pixel
+  within the evidence's boundary distance of another group is not usable.
 * Per point: ``expected`` images, ``conflicts``, ``conflict_ratio``; flagged when the ratio
   is above ``point_threshold`` over at least ``min_views`` images.
 * Per image: ``conflict_score`` = conflicts / points it should see; an image is an
@@ -33,9 +35,11 @@ import pandas as pd
 import pycolmap
 
 from semval.classes import UNLABELLED_ID
+from semval.validation.observations import group_boundary_distance
 from semval.validation.occlusion import OccluderScene
-from semval.validation.points import point_codes
+from semval.validation.points import point_codes, reliable_votes
 from semval.validation.surfaces import majority_points
+from semval.validation.validators import LabelEvidence
 
 PixelMaps = Mapping[str, np.ndarray] | Callable[[str], np.ndarray]
 
@@ -95,6 +99,7 @@ def reprojection_check(
     ignore_ids: Collection[int] = (),
     active: np.ndarray | None = None,
     images: Sequence[int] | None = None,
+    evidence: LabelEvidence | None = None,
 ) -> ReprojectionResult:
     """Per-point and per-image conflict tables and the drop mask of flagged points.
 
@@ -104,9 +109,13 @@ def reprojection_check(
     ``num_classes`` or in ``ignore_ids`` are not evidence either way. ``images`` restricts the
     images projected into (default: all registered).
     """
-    points = majority_points(obs, active)
+    partition = evidence.partition if evidence is not None else None
+    min_boundary = evidence.min_boundary_distance if evidence is not None else 0.0
+    active_rows = np.ones(len(obs), bool) if active is None else np.asarray(active, bool)
+    points = majority_points(obs, active, active_rows & reliable_votes(obs, min_boundary), partition)
     judged = points.label_id != UNLABELLED_ID
     xyz, point_label = points.xyz[judged], points.label_id[judged].astype(np.int64)
+    group_of = partition if partition is not None else np.arange(256, dtype=np.uint8)
     num_points = len(xyz)
     image_ids = list(rec.reg_image_ids()) if images is None else list(images)
     usable_label = np.ones(256, dtype=bool)
@@ -156,9 +165,13 @@ def reprojection_check(
         if label_map.shape != (camera.height, camera.width):
             raise ValueError(f"label map of {image.name} has shape {label_map.shape}, "
                              f"the image is {camera.width}x{camera.height}")
-        pixel = label_map[np.floor(uv[:, 1]).astype(np.intp), np.floor(uv[:, 0]).astype(np.intp)]
+        row, col = np.floor(uv[:, 1]).astype(np.intp), np.floor(uv[:, 0]).astype(np.intp)
+        pixel = label_map[row, col]
         usable = usable_label[pixel]
-        idx, pixel = idx[usable], pixel[usable].astype(np.int64)
+        if min_boundary > 0:
+            distance = group_boundary_distance(label_map, group_of)[row, col]
+            usable &= distance >= min_boundary * max(camera.width, camera.height)
+        idx, pixel = idx[usable], group_of[pixel[usable]].astype(np.int64)
         pending.append((k, idx, image.projection_center(), pixel != point_label[idx]))
         pending_rays += len(idx)
         if pending_rays >= options.chunk_rays:
