@@ -37,21 +37,23 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
         [(0, 1.5, 1.0), (1, 2.5, 2.0), (2, 3.5, 3.0)],  # building everywhere: kept
         [(0, 1.5, 1.0), (1, 2.5, 2.0), (2, 6.5, 3.0)],  # one road observation dropped, point kept
         [(0, 4.5, 1.0), (1, 5.5, 2.0), (2, 1.5, 3.0)],  # car majority: one dropped; moving, removed
-        [(0, 6.5, 1.0), (1, 1.5, 2.0)],                 # tie road/building: dropped
+        [(0, 6.5, 1.0), (1, 1.5, 2.0)],                 # tie road/building: none shown wrong, kept
     ]
     rec = hand_model(tracks)
     model, result = _run(tmp_path, rec)
+    # In an 8-pixel-wide image every keypoint is near a class edge: here every label votes.
+    options = ValidationOptions.from_config({"label_boundary_fraction": 0})
     frame = validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
-                         ValidationOutputs.in_folder(tmp_path / "run"), ValidationOptions.from_config())
+                         ValidationOutputs.in_folder(tmp_path / "run"), options)
     rows = frame.set_index("stage")
     assert list(rows.index) == ["consistent", "static", "unoccluded", "validated", "reprojection"]
-    assert rows.loc["consistent", "points"] == 3 and rows.loc["consistent", "violation_points"] == 3
-    assert rows.loc["consistent", "observations"] == 3 + 2 + 2
+    assert rows.loc["consistent", "points"] == 4 and rows.loc["consistent", "violation_points"] == 2
+    assert rows.loc["consistent", "observations"] == 3 + 2 + 2 + 2
     assert rows.loc["static", "points"] == 3
-    assert rows.loc["validated", "points"] == 2
+    assert rows.loc["validated", "points"] == 3
     assert rows.loc["unoccluded", "points"] == 4  # no opaque surface can be built from 4 points
     assert rows.loc["reprojection", "points"] == 4
-    # the check judges the two points the validated model keeps, but no image of a 4-point model
+    # the check judges the two points with a majority the validated model keeps, but no image of a 4-point model
     # is expected to see the 20 points it takes to judge an image, so nothing is flagged
     assert rows.loc["reprojection", "flagged_points"] == 0 and rows.loc["reprojection", "outlier_images"] == 0
     reprojected = pd.read_parquet(tmp_path / "run" / "reprojection_points.parquet")

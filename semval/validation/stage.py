@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from semval import logger
-from semval.classes import class_palette
+from semval.classes import class_palette, group_partition
 from semval.config import options_from_config
 from semval.io import atomic_directory, write_table
 from semval.semantics import SegmentationConfig
@@ -39,7 +39,7 @@ from semval.validation.occlusion import (
 from semval.validation.ply import write_labelled_ply
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check
 from semval.validation.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
-from semval.validation.validators import group_label_ids
+from semval.validation.validators import LabelEvidence, group_label_ids
 from semval.validation.writer import stage_masks, validation_steps, write_stage_models
 
 VALIDATED_STAGES = ("consistent", "static", "unoccluded", "validated")
@@ -54,7 +54,9 @@ class ValidationOptions:
     reprojection_point_threshold: float
     outlier_z: float
     occlusion_min_fraction: float | None
+    occlusion_min_support: float | None
     surface_cell_fraction: float
+    label_boundary_fraction: float
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> ValidationOptions:
@@ -62,7 +64,11 @@ class ValidationOptions:
 
     def occlusion(self) -> OcclusionOptions:
         return OcclusionOptions(tolerance_fraction=self.occlusion_tolerance_fraction,
-                                min_fraction=self.occlusion_min_fraction)
+                                min_fraction=self.occlusion_min_fraction,
+                                min_support=self.occlusion_min_support)
+
+    def evidence(self, partition) -> LabelEvidence:
+        return LabelEvidence(partition=partition, min_boundary_distance=self.label_boundary_fraction)
 
     def planes(self) -> PlaneOptions:
         return PlaneOptions(cell_fraction=self.surface_cell_fraction)
@@ -136,7 +142,9 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
 
     classes, groups = SegmentationConfig.from_mapping(seg_cfg or {}).label_space()
     labels = label_loader(Path(labels_dir))
-    table = build_observations(rec, labels, classes)
+    partition = group_partition(classes, groups)
+    evidence = options.evidence(partition)
+    table = build_observations(rec, labels, classes, partition=partition)
     obs = table.frame
     dynamic = group_label_ids(classes, groups, "dynamic")
     opaque = group_label_ids(classes, groups, "opaque")
@@ -144,10 +152,10 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
 
     centres = CameraCentres.from_reconstruction(rec)
     surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
-    write_surfaces_ply(surfaces, outputs.surfaces, palette)
     occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
-    steps = {**validation_steps(dynamic, options.min_track_length), "unoccluded": occlusion}
+    steps = {**validation_steps(dynamic, options.min_track_length, evidence), "unoccluded": occlusion}
     masks = stage_masks(obs, steps)
+    write_surfaces_ply(occlusion.scene.surfaces, outputs.surfaces, palette)
     rows, _ = write_stage_models(rec, obs, {stage: outputs.model(stage) for stage in masks}, masks, **fields)
     for row in rows:
         row.update(outside_image=table.outside_image, unknown_label=table.unknown_label)
@@ -157,7 +165,8 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     # People and cars hide what is behind them, so they are no evidence of a conflict.
     hiders = [i for i in dynamic if classes[i] != "sky"]
     check = reprojection_check(obs, rec, labels, occlusion.scene, occlusion.tolerance, options.reprojection(),
-                               num_classes=len(classes), ignore_ids=hiders, active=~masks["validated"])
+                               num_classes=len(classes), ignore_ids=hiders, active=~masks["validated"],
+                               evidence=evidence)
     write_table(check.images, outputs.reprojection_images)
     write_table(check.points, outputs.reprojection_points)
     summary = check.summary()
@@ -174,6 +183,8 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     write_labelled_ply(obs, outputs.ply_validated, palette, drop=masks["validated"])
     frame = rows_to_frame(rows)
     write_table(frame, outputs.rows)
+    logger.info("%s/%s: occlusion: %d of the fitted surface cells carved as seen-through",
+                scene, run, occlusion.carved_cells)
     logger.info("%s/%s: %d observations, %s", scene, run, len(obs),
                 ", ".join(f"{r['stage']} {r['points']} points" for r in rows))
     return frame

@@ -113,16 +113,38 @@ properties:
         minimum: 0
         maximum: 1
         default: 0.5
+      occlusion_min_support:
+        description: >
+          space carving of the fitted surfaces: a surface cell occludes only where it was seen
+          as surface (observations of points on it) at least this many times per observation
+          ray that crossed it to a point behind; a cell crossed ten times more often than seen
+          is a recess, doorway or gap the cameras looked through. null: no carving (the planes
+          as fitted). Measured with bench/bench_precision.py (README, Validation)
+        type: [number, "null"]
+        minimum: 0
+        default: 0.1
+      label_boundary_fraction:
+        description: >
+          an observation's label is evidence (votes, can contradict, counts in the reprojection
+          check) only when its keypoint is at least this far from a pixel of another class
+          group, as a fraction of the image's longer side (about 16 px at 1,600 px):
+          segmentation is least reliable at class edges, where keypoints lie. 0: every label
+          votes; see README, Validation
+        type: number
+        minimum: 0
+        maximum: 0.5
+        default: 0.01
       surface_cell_fraction:
         description: >
           side of the occupancy cells that bound each fitted plane, as a fraction of the median
-          camera-to-point distance; smaller cells span fewer recesses and gaps (on the Strecha
-          seed-0 runs, 0.025 removed 0-85 points per run instead of 55-1,258) but leave holes in sparse walls
-          (fold recall on the square 0.31 instead of 0.36)
+          camera-to-point distance; larger cells span recesses and gaps the cameras saw through
+          (0.05 with carving removed 0.5-2.5% of the Strecha examples' good points, 0.025 at most
+          0.18%) but close more holes in sparse walls (fold recall on the square 0.25-0.32
+          instead of 0.22-0.27); README, Validation
         type: number
         exclusiveMinimum: 0
         maximum: 1
-        default: 0.05
+        default: 0.025
   registration:
     description: >
       the per-image registration verdict of every run (folds) and the repair it drives
@@ -223,6 +245,15 @@ properties:
         description: >
           the ranking's top run counts as the GT-best when its gt_fraction_within is at most this
           below the best run's (several runs placing every camera right are a tie, not a miss)
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.01
+      score_tie_tolerance:
+        description: >
+          runs whose GT-free ranking scores differ by at most this share a rank (a tie): on
+          correct runs of one scene the validators' flags differ by a few tenths of a percent,
+          which says nothing about which run is better
         type: number
         minimum: 0
         maximum: 1
