@@ -54,13 +54,14 @@ CAMERA_ERROR_COLUMNS: tuple[str, ...] = (
 SCORING_COLUMNS: tuple[str, ...] = (
     "scene", "run", "stage", "validator", "points", "gt_evaluable_points", "gt_erroneous_points",
     "gt_erroneous_fraction", "flagged_points", "true_positives", "precision", "recall", "f1",
-    "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg",
-    "gt_fraction_within",
+    "gt_correct_removed_points", "gt_correct_removed_fraction",
+    "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg", "gt_fraction_within",
 )
 
 # Columns of the scoring table that belong in the statistics rows (per run and stage).
 STATISTICS_COLUMNS: tuple[str, ...] = (
     "gt_erroneous_points", "gt_erroneous_fraction", "precision", "recall", "f1",
+    "gt_correct_removed_points", "gt_correct_removed_fraction",
 )
 
 
@@ -208,6 +209,11 @@ def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error
         flagged = flagged_points(codes, drop, len(ids))
         row = _stage_row(stage, stage_validator.get(stage, stage), verdict)
         row.update(precision_recall(flagged[evaluable], erroneous[evaluable]))
+        # On a correct model every removed point is a good point lost: the validators' cost.
+        removed = np.bincount(codes[kept], minlength=len(ids)) == 0
+        correct = evaluable & ~erroneous
+        row["gt_correct_removed_points"] = int((removed & correct).sum())
+        row["gt_correct_removed_fraction"] = row["gt_correct_removed_points"] / correct.sum() if correct.any() else np.nan
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -34,6 +34,8 @@ REPORT_ROWS: tuple[tuple[str, str], ...] = (
     ("GT Erroneous Points Fraction", "gt_erroneous_fraction"),
     ("Validator Precision (vs GT-erroneous points)", "precision"),
     ("Validator Recall", "recall"),
+    ("GT-Correct Points Removed", "gt_correct_removed_points"),
+    ("GT-Correct Points Removed Fraction", "gt_correct_removed_fraction"),
     ("Other Models", "other_models"),
     ("Failure Reason", "reason"),
 )
