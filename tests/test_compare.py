@@ -64,8 +64,10 @@ def _stats(run, registered, points, violations, flagged, within=None, median=Non
              "points": points, "gt_fraction_within": within, "gt_median_centre_error": median}]
     rows += [{"scene": "s", "run": run, "stage": "consistent", "status": status, "points": points - violations,
               "violation_points": violations},
+             {"scene": "s", "run": run, "stage": "unoccluded", "status": status, "points": points - flagged,
+              "violation_points": flagged},
              {"scene": "s", "run": run, "stage": "validated", "status": status, "points": points - flagged,
-              "violation_points": flagged}]
+              "violation_points": flagged + violations}]
     return rows
 
 
@@ -75,7 +77,7 @@ def test_ranking_of_toy_runs():
         + _stats("folded", 10, 1000, 300, 400, within=0.5, median=4.0)  # 1.0 * 0.6 * 0.7 = 0.42
         + _stats("partial", 6, 800, 0, 0, within=0.6, median=0.02)      # 0.6
         + _stats("failed", 0, 0, 0, 0, status="failed"))
-    ranking = rank_runs(stats, 10, 0.01)
+    ranking = rank_runs(stats, 10, 0.01, 0.01)
     assert ranking.run.tolist() == ["good", "partial", "folded", "failed"]
     assert ranking["rank"].tolist() == [1, 2, 3, 4]
     assert ranking.score.tolist() == pytest.approx([0.855, 0.6, 0.42, 0.0])
@@ -86,16 +88,16 @@ def test_ranking_of_toy_runs():
     stats.loc[(stats.run == "partial") & (stats.stage == "raw"), ["gt_fraction_within", "gt_median_centre_error"]] = [1.0, 0.001]
     # Same within-fraction: the lower median error is GT-best, but the top run places as many
     # cameras right, which is a tie (within gt_best_tolerance), not a miss.
-    ranking = rank_runs(stats, 10, 0.01)
+    ranking = rank_runs(stats, 10, 0.01, 0.01)
     assert ranking.set_index("run").gt_best["partial"] and ranking.top_is_gt_best.iloc[0]
     stats.loc[(stats.run == "good") & (stats.stage == "raw"), "gt_fraction_within"] = 0.95
-    assert not rank_runs(stats, 10, 0.01).top_is_gt_best.iloc[0]
-    assert rank_runs(stats, 10, 0.05).top_is_gt_best.iloc[0]
+    assert not rank_runs(stats, 10, 0.01, 0.01).top_is_gt_best.iloc[0]
+    assert rank_runs(stats, 10, 0.05, 0.01).top_is_gt_best.iloc[0]
 
 
 def test_ranking_without_ground_truth():
     stats = pd.DataFrame(_stats("a", 10, 100, 10, 10) + _stats("b", 10, 100, 0, 0))
-    ranking = rank_runs(stats, None, 0.01)
+    ranking = rank_runs(stats, None, 0.01, 0.01)
     assert ranking.run.tolist() == ["b", "a"] and not ranking.gt_best.any()
     assert ranking.top_is_gt_best.isna().all()
     assert "GT-best" not in ranking_text(ranking)
@@ -105,10 +107,28 @@ def test_a_run_with_a_suspected_fold_never_ranks_above_one_without():
     stats = pd.DataFrame(_stats("folded", 10, 1000, 0, 0, within=0.5, median=4.0)
                          + _stats("repaired", 10, 1000, 300, 400, within=1.0, median=0.01))
     stats.loc[stats.stage == "raw", "suspected_misregistered_images"] = [5, 0]
-    ranking = rank_runs(stats, 10, 0.01)
+    ranking = rank_runs(stats, 10, 0.01, 0.01)
     assert ranking.run.tolist() == ["repaired", "folded"]  # although "folded" scores 1.0 against 0.42
     text = ranking_text(ranking)
     assert "5 of 10 images suspected mis-registered" in text and "GT-best: yes" in text
     stats.loc[(stats.run == "repaired") & (stats.stage == "raw"), "gt_fraction_within"] = 0.8
     stats.loc[(stats.run == "folded") & (stats.stage == "raw"), "gt_fraction_within"] = 0.7
-    assert "GT-best: yes, but 2 of 10 of its cameras are off" in ranking_text(rank_runs(stats, 10, 0.01))
+    assert "GT-best: yes, but 2 of 10 of its cameras are off" in ranking_text(rank_runs(stats, 10, 0.01, 0.01))
+
+
+def test_runs_the_score_cannot_tell_apart_share_a_rank():
+    stats = pd.DataFrame(_stats("a", 10, 1000, 2, 5, within=1.0, median=0.01)      # 0.993
+                         + _stats("b", 10, 1000, 0, 0, within=0.9, median=0.02)    # 1.0
+                         + _stats("c", 10, 1000, 0, 30, within=1.0, median=0.01)   # 0.97
+                         + _stats("d", 10, 1000, 0, 35, within=1.0, median=0.01))  # 0.965
+    ranking = rank_runs(stats, 10, 0.01, 0.01)
+    assert ranking.run.tolist() == ["b", "a", "c", "d"]
+    assert ranking["rank"].tolist() == [1, 1, 3, 3]
+    # b ties with a but places a camera fewer: the tie at the top is not the GT-best
+    assert not ranking.top_is_gt_best.iloc[0]
+    text = ranking_text(ranking)
+    assert "1. b" in text and "(tie)" in text and "GT-best: no (2 runs tie at rank 1)" in text
+    assert rank_runs(stats, 10, 0.01, 0.0)["rank"].tolist() == [1, 2, 3, 4]
+    # motion removal is no evidence against a run: a run flagged only by it is not ranked lower
+    stats.loc[(stats.run == "b") & (stats.stage == "validated"), "violation_points"] = 200
+    assert rank_runs(stats, 10, 0.01, 0.01).run.iloc[0] == "b"

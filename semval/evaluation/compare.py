@@ -7,25 +7,32 @@ the extent (bounding-box diagonal) of B's shared centres, since runs have arbitr
 Errors are reported relative to that extent (``median_relative_error`` 0.01 = 1% of the
 scene). Every ordered pair is computed (A -> B and B -> A may differ slightly).
 
-**Run score (no ground truth).** From each run's statistics rows (the validators' outputs)::
+**Run score (no ground truth).** From each run's statistics rows, using only the evidence
+that says a run is wrong (measured in bench/bench_precision.py: on correct real models these
+validators flag under 1% of the points, on folded ones the occlusion check flags 15-25% at
+precision 0.9)::
 
-    score = registered_fraction * (1 - flagged_fraction) * (1 - violation_fraction)
+    score = registered_fraction * (1 - violation_fraction) * (1 - occluded_fraction)
 
 * ``registered_fraction``: registered images / images of the scene (the manifest),
-* ``flagged_fraction``: points with any observation dropped by the combined validator
-  (``violation_points`` of the ``validated`` row) / raw points,
 * ``violation_fraction``: semantic-consistency violation points (``violation_points`` of
-  the ``consistent`` row) / raw points. Consistency violations are thus weighed twice:
-  they are the validators' direct evidence of wrong matches, while motion removal also
-  flags correct points on parked cars.
+  the ``consistent`` row) / raw points,
+* ``occluded_fraction``: points the occlusion check flags (``violation_points`` of the
+  ``unoccluded`` row) / raw points.
+
+Motion removal is not evidence against a run (it removes correct points on parked cars),
+nor is the reprojection check's point flag (precision 0.2-0.3 on the folded square);
+``flagged_fraction`` (any validator) is reported beside the score.
 
 A failed run scores 0. A run whose registration verdict suspects mis-registered images (a
-fold: more than one image group) always ranks below every run without; within each class runs
-are ranked by score (ties: more raw points first). Where GT exists, the **GT-best** run has
-the highest ``gt_fraction_within``, then the lowest ``gt_median_centre_error``;
-``top_is_gt_best`` says whether rank 1 is that run or places as many cameras within the
-threshold (to ``evaluation.gt_best_tolerance``), and ``gt_images_off`` how many of its
-cameras are outside the threshold.
+fold: more than one image group) always ranks below every run without. Within each class,
+runs whose scores are within ``evaluation.score_tie_tolerance`` of the best of their tie
+share its rank (ranks 1, 1, 3): the score cannot tell them apart, and the report says so;
+they are listed by score, then more raw points. Where GT exists, the **GT-best** run has the
+highest ``gt_fraction_within``, then the lowest ``gt_median_centre_error``;
+``top_is_gt_best`` says whether every run of rank 1 is that run or places as many cameras
+within the threshold (to ``evaluation.gt_best_tolerance``), and ``gt_images_off`` how many of
+the top run's cameras are outside the threshold.
 """
 
 from __future__ import annotations
@@ -45,7 +52,7 @@ PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_r
                 "max_relative_error", "fraction_within")
 RANKING_COLUMNS = ("scene", "run", "status", "registered_images", "scene_images",
                    "registered_fraction", "raw_points", "flagged_fraction", "violation_fraction",
-                   "suspected_misregistered_images", "score", "rank", "gt_fraction_within",
+                   "occluded_fraction", "suspected_misregistered_images", "score", "rank", "gt_fraction_within",
                    "gt_median_centre_error", "gt_images_off", "gt_best", "top_is_gt_best")
 
 
@@ -115,7 +122,8 @@ def _stage_value(frame: pd.DataFrame, run: str, stage: str, column: str) -> floa
     return float(value) if value is not None and not pd.isna(value) else np.nan
 
 
-def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolerance: float) -> pd.DataFrame:
+def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolerance: float,
+              score_tie_tolerance: float) -> pd.DataFrame:
     """The GT-free score and rank of every run of one scene (formula in the module doc)."""
     stats = statistics.copy()
     runs = sorted(stats.run.unique())
@@ -132,7 +140,8 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolera
         registered_fraction = registered / scene_images if ok else 0.0
         flagged = _stage_value(stats, run, "validated", "violation_points") / points if ok else np.nan
         violation = _stage_value(stats, run, "consistent", "violation_points") / points if ok else np.nan
-        score = (registered_fraction * (1 - np.nan_to_num(flagged)) * (1 - np.nan_to_num(violation))
+        occluded = _stage_value(stats, run, "unoccluded", "violation_points") / points if ok else np.nan
+        score = (registered_fraction * (1 - np.nan_to_num(violation)) * (1 - np.nan_to_num(occluded))
                  if ok else 0.0)
         suspected = _stage_value(stats, run, "raw", "suspected_misregistered_images")
         within = _stage_value(stats, run, "raw", "gt_fraction_within")
@@ -140,7 +149,7 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolera
                      "registered_images": registered, "scene_images": scene_images,
                      "registered_fraction": registered_fraction, "raw_points": points,
                      "flagged_fraction": flagged, "violation_fraction": violation,
-                     "suspected_misregistered_images": suspected, "score": score,
+                     "occluded_fraction": occluded, "suspected_misregistered_images": suspected, "score": score,
                      "gt_images_off": round((1 - within) * scene_images) if pd.notna(within) else np.nan,
                      "gt_fraction_within": _stage_value(stats, run, "raw", "gt_fraction_within"),
                      "gt_median_centre_error": _stage_value(stats, run, "raw", "gt_median_centre_error")})
@@ -150,7 +159,7 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolera
     table["folded"] = table.suspected_misregistered_images.fillna(0) > 0
     table = table.sort_values(["folded", "score", "raw_points", "run"], ascending=[True, False, False, True],
                               na_position="last", kind="stable", ignore_index=True)
-    table["rank"] = np.arange(1, len(table) + 1)
+    table["rank"] = tied_ranks(table.folded.to_numpy(), table.score.to_numpy(), score_tie_tolerance)
     has_gt = table.gt_fraction_within.notna()
     table["gt_best"] = False
     table["top_is_gt_best"] = pd.NA
@@ -158,12 +167,23 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolera
         best = table[has_gt].assign(err=table.gt_median_centre_error.fillna(np.inf)).sort_values(
             ["gt_fraction_within", "err", "run"], ascending=[False, True, True], kind="stable").index[0]
         table.loc[best, "gt_best"] = True
-        # ties are ties: the top run counts as GT-best when it places as many cameras, to within
-        # gt_best_tolerance of the scene's images
-        top_within = table.loc[0, "gt_fraction_within"]
-        table["top_is_gt_best"] = bool(pd.notna(top_within)
-                                       and top_within >= table.loc[best, "gt_fraction_within"] - gt_best_tolerance)
+        # ties are ties: a top run counts as GT-best when it places as many cameras, to within
+        # gt_best_tolerance of the scene's images; every run sharing rank 1 must
+        top_within = table.loc[table["rank"] == 1, "gt_fraction_within"]
+        table["top_is_gt_best"] = bool(top_within.notna().all()
+                                       and (top_within >= table.loc[best, "gt_fraction_within"] - gt_best_tolerance).all())
     return table.reindex(columns=list(RANKING_COLUMNS))
+
+
+def tied_ranks(folded: np.ndarray, score: np.ndarray, tolerance: float) -> np.ndarray:
+    """Competition ranks of runs listed in rank order: a run within ``tolerance`` of the score
+    of the first run of its tie (and of the same fold class) shares that run's rank."""
+    ranks = np.arange(1, len(score) + 1)
+    for k in range(1, len(score)):
+        lead = ranks[k - 1] - 1
+        if folded[k] == folded[lead] and score[lead] - score[k] <= tolerance:
+            ranks[k] = ranks[lead]
+    return ranks
 
 
 def compare_scene(scene: str, models: dict[str, Path], statistics: list[Path], pairs_out: Path,
@@ -176,7 +196,7 @@ def compare_scene(scene: str, models: dict[str, Path], statistics: list[Path], p
     stats = pd.concat([pd.read_parquet(p) for p in statistics], ignore_index=True) if statistics \
         else pd.DataFrame(columns=["scene", "run", "stage", "status", "registered_images", "points"])
     images = len(read_manifest(manifest))
-    ranking = rank_runs(stats, images, options.gt_best_tolerance)
+    ranking = rank_runs(stats, images, options.gt_best_tolerance, options.score_tie_tolerance)
     write_table(pairs, pairs_out)
     write_table(ranking, ranking_out)
     logger.info("ranking\n%s", ranking_text(ranking))
@@ -188,13 +208,15 @@ def ranking_text(ranking: pd.DataFrame) -> str:
     lines = []
     for scene, table in ranking.groupby("scene", sort=True):
         lines.append(f"run ranking of scene '{scene}' (runs with suspected mis-registered images last; "
-                     "score = registered x (1 - flagged) x (1 - violations)):")
-        for r in table.sort_values("rank").itertuples():
+                     "score = registered x (1 - consistency violations) x (1 - occluded); a shared rank is a tie):")
+        shared = table["rank"].value_counts()
+        for r in table.sort_values("rank", kind="stable").itertuples():
             gt = (f"  GT within {r.gt_fraction_within:.2f}" if pd.notna(r.gt_fraction_within) else "")
             best = "  <- GT-best" if r.gt_best else ""
             fold = (f"  {int(r.suspected_misregistered_images)} of {int(r.registered_images)} images suspected "
                     "mis-registered" if r.suspected_misregistered_images > 0 else "")
-            lines.append(f"  {int(r.rank)}. {r.run:<32} score {r.score:.3f}{fold}{gt}{best}")
+            tie = " (tie)" if shared[r.rank] > 1 else ""
+            lines.append(f"  {int(r.rank)}. {r.run:<32} score {r.score:.3f}{tie}{fold}{gt}{best}")
         verdict = top_run_verdict(table)
         if verdict is not None:
             lines.append(f"  top-ranked run is the GT-best: {verdict}")
@@ -202,12 +224,18 @@ def ranking_text(ranking: pd.DataFrame) -> str:
 
 
 def top_run_verdict(ranking: pd.DataFrame) -> str | None:
-    """Whether one scene's top-ranked run is the GT-best, in words ("yes, but N of M of its
-    cameras are off"); None without ground truth."""
-    top = ranking.sort_values("rank").iloc[0]
-    if pd.isna(top.top_is_gt_best):
+    """Whether one scene's top-ranked run (every run tied at rank 1) is the GT-best, in words
+    ("yes, but N of M of its cameras are off"); None without ground truth."""
+    top = ranking[ranking["rank"] == ranking["rank"].min()]
+    first = top.iloc[0]
+    if pd.isna(first.top_is_gt_best):
         return None
-    verdict = "yes" if top.top_is_gt_best else "no"
-    if top.top_is_gt_best and top.gt_images_off > 0:
-        verdict += f", but {int(top.gt_images_off)} of {int(top.scene_images)} of its cameras are off"
+    verdict = "yes" if first.top_is_gt_best else "no"
+    off = top.gt_images_off.max()
+    if first.top_is_gt_best and off > 0:
+        whose = "its" if len(top) == 1 else "their"
+        verdict += f", but up to {int(off)}" if len(top) > 1 else f", but {int(off)}"
+        verdict += f" of {int(first.scene_images)} of {whose} cameras are off"
+    if len(top) > 1:
+        verdict += f" ({len(top)} runs tie at rank 1)"
     return verdict

@@ -14,6 +14,7 @@ class EvaluationOptions:
     threshold_fraction: float  # of the GT camera extent: an image within it is correctly placed
     max_reprojection_error: float  # pixels: a point whose GT triangulation exceeds it is erroneous
     gt_best_tolerance: float  # a top run this close to the GT-best's gt_fraction_within is as good
+    score_tie_tolerance: float  # runs whose GT-free scores differ by at most this share a rank
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> EvaluationOptions:
