@@ -83,7 +83,7 @@ METHODS = {
 # The workflow's validation defaults (the schema's), and the seed's occlusion rule: any one
 # observation behind a surface at 2% of the median distance.
 WORKFLOW = ValidationOptions.from_config()
-SEED_RULE = OcclusionOptions(tolerance_fraction=0.02, min_fraction=None)
+SEED_RULE = OcclusionOptions(tolerance_fraction=0.02, min_fraction=None, min_support=None)
 
 
 def opaque_reference(mesh: o3d.geometry.TriangleMesh) -> o3d.geometry.TriangleMesh:

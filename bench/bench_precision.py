@@ -1,0 +1,182 @@
+"""What the validators cost on correct models and find on folded ones, measured against GT.
+
+For every finished run of every scene with ground truth in ``--configs`` (the demo square,
+the Strecha examples), the validate stage is run again (``semval.validation.stage.validate_run``,
+into a scratch folder; the workflow's results are only read) once per variant of the
+``validation`` config block, and its observation table is scored as ``score_run`` scores it.
+Printed per run and variant, for each validator and ``validated``: the share of the run's
+GT-correct points it removes (on a correct model every one is a good point lost) and, where
+the run has GT-erroneous points, precision and recall. One table shows the trade-off: false
+removal on the real scenes beside fold recall on the square.
+
+With ``--camvid RUN`` (a finished run of ``config/examples/camvid.yaml``) the same is done
+for a real street without GT cameras but with GT labels: the run is validated once with the
+network's label maps and once with CamVid's GT labels (mapped to Cityscapes ids), and each
+validator's removed points are compared point by point (P and R of the network-label
+removals against the GT-label ones).
+
+    .venv/bin/python bench/bench_precision.py --configs config/config.yaml \
+        config/examples/strecha-herzjesu.yaml config/examples/strecha-fountain.yaml
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import cv2  # noqa: E402  (before pycolmap: see README, Known hazards)
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import yaml  # noqa: E402
+
+from semval.classes import UNLABELLED_ID  # noqa: E402
+from semval.evaluation.ground_truth import load_ground_truth  # noqa: E402
+from semval.evaluation.options import EvaluationOptions  # noqa: E402
+from semval.evaluation.scoring import VALIDATORS, run_image_sizes, score_observations  # noqa: E402
+from semval.semantics.chunks import scene_segmentation  # noqa: E402
+from semval.sfm.mapping import load_model  # noqa: E402
+from semval.validation.points import effective_drop, point_codes  # noqa: E402
+from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# name -> overrides of the validation block (the schema fills the rest).
+VARIANTS: dict[str, dict] = {
+    "default": {},
+    "no carving": {"occlusion_min_support": None},
+    "every label votes": {"label_boundary_fraction": 0},
+    "fine cells": {"surface_cell_fraction": 0.025},
+    "support 0.25": {"occlusion_min_support": 0.25},
+    "support 1": {"occlusion_min_support": 1.0},
+    "seed occlusion rule": {"occlusion_min_support": None, "occlusion_min_fraction": None,
+                            "occlusion_tolerance_fraction": 0.02},
+}
+
+
+def scene_runs(config_path: Path, results: Path, config_root: Path, pattern: str):
+    """(scene, run folder, GT path, segmentation block) of every finished run with GT."""
+    config = yaml.safe_load(config_path.read_text())
+    for scene, scene_cfg in config["scenes"].items():
+        synthetic = results / scene / "synthetic" if "synthetic" in scene_cfg else None
+        gt = synthetic / "gt_sparse" if synthetic else scene_cfg.get("ground_truth")
+        if not gt:
+            continue
+        gt = Path(gt) if Path(gt).is_absolute() else config_root / gt
+        for run_dir in sorted((results / scene / "runs").glob(pattern)):
+            if (run_dir / "sparse").is_dir() and (run_dir / "reconstruction.json").is_file():
+                yield scene, run_dir, gt, scene_segmentation(scene_cfg, synthetic)
+
+
+def measure(scene: str, run_dir: Path, gt_path: Path, seg_cfg: dict, variant: dict, scratch: Path) -> dict:
+    outputs = ValidationOutputs.in_folder(scratch / run_dir.name)
+    validate_run(scene, run_dir.name, run_dir / "sparse", run_dir / "reconstruction.json",
+                 run_dir.parents[1] / "labels", seg_cfg, outputs, ValidationOptions.from_config(variant))
+    rec = load_model(run_dir / "sparse")
+    obs = pd.read_parquet(outputs.observations)
+    scores = score_observations(obs, load_ground_truth(gt_path), EvaluationOptions.from_config().max_reprojection_error,
+                                run_image_sizes(rec)).set_index("stage")
+    raw = scores.loc["raw"]
+    row = {"points": int(raw.points), "gt_erroneous": int(raw.gt_erroneous_points)}
+    for validator, stage in VALIDATORS.items():
+        if stage in scores.index:
+            s = scores.loc[stage]
+            row[validator] = {"good_removed": float(s.gt_correct_removed_fraction),
+                              "precision": float(s.precision), "recall": float(s.recall)}
+    return row
+
+
+# CamVid GT ids (Sky, Building, Pole, Road, Pavement, Tree, SignSymbol, Fence, Car, Pedestrian,
+# Bicyclist, Unlabelled) -> Cityscapes trainIds, the inverse of ../shared/README.md's mapping.
+CAMVID_TO_CITYSCAPES = np.full(256, UNLABELLED_ID, np.uint8)
+CAMVID_TO_CITYSCAPES[:11] = [10, 2, 5, 0, 1, 8, 7, 4, 13, 11, 18]
+CAMVID_LABELS = ROOT.parent / "shared" / "data" / "camvid-0016E5" / "labels"
+
+
+def camvid_part(run_dir: Path, gt_labels: Path, variants: dict[str, dict], scratch: Path) -> dict:
+    """Validators with the network's labels against the same with CamVid's GT labels."""
+    labels = scratch / "gt-labels"
+    labels.mkdir(parents=True)
+    for path in sorted(gt_labels.glob("*.png")):
+        cv2.imwrite(str(labels / path.name), CAMVID_TO_CITYSCAPES[cv2.imread(str(path), cv2.IMREAD_UNCHANGED)])
+    sources = {"network": (run_dir.parents[1] / "labels", {"model": "cityscapes"}),
+               "gt": (labels, {"masks": str(labels), "classes": "cityscapes"})}
+    out = {}
+    print(f"\nCamVid {run_dir.name}: points removed with the network's labels vs with GT labels")
+    for name, variant in variants.items():
+        tables = {}
+        for source, (label_dir, seg_cfg) in sources.items():
+            outputs = ValidationOutputs.in_folder(scratch / name / source)
+            validate_run("camvid", run_dir.name, run_dir / "sparse", run_dir / "reconstruction.json", label_dir,
+                         seg_cfg, outputs, ValidationOptions.from_config(variant))
+            tables[source] = pd.read_parquet(outputs.observations)
+        codes, ids = point_codes(tables["network"])
+        row = {}
+        for validator, stage in VALIDATORS.items():
+            removed = {source: np.bincount(codes[~effective_drop(t, t[f"drop_{stage}"].to_numpy())],
+                                           minlength=len(ids)) == 0 for source, t in tables.items()}
+            both = int((removed["network"] & removed["gt"]).sum())
+            row[validator] = {"network": float(removed["network"].mean()), "gt": float(removed["gt"].mean()),
+                              "precision": both / max(int(removed["network"].sum()), 1),
+                              "recall": both / max(int(removed["gt"].sum()), 1),
+                              "network_only": float((removed["network"] & ~removed["gt"]).mean())}
+        out[name] = row
+        print(f"  {name:20s} {len(ids):,} points | " + "  ".join(
+            f"{v} {r['network']:.2%} (GT labels {r['gt']:.2%}, P {r['precision']:.2f} R {r['recall']:.2f})"
+            for v, r in row.items()), flush=True)
+    return out
+
+
+def cell(entry: dict, with_scores: bool) -> str:
+    text = f"{entry['good_removed']:6.2%}"
+    if with_scores:
+        p, r = entry["precision"], entry["recall"]
+        text += f" P {p:.2f} R {r:.2f}" if p == p else " P  -   R 0.00"
+    return text
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--configs", type=Path, nargs="+", default=[ROOT / "config" / "config.yaml"])
+    parser.add_argument("--results", type=Path, default=ROOT / "results")
+    parser.add_argument("--config-root", type=Path, default=ROOT,
+                        help="the workflow directory relative paths in the configs are resolved against")
+    parser.add_argument("--runs", default="*", help="glob of run folder names (e.g. '*seed0')")
+    parser.add_argument("--variants", nargs="*", default=list(VARIANTS), choices=list(VARIANTS))
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=JSON",
+                        help='one more variant, e.g. \'fine=\\{"surface_cell_fraction": 0.025\\}\'')
+    parser.add_argument("--camvid", type=Path, help="a finished CamVid run folder (results/camvid/runs/RUN)")
+    parser.add_argument("--camvid-labels", type=Path, default=CAMVID_LABELS)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "bench_precision.json")
+    args = parser.parse_args()
+    variants = {name: VARIANTS[name] for name in args.variants}
+    for extra in args.variant:
+        name, _, block = extra.partition("=")
+        variants[name] = json.loads(block)
+    result: dict[str, dict] = {}
+    validators = list(VALIDATORS)
+    print("GT-correct points removed per validator (P, R against GT-erroneous points where a run has "
+          "more than 1% of them)")
+    with tempfile.TemporaryDirectory() as tmp:
+        for config in args.configs:
+            for scene, run_dir, gt, seg_cfg in scene_runs(config, args.results, args.config_root, args.runs):
+                for name, variant in variants.items():
+                    row = measure(scene, run_dir, gt, seg_cfg, variant, Path(tmp) / name)
+                    result.setdefault(f"{scene}/{run_dir.name}", {})[name] = row
+                    folded = row["gt_erroneous"] > 0.01 * row["points"]
+                    cells = "  ".join(f"{v} {cell(row[v], folded)}" for v in validators if v in row)
+                    print(f"{scene:18s} {run_dir.name:28s} {name:20s} {row['points']:6,} pts, "
+                          f"{row['gt_erroneous']:6,} GT-err | {cells}", flush=True)
+        if args.camvid:
+            result["camvid"] = camvid_part(args.camvid, args.camvid_labels, variants, Path(tmp) / "camvid")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
