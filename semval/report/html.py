@@ -172,11 +172,12 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     ranking = _read(scene_dir / "comparison" / "ranking.parquet")
     if ranking is not None and len(ranking):
         cols = ["rank", "run", "suspected_misregistered_images", "score", "registered_fraction",
-                "flagged_fraction", "violation_fraction", "gt_fraction_within", "gt_images_off",
-                "gt_median_centre_error", "gt_best"]
+                "violation_fraction", "occluded_fraction", "flagged_fraction", "gt_fraction_within",
+                "gt_images_off", "gt_median_centre_error", "gt_best"]
         parts.append(_table_html(ranking.reindex(columns=cols),
                                  "runs with suspected mis-registered images rank last; score = registered "
-                                 "fraction x (1 - flagged fraction) x (1 - violation fraction)", index=False))
+                                 "fraction x (1 - violation fraction) x (1 - occluded fraction); runs sharing "
+                                 "a rank are a tie (scores within evaluation.score_tie_tolerance)", index=False))
         verdict = top_run_verdict(ranking)
         if verdict is not None:
             parts.append(f"<p>Top-ranked run is the GT-best run: <b>{html.escape(verdict)}</b></p>")
