@@ -49,12 +49,11 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS: dict[str, dict] = {
     "default": {},
     "no carving": {"occlusion_min_support": None},
+    "coarse cells": {"surface_cell_fraction": 0.05},
+    "coarse, no carving": {"surface_cell_fraction": 0.05, "occlusion_min_support": None},
     "every label votes": {"label_boundary_fraction": 0},
-    "fine cells": {"surface_cell_fraction": 0.025},
-    "support 0.25": {"occlusion_min_support": 0.25},
-    "support 1": {"occlusion_min_support": 1.0},
-    "seed occlusion rule": {"occlusion_min_support": None, "occlusion_min_fraction": None,
-                            "occlusion_tolerance_fraction": 0.02},
+    "seed occlusion rule": {"surface_cell_fraction": 0.05, "occlusion_min_support": None,
+                            "occlusion_min_fraction": None, "occlusion_tolerance_fraction": 0.02},
 }
 
 
@@ -131,6 +130,35 @@ def camvid_part(run_dir: Path, gt_labels: Path, variants: dict[str, dict], scrat
     return out
 
 
+def summary(result: dict[str, dict]) -> list[str]:
+    """Per variant and scene: good points removed (validated, and the worst single validator)
+    over the correct runs, occlusion precision and recall over the folded ones."""
+    lines = ["", "summary: per variant and scene, ranges over runs"]
+    runs = {key: rows for key, rows in result.items() if key != "camvid"}
+    variants = list(dict.fromkeys(v for rows in runs.values() for v in rows))
+    scenes = list(dict.fromkeys(key.split("/")[0] for key in runs))
+    for variant in variants:
+        parts = []
+        for scene in scenes:
+            rows = [r[variant] for k, r in runs.items() if k.startswith(scene + "/") and variant in r]
+            correct = [r for r in rows if r["gt_erroneous"] <= 0.01 * r["points"]]
+            folded = [r for r in rows if r["gt_erroneous"] > 0.01 * r["points"]]
+            if correct:
+                combined = [r["combined"]["good_removed"] for r in correct]
+                worst = max(r[v]["good_removed"] for r in correct for v in VALIDATORS if v in r)
+                parts.append(f"{scene}: validated {min(combined):.2%}-{max(combined):.2%} "
+                             f"(worst validator {worst:.2%})")
+            folded_global = [r[variant] for k, r in runs.items()
+                             if k.startswith(scene + "/global") and variant in r and r[variant] in folded]
+            if folded_global:
+                p = [r["occlusion"]["precision"] for r in folded_global]
+                rc = [r["occlusion"]["recall"] for r in folded_global]
+                parts.append(f"{scene} folded global runs: occlusion P {min(p):.2f}-{max(p):.2f} "
+                             f"R {min(rc):.2f}-{max(rc):.2f}")
+        lines.append(f"  {variant:20s} " + "; ".join(parts))
+    return lines
+
+
 def cell(entry: dict, with_scores: bool) -> str:
     text = f"{entry['good_removed']:6.2%}"
     if with_scores:
@@ -171,6 +199,7 @@ def main() -> None:
                     cells = "  ".join(f"{v} {cell(row[v], folded)}" for v in validators if v in row)
                     print(f"{scene:18s} {run_dir.name:28s} {name:20s} {row['points']:6,} pts, "
                           f"{row['gt_erroneous']:6,} GT-err | {cells}", flush=True)
+        print("\n".join(summary(result)))
         if args.camvid:
             result["camvid"] = camvid_part(args.camvid, args.camvid_labels, variants, Path(tmp) / "camvid")
     args.out.parent.mkdir(parents=True, exist_ok=True)
