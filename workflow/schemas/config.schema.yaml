@@ -107,8 +107,8 @@ properties:
         description: >
           flag a point as occluded only when at least this share of its observations are;
           null (the seed's rule) flags a point with any occluded observation. With the 0.05
-          tolerance, 0.5 removed 1-8% of the points of correct real runs (Strecha) instead of
-          13-30%; see README, Validation
+          tolerance (cells 0.05, no carving), 0.5 removed 1-8% of the points of correct real
+          runs (Strecha) instead of 13-30%; see README, Validation
         type: [number, "null"]
         minimum: 0
         maximum: 1
