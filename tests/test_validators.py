@@ -77,6 +77,15 @@ def test_labels_near_a_class_edge_neither_vote_nor_are_dropped():
     assert drops_per_point(frame, motion_removal(frame, DYNAMIC))[2] == [True] * 3
 
 
+def test_a_point_with_no_evidence_loses_only_its_dynamic_labels():
+    """A roof line against the sky: every keypoint at the class edge, two of three say sky."""
+    frame = votes_frame([[SKY, SKY, BUILDING]])
+    frame["boundary_distance"] = np.float32(0.001)
+    drop = motion_removal(frame, DYNAMIC, evidence=LabelEvidence(None, 0.01))
+    assert drop.tolist() == [True, True, False]
+    assert motion_removal(frame, DYNAMIC).all()  # when every label votes: a sky point, removed
+
+
 def test_unlabelled_observations_do_not_vote_and_are_dropped():
     frame = votes_frame([[ROAD, ROAD, UNL], [ROAD, UNL, UNL], [UNL, UNL], [BUILDING, BUILDING, UNL, UNL, ROAD]])
     drop = semantic_consistency(frame)

@@ -71,17 +71,21 @@ def motion_removal(
 ) -> np.ndarray:
     """Drop every observation of points whose majority label (or a tied top label) is dynamic.
 
-    The majority is taken over the point's evidence; only a point with no evidence at all
-    (every keypoint on a class edge) is judged by all its labelled observations.
+    The majority is taken over the point's evidence. A point with no evidence (every keypoint
+    near a class edge, such as a roof line against the sky) whose labels say dynamic is not
+    removed outright: only its dynamic-labelled observations are dropped.
     """
     active = _active_mask(obs, active)
     reliable = active & reliable_votes(obs, evidence.min_boundary_distance if evidence is not None else 0.0)
     by_evidence = label_votes(obs, reliable)
-    dynamic_point = _dynamic_top(by_evidence, dynamic_ids)
+    codes = by_evidence.point_codes
+    drop = active & _dynamic_top(by_evidence, dynamic_ids)[codes]
     if not reliable[active].all():
-        no_evidence = by_evidence.top == 0
-        dynamic_point = np.where(no_evidence, _dynamic_top(label_votes(obs, active), dynamic_ids), dynamic_point)
-    return active & dynamic_point[by_evidence.point_codes]
+        no_evidence = (by_evidence.top == 0) & _dynamic_top(label_votes(obs, active), dynamic_ids)
+        labels = obs["label_id"].to_numpy()
+        dynamic_label = np.isin(labels, np.asarray(list(dynamic_ids), dtype=labels.dtype))
+        drop |= active & no_evidence[codes] & dynamic_label
+    return drop
 
 
 def _dynamic_top(votes: LabelVotes, dynamic_ids: Collection[int]) -> np.ndarray:
