@@ -9,8 +9,8 @@ scene). Every ordered pair is computed (A -> B and B -> A may differ slightly).
 
 **Run score (no ground truth).** From each run's statistics rows, using only the evidence
 that says a run is wrong (measured in bench/bench_precision.py: on correct real models these
-validators flag under 1% of the points, on folded ones the occlusion check flags 15-25% at
-precision 0.9)::
+validators flag about 1% of the points, on the folded square's global runs the occlusion
+check flags 21-25% at precision 0.9)::
 
     score = registered_fraction * (1 - violation_fraction) * (1 - occluded_fraction)
 
@@ -21,7 +21,7 @@ precision 0.9)::
   ``unoccluded`` row) / raw points.
 
 Motion removal is not evidence against a run (it removes correct points on parked cars),
-nor is the reprojection check's point flag (precision 0.2-0.3 on the folded square);
+nor is the reprojection check's point flag (precision 0.1-0.3 on the folded square);
 ``flagged_fraction`` (any validator) is reported beside the score.
 
 A failed run scores 0. A run whose registration verdict suspects mis-registered images (a

@@ -13,6 +13,9 @@ have been made, so the point is erroneous. Here:
   the point lies on: a hit whose triangle plane passes within ``tolerance`` of the point is
   skipped and the ray continues behind it (``max_skips`` times). Without this rule a point
   on a wall seen at a grazing angle would be "occluded" by its own wall.
+* **Carving** (``min_support``, ``validation.occlusion_min_support``): a plane fitted to a
+  facade also spans the recesses and doorways its cameras saw through, so the fitted cells
+  are first carved by the observation rays (:func:`carve`); only what is left occludes.
 * A **point** is flagged when at least ``min_fraction`` of its active observations are
   occluded (``validation.occlusion_min_fraction``), or with ``min_fraction=None`` (the
   report's rule) when any one is; the drop mask holds all active observations of flagged
