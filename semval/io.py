@@ -12,6 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
+import pycolmap
 
 
 class InputError(ValueError):
@@ -41,6 +42,40 @@ def atomic_directory(final: Path):
         shutil.rmtree(old, ignore_errors=True)
     else:
         tmp.rename(final)
+
+
+MODEL_FILES = ("cameras.bin", "images.bin", "points3D.bin")
+
+
+def write_model(rec: pycolmap.Reconstruction, model_dir: Path) -> None:
+    """Write ``rec`` as a COLMAP binary model to ``model_dir`` atomically, read back first.
+
+    pycolmap reports no write error: on a full disk it leaves empty or truncated files. A
+    model that does not read back with the same images, points and observations is a disk
+    error naming ``model_dir``, and the previous model (or none) stays in place.
+    """
+    model_dir = Path(model_dir)
+    with atomic_directory(model_dir) as tmp:
+        rec.write_binary(str(tmp))
+        if _model_counts(tmp) != _counts(rec):
+            free = shutil.disk_usage(tmp).free
+            code = errno.ENOSPC if free < 16 * 2**20 else errno.EIO
+            raise OSError(code, "the COLMAP model written there does not read back" +
+                          (" (No space left on device)" if code == errno.ENOSPC else ""), str(model_dir))
+
+
+def _counts(rec: pycolmap.Reconstruction) -> tuple[int, int, int]:
+    return rec.num_reg_images(), rec.num_points3D(), rec.compute_num_observations()
+
+
+def _model_counts(folder: Path) -> tuple[int, int, int] | None:
+    """Images, points and observations of the model in ``folder``; None if it does not read."""
+    if any(not (folder / name).is_file() or (folder / name).stat().st_size == 0 for name in MODEL_FILES):
+        return None
+    try:
+        return _counts(pycolmap.Reconstruction(str(folder)))
+    except Exception:  # a truncated file: pycolmap raises whatever its reader hits
+        return None
 
 
 def write_image(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:

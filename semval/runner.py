@@ -45,7 +45,8 @@ def _log_to_stderr() -> None:
 # A full or read-only disk is the user's to fix, like bad input: one line, not a traceback.
 DISK_ERRORS = {errno.ENOSPC: "free space there or point the results elsewhere",
                errno.EDQUOT: "free space there or point the results elsewhere",
-               errno.EROFS: "run the workflow in a writable directory"}
+               errno.EROFS: "run the workflow in a writable directory",
+               errno.EIO: "check the disk (free space, errors) and rerun"}
 
 
 def run_stage(log: Path | None, stage: Callable[[], object]) -> int:

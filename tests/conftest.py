@@ -29,6 +29,23 @@ def tiny_scene(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.fixture(scope="session")
+def tiny_database(tiny_scene, tmp_path_factory) -> Path:
+    """The tiny scene's features and verified matches (tests copy it: COLMAP writes to what it opens)."""
+    from semval.sfm.features import FeatureOptions, build_database
+    from semval.synthetic.render import camera_prior, image_names
+    from semval.synthetic.scene import SyntheticOptions
+
+    opts = SyntheticOptions.from_config(TINY_SYNTHETIC)
+    db = tmp_path_factory.mktemp("db") / "database.db"
+    summary = build_database(tiny_scene / "images", image_names(opts), db,
+                             FeatureOptions.from_scene({"max_image_size": 320,
+                                                        "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
+                             threads=2)
+    assert summary["images"] == 12 and summary["verified_pairs"] >= 11
+    return db
+
+
 @pytest.fixture()
 def fresh_copy(tmp_path):
     """Copy a directory into this test's tmp dir (tests never edit session fixtures)."""

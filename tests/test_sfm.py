@@ -9,22 +9,8 @@ from semval.evaluation.cameras import camera_errors
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.mapping import load_model, reconstruct, run_id
 from semval.statistics import statistics_row
-from semval.synthetic.render import camera_prior, image_names
-from semval.synthetic.scene import SyntheticOptions
 
 pytestmark = pytest.mark.slow
-
-
-@pytest.fixture(scope="module")
-def tiny_database(tiny_scene, tmp_path_factory):
-    opts = SyntheticOptions.from_config(TINY_SYNTHETIC)
-    db = tmp_path_factory.mktemp("db") / "database.db"
-    summary = build_database(tiny_scene / "images", image_names(opts), db,
-                             FeatureOptions.from_scene({"max_image_size": 320,
-                                                        "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
-                             threads=2)
-    assert summary["images"] == 12 and summary["verified_pairs"] >= 11
-    return db
 
 
 def _row(model_dir, result):

@@ -47,7 +47,8 @@ def segment_stage(seg_cfg: dict, image_dir: Path, manifest: Path, chunk: int, pl
         raise InputError(f"{manifest}: {len(names)} images need {len(chunks)} chunks, {planned} were "
                          "planned from the config (a video's header undercounts?); set max_frames")
     paths = [Path(image_dir) / n for n in chunks[chunk]] if chunk < len(chunks) else []
-    table = segment_chunk(paths, Path(output_dir), seg_cfg, threads)
+    with atomic_directory(Path(output_dir)) as tmp:  # a failed or killed job leaves no partial chunk
+        table = segment_chunk(paths, tmp, seg_cfg, threads)
     write_table(table, Path(output))
     logger.info("chunk %d: %d images", chunk, len(paths))
     return table

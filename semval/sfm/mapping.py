@@ -14,7 +14,7 @@ import pycolmap
 from tqdm import tqdm
 
 from semval import logger
-from semval.io import InputError, atomic_directory, write_text
+from semval.io import InputError, atomic_directory, write_model, write_text
 
 MAPPERS = ("incremental", "global")
 
@@ -63,6 +63,16 @@ def _global_options(seed: int, threads: int) -> pycolmap.GlobalPipelineOptions:
     return opts
 
 
+SCRATCH_PREFIX = ".mapping-"
+
+
+def _remove_killed_scratch(run_dir: Path) -> None:
+    """A killed mapping job leaves its private database copy behind; a run folder belongs to
+    one job, so whatever scratch is there when the next one starts is a leftover."""
+    for leftover in run_dir.glob(f"{SCRATCH_PREFIX}*"):
+        shutil.rmtree(leftover, ignore_errors=True)
+
+
 def _progress_bar(total: int) -> tqdm:
     """One tick per registered image (the incremental mapper's ``next_image_callback``)."""
     return tqdm(total=total, desc="mapping", unit="image", mininterval=5.0)
@@ -82,7 +92,8 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
     pycolmap.set_random_seed(seed)
     started = time.perf_counter()
     result = RunResult(mapper=mapper, seed=seed, status="failed")
-    with tempfile.TemporaryDirectory(prefix=".mapping-", dir=output.parent) as scratch:
+    _remove_killed_scratch(output.parent)
+    with tempfile.TemporaryDirectory(prefix=SCRATCH_PREFIX, dir=output.parent) as scratch:
         # COLMAP writes to any database it opens (mappers included); each run works on a
         # private copy so the scene's shared database and its timestamp stay untouched.
         private_db = Path(scratch) / "database.db"
@@ -103,13 +114,15 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
             result.reason = f"COLMAP {mapper} mapping raised: {err}".splitlines()[0]
         ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()),
                         reverse=True)
-        with atomic_directory(output) as tmp:
-            if ranked and ranked[0].num_reg_images() > 0:
-                best = ranked[0]
-                best.write_binary(str(tmp))
-                result.status = "ok"
-                result.registered_images = int(best.num_reg_images())
-            elif not result.reason:
+        if ranked and ranked[0].num_reg_images() > 0:
+            best = ranked[0]
+            write_model(best, output)
+            result.status = "ok"
+            result.registered_images = int(best.num_reg_images())
+        else:
+            with atomic_directory(output):
+                pass
+            if not result.reason:
                 result.reason = (f"COLMAP {mapper} mapping registered no images "
                                  f"({total} in the database): too few verified matches between them")
         result.models = len(ranked)

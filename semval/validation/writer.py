@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from semval.io import atomic_directory
+from semval.io import write_model
 from semval.statistics import statistics_row
 from semval.validation.points import effective_drop, flagged_points, point_codes
 from semval.validation.validators import (
@@ -57,12 +57,6 @@ def apply_drop(
     ):
         corrected.delete_observation(image_id, point2D_idx)
     return corrected
-
-
-def write_model(rec: pycolmap.Reconstruction, model_dir: Path) -> None:
-    """Write a COLMAP binary model to ``model_dir`` atomically (temp sibling, then rename)."""
-    with atomic_directory(Path(model_dir)) as tmp:
-        rec.write_binary(tmp)
 
 
 def correct_model(

@@ -1,0 +1,131 @@
+"""Outputs a failed, killed or disk-starved job leaves: nothing partial, and a rerun that works.
+
+pycolmap reports no error when a COLMAP model cannot be written (a full disk leaves empty
+files), so every model is read back before it replaces the previous one.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import pycolmap
+import pytest
+
+from semval.io import write_model
+from semval.semantics.chunks import segment_stage
+from semval.sfm.mapping import load_model, reconstruct
+
+
+class EmptyWriter:
+    """Stands in for a Reconstruction whose files land empty (what a full disk gives)."""
+
+    def write_binary(self, folder: str) -> None:
+        for name in ("cameras.bin", "images.bin", "points3D.bin"):
+            (Path(folder) / name).write_bytes(b"")
+
+    def num_reg_images(self) -> int:
+        return 3
+
+    def num_points3D(self) -> int:
+        return 10
+
+    def compute_num_observations(self) -> int:
+        return 30
+
+
+def test_a_model_that_does_not_read_back_is_an_error_and_the_old_model_stays(tmp_path):
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=8, height=6,
+                                                    params=[5, 5, 4, 3], camera_id=1))
+    write_model(rec, tmp_path / "sparse")
+    before = {p.name: p.read_bytes() for p in (tmp_path / "sparse").iterdir()}
+    with pytest.raises(OSError, match="does not read back") as err:
+        write_model(EmptyWriter(), tmp_path / "sparse")
+    assert err.value.filename == str(tmp_path / "sparse")
+    assert {p.name: p.read_bytes() for p in (tmp_path / "sparse").iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sparse"]  # no temporary left
+
+
+def _mount_tmpfs(where: Path, size: str) -> str | None:
+    if not shutil.which("mount"):
+        return "no mount command"
+    out = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                         capture_output=True, text=True)
+    return None if out.returncode == 0 else (out.stderr.strip() or "mount failed")
+
+
+@pytest.fixture()
+def disk(tmp_path):
+    """A 32 MiB tmpfs (unmounted afterwards); skips where mounting is not permitted."""
+    where = tmp_path / "disk"
+    where.mkdir()
+    problem = _mount_tmpfs(where, "32m")
+    if problem:
+        pytest.skip(f"cannot mount a tmpfs here: {problem}")
+    yield where
+    subprocess.run(["umount", "-l", str(where)], check=False)
+
+
+def _reconstruct_cli(database: Path, images: Path, run_dir: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "semval", "reconstruct", "--database", str(database), "--images", str(images),
+         "--output", str(run_dir / "sparse"), "--result", str(run_dir / "reconstruction.json"),
+         "--mapper", "incremental", "--seed", "0", "--threads", "1"],
+        capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_a_full_disk_during_reconstruct_is_one_line_and_a_rerun_after_freeing_space_is_valid(
+        tiny_scene, tiny_database, disk):
+    run_dir = disk / "run"
+    run_dir.mkdir()
+    # Leave room for the run's private database copy, not for the model written after it.
+    free = shutil.disk_usage(disk).free
+    room = tiny_database.stat().st_size + 64 * 1024
+    (disk / "filler").write_bytes(b"\0" * (free - room))
+    out = _reconstruct_cli(tiny_database, tiny_scene / "images", run_dir)
+    assert out.returncode == 2, out.stderr[-3000:]
+    errors = [line for line in out.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "sparse" in errors[0] and "No space left" in errors[0], out.stderr[-3000:]
+    assert "Traceback" not in out.stderr
+    assert sorted(p.name for p in run_dir.iterdir()) == []  # no model, no scratch, no temporaries
+
+    (disk / "filler").unlink()
+    again = _reconstruct_cli(tiny_database, tiny_scene / "images", run_dir)
+    assert again.returncode == 0, again.stderr[-3000:]
+    model = load_model(run_dir / "sparse")
+    assert model is not None and model.num_reg_images() >= 10 and model.num_points3D() > 100
+    assert sorted(p.name for p in run_dir.iterdir()) == ["reconstruction.json", "sparse"]
+
+
+@pytest.mark.slow
+def test_a_killed_runs_scratch_database_is_removed_by_the_next_run(tiny_scene, tiny_database, tmp_path):
+    leftover = tmp_path / ".mapping-killed"
+    leftover.mkdir()
+    shutil.copyfile(tiny_database, leftover / "database.db")
+    result = reconstruct(tiny_database, tiny_scene / "images", tmp_path / "sparse", "incremental", 0, threads=1)
+    assert result.status == "ok"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sparse"]
+
+
+def test_a_failed_segment_job_leaves_no_partial_chunk(tmp_path):
+    images, masks = tmp_path / "images", tmp_path / "masks"
+    images.mkdir()
+    masks.mkdir()
+    for name in ("a.png", "b.png"):
+        cv2.imwrite(str(images / name), np.zeros((6, 8, 3), np.uint8))
+    cv2.imwrite(str(masks / "a.png"), np.full((6, 8), 2, np.uint8))  # b has no mask: the job fails
+    pd.DataFrame({"name": ["a.png", "b.png"], "width": 8, "height": 6, "sha1": "x"}).to_csv(
+        tmp_path / "manifest.csv", index=False)
+    chunk = tmp_path / "segmentation" / "chunk-0000"
+    with pytest.raises(Exception, match="b"):
+        segment_stage({"masks": str(masks), "classes": "cityscapes", "chunk_size": 2}, images,
+                      tmp_path / "manifest.csv", 0, 1, chunk, tmp_path / "segmentation" / "chunk-0000.parquet", 1)
+    assert not chunk.exists() and not (tmp_path / "segmentation" / "chunk-0000.parquet").exists()
+    assert not list((tmp_path / "segmentation").glob(".chunk-0000*"))
