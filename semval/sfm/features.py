@@ -12,6 +12,9 @@ from semval import logger
 from semval.config import options_from_config
 from semval.io import atomic_file, write_text
 
+# single_camera -> COLMAP's camera mode (AUTO: a new camera where the image size changes)
+CAMERA_MODE = {True: pycolmap.CameraMode.SINGLE, False: pycolmap.CameraMode.AUTO}
+
 
 @dataclass(frozen=True)
 class FeatureOptions:
@@ -23,6 +26,7 @@ class FeatureOptions:
     matching: str  # exhaustive | sequential
     overlap: int  # sequential matching: neighbours per image
     camera_params: str  # known intrinsics in the camera model's order ("" = from EXIF/guess)
+    single_camera: bool  # one camera for all images; false: a camera per image size
 
     @classmethod
     def from_scene(cls, scene_cfg: dict | None = None) -> FeatureOptions:
@@ -32,7 +36,11 @@ class FeatureOptions:
 
 def build_database(image_dir: Path, image_names: list[str], database: Path,
                    opts: FeatureOptions, threads: int) -> dict:
-    """Extract SIFT features (one shared camera) and match them; write ``database`` atomically.
+    """Extract SIFT features and match them; write ``database`` atomically.
+
+    With ``single_camera`` all images share one camera (COLMAP drops an image of another
+    size); without, COLMAP starts a new camera wherever the image size (or EXIF focal
+    length) changes from the previous image, so every size has its own intrinsics.
 
     Matching is done once per scene and shared by every run of it. Extraction runs on one
     thread and two-view verification is seeded: measured here, multi-threaded CPU extraction
@@ -51,7 +59,7 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
         extraction.use_gpu = False
         extraction.sift.max_num_features = opts.max_num_features
         pycolmap.extract_features(tmp, image_dir, image_names=image_names,
-                                  camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                                  camera_mode=CAMERA_MODE[opts.single_camera], reader_options=reader,
                                   extraction_options=extraction, device=pycolmap.Device.cpu)
         extracted = time.perf_counter()
         matching = pycolmap.FeatureMatchingOptions()
