@@ -26,7 +26,7 @@ from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.registration.repair import repair_stage  # noqa: E402
 from semval.registration.verdict import RegistrationOptions, gt_scores, judge, write_verdict  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
-from semval.sfm.mapping import load_model, reconstruct, write_run_result  # noqa: E402
+from semval.sfm.mapping import MappingOptions, load_model, reconstruct, write_run_result  # noqa: E402
 from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
 from semval.synthetic.scene import SyntheticOptions  # noqa: E402
 
@@ -61,7 +61,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     start = time.perf_counter()
     result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, repaired / "sparse",
                           repaired / "reconstruction.json", repaired / "repair.parquet", repaired / "database.db",
-                          threads, REGISTRATION)
+                          threads, REGISTRATION, MappingOptions.from_config())
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]
     scores = gt_scores(verdict.images)

@@ -41,10 +41,10 @@ def cmd_features(args) -> None:
 
 
 def cmd_reconstruct(args) -> None:
-    from semval.sfm.mapping import reconstruct_stage
+    from semval.sfm.mapping import MappingOptions, reconstruct_stage
 
     reconstruct_stage(args.database, args.images, args.output, args.result, args.mapper,
-                      args.seed, args.threads)
+                      args.seed, args.threads, MappingOptions.from_config(_json(args.options)))
 
 
 def cmd_gate(args) -> None:
@@ -103,10 +103,11 @@ def cmd_registration(args) -> None:
 def cmd_repair(args) -> None:
     from semval.registration.repair import repair_stage
     from semval.registration.verdict import RegistrationOptions
+    from semval.sfm.mapping import MappingOptions
 
     repair_stage(args.database, args.images, args.model, args.result, args.registration, args.pairs, args.groups,
                  args.output, args.output_result, args.table, args.output_database, args.threads,
-                 RegistrationOptions.from_config(_json(args.options)))
+                 RegistrationOptions.from_config(_json(args.options)), MappingOptions.from_config(_json(args.mapping)))
 
 
 def cmd_statistics(args) -> None:
@@ -184,6 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mapper", required=True)
     p.add_argument("--seed", type=int, required=True)
     p.add_argument("--threads", type=int, required=True)
+    p.add_argument("--options", default="{}", help=f"`mapping:`, {block}")
 
     p = stage("gate", cmd_gate, "semantic match gating of a scene's database")
     p.add_argument("--scene", required=True)
@@ -273,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--table", type=Path, required=True, help="repair.parquet: removed pairs and why")
     p.add_argument("--output-database", type=Path, required=True)
     p.add_argument("--threads", type=int, required=True)
+    p.add_argument("--mapping", default="{}", help=f"`mapping:`, {block}")
 
     p = stage("statistics", cmd_statistics, "the run's statistics table")
     p.add_argument("--scene", required=True)

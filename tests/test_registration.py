@@ -67,7 +67,7 @@ def _judge_and_repair(scene, database, run, tmp):
     from semval.evaluation.cameras import camera_errors
     from semval.registration.repair import repair_stage
     from semval.registration.verdict import RegistrationOptions, judge, write_verdict
-    from semval.sfm.mapping import load_model
+    from semval.sfm.mapping import MappingOptions, load_model
 
     options = RegistrationOptions.from_config()
     gt = pycolmap.Reconstruction(str(scene / "gt_sparse"))
@@ -78,7 +78,7 @@ def _judge_and_repair(scene, database, run, tmp):
     repaired = tmp / "repaired"
     result = repair_stage(database, scene / "images", run / "sparse", run / "reconstruction.json", *files,
                           repaired / "sparse", repaired / "reconstruction.json", repaired / "repair.parquet",
-                          repaired / "database.db", 1, options)
+                          repaired / "database.db", 1, options, MappingOptions.from_config())
     within = {name: camera_errors(load_model(path), gt, 0.05)[1]["fraction_within"]
               for name, path in (("raw", run / "sparse"), ("repaired", repaired / "sparse"))}
     return verdict, result, within, pd.read_parquet(repaired / "repair.parquet")

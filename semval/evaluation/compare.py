@@ -136,7 +136,7 @@ def rank_runs(statistics: pd.DataFrame, scene_images: int | None, gt_best_tolera
         status = raw.status.iloc[0] if len(raw) else "failed"
         registered = _stage_value(stats, run, "raw", "registered_images")
         points = _stage_value(stats, run, "raw", "points")
-        ok = status == "ok" and points > 0 and scene_images > 0
+        ok = status in ("ok", "partial") and points > 0 and scene_images > 0
         registered_fraction = registered / scene_images if ok else 0.0
         flagged = _stage_value(stats, run, "validated", "violation_points") / points if ok else np.nan
         violation = _stage_value(stats, run, "consistent", "violation_points") / points if ok else np.nan

@@ -33,7 +33,7 @@ from semval.registration.verdict import (
     read_pairs,
     read_verdict,
 )
-from semval.sfm.mapping import load_model, read_run_result, reconstruct, write_run_result
+from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
 
 REPAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inliers", "agree_raw",
                   "agree_corrected", "same_group", "reason")
@@ -110,7 +110,8 @@ def edit_database(database: Path, out: Path, removed: pd.DataFrame) -> int:
 
 def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
                  registration_pairs: Path, registration_groups: Path, output_model: Path, output_result: Path,
-                 output_table: Path, output_database: Path, threads: int, options: RegistrationOptions):
+                 output_table: Path, output_database: Path, threads: int, options: RegistrationOptions,
+                 mapping: MappingOptions):
     """The repair stage: ``{run}-repaired``, mapped with the run's mapper and seed from a copy of
     its database without the pairs the verdict blames, or the raw model copied when it blames none."""
     base = read_run_result(base_result)
@@ -126,7 +127,7 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
         result = replace(base, repair="nothing to repair (one consistent image group): raw model copied")
     else:
         left = edit_database(database, output_database, removed)
-        result = reconstruct(output_database, image_dir, output_model, base.mapper, base.seed, threads)
+        result = reconstruct(output_database, image_dir, output_model, base.mapper, base.seed, threads, mapping)
         result.repair = (f"{len(removed)} verified pairs the verdict blames removed ({left} left), "
                          f"re-mapped with the {base.mapper} mapper and seed {base.seed}")
     write_run_result(result, output_result)

@@ -3,8 +3,10 @@ pycolmap, its model and its ``reconstruction.json``."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
+import sqlite3
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -14,6 +16,7 @@ import pycolmap
 from tqdm import tqdm
 
 from semval import logger
+from semval.config import options_from_config
 from semval.io import InputError, atomic_directory, write_model, write_text
 
 MAPPERS = ("incremental", "global")
@@ -25,7 +28,7 @@ class RunResult:
 
     mapper: str
     seed: int
-    status: str  # ok | failed
+    status: str  # ok | partial (fewer than mapping.min_registered_fraction registered) | failed
     reason: str = ""
     models: int = 0
     other_models: int = 0
@@ -33,6 +36,27 @@ class RunResult:
     registered_images: int = 0
     seconds: float = 0.0
     repair: str = ""  # a repaired run: what was done (pairs removed and re-mapped, or copied)
+    retry: str = ""  # the incremental mapper's second try with relaxed initialisation, if made
+
+
+@dataclass(frozen=True)
+class MappingOptions:
+    """The config's ``mapping`` block (defaults and their measured reasons: the schema)."""
+
+    min_registered_fraction: float
+    retry_init_min_tri_angle: float
+    retry_init_min_num_inliers: int
+    retry_abs_pose_min_num_inliers: int
+    retry_init_max_forward_motion: float
+
+    @classmethod
+    def from_config(cls, block: dict | None = None) -> MappingOptions:
+        return options_from_config(cls, "mapping", block)
+
+    def relaxed(self) -> str:
+        return (f"init_min_tri_angle {self.retry_init_min_tri_angle:g}, init_min_num_inliers "
+                f"{self.retry_init_min_num_inliers}, abs_pose_min_num_inliers {self.retry_abs_pose_min_num_inliers}, "
+                f"init_max_forward_motion {self.retry_init_max_forward_motion:g}")
 
 
 def run_id(mapper: str, seed: int, gating: str | None = None) -> str:
@@ -40,13 +64,19 @@ def run_id(mapper: str, seed: int, gating: str | None = None) -> str:
     return f"{mapper}-seed{seed}" + (f"-{gating}" if gating and gating != "none" else "")
 
 
-def _incremental_options(seed: int, threads: int) -> pycolmap.IncrementalPipelineOptions:
+def _incremental_options(seed: int, threads: int, relaxed: MappingOptions | None = None
+                         ) -> pycolmap.IncrementalPipelineOptions:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.random_seed = seed
     opts.num_threads = threads
     opts.mapper.random_seed = seed
     opts.mapper.num_threads = threads
     opts.triangulation.random_seed = seed
+    if relaxed is not None:
+        opts.mapper.init_min_tri_angle = relaxed.retry_init_min_tri_angle
+        opts.mapper.init_min_num_inliers = relaxed.retry_init_min_num_inliers
+        opts.mapper.abs_pose_min_num_inliers = relaxed.retry_abs_pose_min_num_inliers
+        opts.mapper.init_max_forward_motion = relaxed.retry_init_max_forward_motion
     return opts
 
 
@@ -79,57 +109,90 @@ def _progress_bar(total: int) -> tqdm:
 
 
 def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed: int,
-                threads: int) -> RunResult:
+                threads: int, options: MappingOptions | None = None) -> RunResult:
     """Run one seeded mapping; keep the largest model in ``output`` (COLMAP binary).
 
     A run that registers nothing still succeeds as a job: ``output`` is left empty and the
-    result says ``failed`` and why, so the rest of the workflow completes.
+    result says ``failed`` and why, so the rest of the workflow completes. An incremental run
+    that registers fewer than ``options.min_registered_fraction`` of the images is tried
+    once more with relaxed initialisation (a forward street walk has no wide-angle initial
+    pair) and the larger model kept; still below it, the run is ``partial``.
     """
     if mapper not in MAPPERS:
         raise InputError(f"runs.mappers: unknown mapper '{mapper}'; use one of {', '.join(MAPPERS)}")
+    options = options or MappingOptions.from_config()
     output = Path(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    pycolmap.set_random_seed(seed)
     started = time.perf_counter()
     result = RunResult(mapper=mapper, seed=seed, status="failed")
     _remove_killed_scratch(output.parent)
     with tempfile.TemporaryDirectory(prefix=SCRATCH_PREFIX, dir=output.parent) as scratch:
-        # COLMAP writes to any database it opens (mappers included); each run works on a
-        # private copy so the scene's shared database and its timestamp stay untouched.
-        private_db = Path(scratch) / "database.db"
-        shutil.copyfile(database, private_db)
-        with pycolmap.Database.open(str(private_db)) as db:
-            total = int(db.num_images())
-        try:
-            if mapper == "incremental":
-                with _progress_bar(total) as bar:
-                    models = pycolmap.incremental_mapping(
-                        private_db, image_dir, scratch, options=_incremental_options(seed, threads),
-                        next_image_callback=bar.update)
-            else:
-                models = pycolmap.global_mapping(private_db, image_dir, scratch,
-                                                 options=_global_options(seed, threads))
-        except RuntimeError as err:  # COLMAP gives up (e.g. no initial pair) by raising
-            models = {}
-            result.reason = f"COLMAP {mapper} mapping raised: {err}".splitlines()[0]
-        ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()),
-                        reverse=True)
+        total = _image_count(database)
+        opts = _incremental_options(seed, threads) if mapper == "incremental" else _global_options(seed, threads)
+        ranked, reason = _map(database, image_dir, Path(scratch) / "first", mapper, seed, opts, total)
+        needed = options.min_registered_fraction * total
+        if mapper == "incremental" and _registered(ranked) < needed:
+            retried, retry_reason = _map(database, image_dir, Path(scratch) / "retry", mapper, seed,
+                                         _incremental_options(seed, threads, options), total)
+            result.retry = (f"the default initialisation registered {_registered(ranked)} of {total} images; "
+                            f"retried with {options.relaxed()}: {_registered(retried)}")
+            logger.warning("%s seed %d: %s", mapper, seed, result.retry)
+            if _registered(retried) > _registered(ranked):
+                ranked, reason = retried, retry_reason
         if ranked and ranked[0].num_reg_images() > 0:
             best = ranked[0]
             write_model(best, output)
-            result.status = "ok"
             result.registered_images = int(best.num_reg_images())
+            result.status = "ok" if result.registered_images >= needed else "partial"
+            if result.status == "partial":
+                result.reason = (f"registered {result.registered_images} of {total} images (fewer than "
+                                 f"mapping.min_registered_fraction {options.min_registered_fraction:g})")
         else:
             with atomic_directory(output):
                 pass
-            if not result.reason:
-                result.reason = (f"COLMAP {mapper} mapping registered no images "
-                                 f"({total} in the database): too few verified matches between them")
+            result.reason = reason or (f"COLMAP {mapper} mapping registered no images "
+                                       f"({total} in the database): too few verified matches between them")
         result.models = len(ranked)
         result.other_models = max(len(ranked) - 1, 0)
         result.other_model_sizes = [int(r.num_reg_images()) for r in ranked[1:]]
     result.seconds = round(time.perf_counter() - started, 3)
     return result
+
+
+def _map(database: Path, image_dir: Path, folder: Path, mapper: str, seed: int, opts, total: int
+         ) -> tuple[list[pycolmap.Reconstruction], str]:
+    """One mapping attempt in ``folder``: its models, largest first, and why it failed if it did.
+
+    COLMAP writes to any database it opens (mappers included), so each attempt works on a
+    private copy: the scene's shared database and its timestamp stay untouched.
+    """
+    folder.mkdir()
+    private_db = folder / "database.db"
+    shutil.copyfile(database, private_db)
+    pycolmap.set_random_seed(seed)
+    reason = ""
+    try:
+        if mapper == "incremental":
+            with _progress_bar(total) as bar:
+                models = pycolmap.incremental_mapping(private_db, image_dir, folder, options=opts,
+                                                      next_image_callback=bar.update)
+        else:
+            models = pycolmap.global_mapping(private_db, image_dir, folder, options=opts)
+    except RuntimeError as err:  # COLMAP gives up (e.g. no initial pair) by raising
+        models = {}
+        reason = f"COLMAP {mapper} mapping raised: {err}".splitlines()[0]
+    ranked = sorted(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()), reverse=True)
+    return ranked, reason
+
+
+def _image_count(database: Path) -> int:
+    """Images in the scene's database, read with SQLite read-only (COLMAP writes to what it opens)."""
+    with contextlib.closing(sqlite3.connect(f"file:{Path(database).resolve()}?mode=ro", uri=True)) as db:
+        return int(db.execute("SELECT COUNT(*) FROM images").fetchone()[0])
+
+
+def _registered(ranked: list[pycolmap.Reconstruction]) -> int:
+    return int(ranked[0].num_reg_images()) if ranked else 0
 
 
 def write_run_result(result: RunResult, path: Path) -> None:
@@ -149,9 +212,9 @@ def load_model(path: Path) -> pycolmap.Reconstruction | None:
 
 
 def reconstruct_stage(database: Path, image_dir: Path, output: Path, result_path: Path,
-                      mapper: str, seed: int, threads: int) -> RunResult:
+                      mapper: str, seed: int, threads: int, options: MappingOptions) -> RunResult:
     """The reconstruct stage: one run's model and its ``reconstruction.json``."""
-    result = reconstruct(database, image_dir, output, mapper, seed, threads)
+    result = reconstruct(database, image_dir, output, mapper, seed, threads, options)
     write_run_result(result, result_path)
     logger.info("%s seed %d: %s %s", mapper, seed, result.status, result.reason)
     return result

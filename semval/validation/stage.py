@@ -140,6 +140,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
         write_table(frame, outputs.rows)
         return frame
 
+    fields["status"] = result.status  # a partial run's stages are partial too
     classes, groups = SegmentationConfig.from_mapping(seg_cfg or {}).label_space()
     labels = label_loader(Path(labels_dir))
     partition = group_partition(classes, groups)

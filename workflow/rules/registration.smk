@@ -53,6 +53,7 @@ rule repair:
         base=alternatives(MAPPED_RUNS),
     params:
         options=block_json("registration"),
+        mapping=block_json("mapping"),
     log:
         "results/{scene}/logs/repair-{base}.log",
     benchmark:
@@ -68,4 +69,4 @@ rule repair:
         " --model {input.model} --result {input.result} --registration {input.registration}"
         " --pairs {input.pairs} --groups {input.groups} --options {params.options:q}"
         " --output {output.model} --output-result {output.result} --table {output.table}"
-        " --output-database {output.database} --threads {threads}"
+        " --output-database {output.database} --threads {threads} --mapping {params.mapping:q}"

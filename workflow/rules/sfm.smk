@@ -83,6 +83,7 @@ rule reconstruct:
     params:
         mapper=lambda wc: RUNS[wc.run]["mapper"],
         seed=lambda wc: RUNS[wc.run]["seed"],
+        options=block_json("mapping"),
     log:
         "results/{scene}/logs/reconstruct-{run}.log",
     benchmark:
@@ -96,4 +97,4 @@ rule reconstruct:
     shell:
         "semval --log {log} reconstruct --database {input.database} --images {input.images}"
         " --output {output.model} --result {output.result} --mapper {params.mapper}"
-        " --seed {params.seed} --threads {threads}"
+        " --seed {params.seed} --threads {threads} --options {params.options:q}"

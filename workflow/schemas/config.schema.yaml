@@ -49,6 +49,46 @@ properties:
           verdict finds one consistent image group is copied, not re-mapped (README, Folds)
         type: boolean
         default: true
+  mapping:
+    description: >
+      when a run counts as partial, and the incremental mapper's second try. Measured on CamVid
+      0016E5 (every 4th frame: a 26-frame street walk, sequential matching), COLMAP's default
+      initialisation registered 2 and 0 images (seeds 0 and 1: "no good initial image pair");
+      with the relaxed values below, 26 of 26 (README, What the workflow does)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      min_registered_fraction:
+        description: >
+          a run that registers fewer than this share of the scene's images is status partial
+          (the reason says how many), and an incremental run first retries with relaxed
+          initialisation
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.5
+      retry_init_min_tri_angle:
+        description: degrees; COLMAP's init_min_tri_angle for the retry (its default 16)
+        type: number
+        exclusiveMinimum: 0
+        default: 4.0
+      retry_init_min_num_inliers:
+        description: COLMAP's init_min_num_inliers for the retry (its default 100)
+        type: integer
+        minimum: 1
+        default: 30
+      retry_abs_pose_min_num_inliers:
+        description: COLMAP's abs_pose_min_num_inliers for the retry (its default 30)
+        type: integer
+        minimum: 1
+        default: 15
+      retry_init_max_forward_motion:
+        description: COLMAP's init_max_forward_motion for the retry (its default 0.95); near 1 accepts a forward walk's pairs
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.99
   gating:
     description: semantic match gating before mapping (runs.gating semantic)
     type: object
