@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import glob
+import hashlib
 import os
 import shutil
 from pathlib import Path
@@ -42,6 +43,29 @@ def atomic_directory(final: Path):
         shutil.rmtree(old, ignore_errors=True)
     else:
         tmp.rename(final)
+
+
+def source_files(paths) -> list[str]:
+    """Every file under ``paths``: files as given, folders listed recursively (hidden files
+    left out), missing paths dropped so that the stage reading them reports them in one line."""
+    files = []
+    for path in map(Path, paths):
+        if path.is_file():
+            files.append(str(path))
+        elif path.is_dir():
+            files += sorted(str(f) for f in path.rglob("*")
+                            if f.is_file() and not any(part.startswith(".") for part in f.relative_to(path).parts))
+    return files
+
+
+def source_fingerprint(paths) -> str:
+    """A digest of the name, size and modification time of every file under ``paths``, so any
+    change to a source (a file replaced by an older copy too) changes it."""
+    digest = hashlib.sha1()
+    for name in source_files(paths):
+        stat = os.stat(name)
+        digest.update(f"{name}\0{stat.st_size}\0{stat.st_mtime_ns}\n".encode())
+    return digest.hexdigest()
 
 
 MODEL_FILES = ("cameras.bin", "images.bin", "points3D.bin")

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from snakemake_interface_executor_plugins.settings import DeploymentMethod
 
+from semval.io import source_fingerprint, source_files
 from semval.sfm.ingest import image_count_hint
 from semval.sfm.mapping import run_id
 
@@ -184,3 +185,23 @@ def gated_files(name):
 def registration_ground_truth(wildcards):
     """--ground-truth for scenes that have it (the verdict's table then gains the GT columns)."""
     return f"--ground-truth {ground_truth_model(wildcards)}" if has_ground_truth(wildcards.scene) else ""
+
+
+def user_sources(paths):
+    """The paths the user gave (image folder, video, masks, ground truth), not the workflow's
+    own outputs under results/."""
+    paths = [paths] if isinstance(paths, str) else list(paths)
+    return [p for p in paths if not str(p).startswith("results/")]
+
+
+def source_inputs(paths):
+    """A stage's inputs with the user's sources as the files in them, so a changed, added or
+    removed file reruns it (a folder's own mtime changes only when a file is added)."""
+    paths = [paths] if isinstance(paths, str) else list(paths)
+    user = user_sources(paths)
+    return [p for p in paths if p not in user] + source_files(user)
+
+
+def scene_sources(wildcards):
+    scene = scene_config(wildcards.scene)
+    return [scene[key] for key in ("images", "video") if scene.get(key)]

@@ -11,11 +11,12 @@ rule score_run:
         model="results/{scene}/runs/{run}/sparse",
         observations=rules.validate.output.observations,
         stages=rules.validate.output.rows,
-        ground_truth=scored_ground_truth,
+        ground_truth=lambda wc: source_inputs(scored_ground_truth(wc)),
     output:
         "results/{scene}/runs/{run}/scoring.parquet",
     params:
         ground_truth=ground_truth_model,
+        ground_truth_files=lambda wc: source_fingerprint(user_sources(scored_ground_truth(wc))),
         options=block_json("evaluation"),
     log:
         "results/{scene}/logs/score-{run}.log",

@@ -8,7 +8,7 @@ rule registration:
         model="results/{scene}/runs/{run}/sparse",
         reprojection=rules.validate.output.reprojection_images,
         observations=rules.validate.output.observations,
-        ground_truth=lambda wc: ground_truth_input(wc) if has_ground_truth(wc.scene) else [],
+        ground_truth=lambda wc: source_inputs(ground_truth_input(wc)) if has_ground_truth(wc.scene) else [],
     output:
         table="results/{scene}/runs/{run}/registration.parquet",
         pairs="results/{scene}/runs/{run}/registration_pairs.parquet",
@@ -17,6 +17,7 @@ rule registration:
         options=block_json("registration"),
         evaluation=block_json("evaluation"),
         ground_truth=registration_ground_truth,
+        ground_truth_files=lambda wc: source_fingerprint(user_sources(ground_truth_input(wc))),
     log:
         "results/{scene}/logs/registration-{run}.log",
     benchmark:

@@ -6,13 +6,14 @@ rule segment:
         images=rules.ingest.output.images,
         manifest=rules.ingest.output.manifest,
         synthetic=synthetic_dir,
-        label_source=lambda wc: label_source_files(wc.scene),
+        label_source=lambda wc: source_inputs(label_source_files(wc.scene)),
     output:
         table="results/{scene}/segmentation/chunk-{chunk}.parquet",
         maps=directory("results/{scene}/segmentation/chunk-{chunk}"),
     wildcard_constraints:
         chunk=r"\d{4}",
     params:
+        label_source=lambda wc: source_fingerprint(user_sources(label_source_files(wc.scene))),
         segmentation=segmentation_json,
         chunk=lambda wc: int(wc.chunk),
         chunks=lambda wc: planned_chunks(wc.scene),

@@ -23,10 +23,13 @@ rule synthesize:
 rule ingest:
     input:
         synthetic=synthetic_dir,
+        sources=lambda wc: source_inputs(scene_sources(wc)),
     output:
         images=directory("results/{scene}/images"),
         manifest="results/{scene}/manifest.csv",
     params:
+        # names, sizes and mtimes of the source files: a file replaced by an older copy reruns too
+        sources=lambda wc: source_fingerprint(scene_sources(wc)),
         scene_config=scene_json,
         synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
     log:
