@@ -129,3 +129,27 @@ def test_a_failed_segment_job_leaves_no_partial_chunk(tmp_path):
                       tmp_path / "manifest.csv", 0, 1, chunk, tmp_path / "segmentation" / "chunk-0000.parquet", 1)
     assert not chunk.exists() and not (tmp_path / "segmentation" / "chunk-0000.parquet").exists()
     assert not list((tmp_path / "segmentation").glob(".chunk-0000*"))
+
+
+@pytest.mark.slow
+def test_a_full_disk_during_feature_extraction_is_one_line_and_leaves_no_database(tiny_scene, disk, tmp_path):
+    """COLMAP aborts the process when SQLite reports a full disk; the stage runs it in a
+    child, so the user gets one line, and no half-written database or its -wal file stays."""
+    names = sorted(p.name for p in (tiny_scene / "images").iterdir())
+    pd.DataFrame({"name": names, "width": 320, "height": 240, "sha1": "x"}).to_csv(tmp_path / "m.csv", index=False)
+    free = shutil.disk_usage(disk).free
+    (disk / "filler").write_bytes(b"\0" * (free - 300 * 1024))
+    command = [sys.executable, "-m", "semval", "--log", str(tmp_path / "features.log"), "features", "--scene", "s",
+               "--scene-config", '{"max_image_size": 320}', "--images", str(tiny_scene / "images"),
+               "--manifest", str(tmp_path / "m.csv"), "--database", str(disk / "database.db"),
+               "--summary", str(disk / "features.json"), "--threads", "2"]
+    out = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 2, out.stderr[-3000:]
+    assert out.stderr.strip().splitlines() == [
+        f"error: {disk / 'database.db'}: No space left on device (COLMAP aborted writing the database); "
+        "free space there or point the results elsewhere"]
+    assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+    (disk / "filler").unlink()
+    assert subprocess.run(command, capture_output=True, text=True, timeout=600).returncode == 0
+    with pycolmap.Database.open(str(disk / "database.db")) as db:
+        assert db.num_images() == len(names)

@@ -1,8 +1,13 @@
 """The features stage: SIFT features and matching of a scene into its COLMAP database."""
 from __future__ import annotations
 
+import errno
 import json
+import multiprocessing
+import shutil
 import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -47,46 +52,65 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
     gave different keypoints for the same images and unseeded RANSAC different inlier counts
     (3592-3616 on the tiny test scene), so two runs of one config gave different tables.
     Matching itself keeps ``threads`` (seeded, it gave identical databases).
+
+    COLMAP aborts the process when a database write fails (a full disk), so the work runs in
+    a child process: its death becomes one line naming the database, and the partial
+    database is removed.
     """
+    with (atomic_file(Path(database)) as tmp,
+          ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool):
+        try:
+            return pool.submit(_extract_and_match, tmp, image_dir, image_names, opts, threads).result()
+        except BrokenProcessPool:
+            raise _colmap_died(Path(database), tmp) from None
+
+
+def _colmap_died(database: Path, tmp: Path) -> OSError:
+    """Why COLMAP died writing ``database``: a full disk (the usual cause), or an I/O error."""
+    if shutil.disk_usage(tmp.parent).free < 64 * 2**20:
+        return OSError(errno.ENOSPC, "No space left on device (COLMAP aborted writing the database)", str(database))
+    return OSError(errno.EIO, "COLMAP aborted writing the database (see the log)", str(database))
+
+
+def _extract_and_match(database: Path, image_dir: Path, image_names: list[str], opts: FeatureOptions,
+                       threads: int) -> dict:
     started = time.perf_counter()
-    with atomic_file(Path(database)) as tmp:
-        reader = pycolmap.ImageReaderOptions()
-        reader.camera_model = opts.camera_model
-        reader.camera_params = opts.camera_params
-        extraction = pycolmap.FeatureExtractionOptions()
-        extraction.max_image_size = opts.max_image_size
-        extraction.num_threads = 1
-        extraction.use_gpu = False
-        extraction.sift.max_num_features = opts.max_num_features
-        pycolmap.extract_features(tmp, image_dir, image_names=image_names,
-                                  camera_mode=CAMERA_MODE[opts.single_camera], reader_options=reader,
-                                  extraction_options=extraction, device=pycolmap.Device.cpu)
-        extracted = time.perf_counter()
-        matching = pycolmap.FeatureMatchingOptions()
-        matching.num_threads = threads
-        matching.use_gpu = False
-        verification = pycolmap.TwoViewGeometryOptions()
-        verification.ransac.random_seed = 0
-        if opts.matching == "sequential":
-            pairing = pycolmap.SequentialPairingOptions()
-            pairing.overlap = opts.overlap
-            pairing.num_threads = threads
-            pycolmap.match_sequential(tmp, matching_options=matching, pairing_options=pairing,
-                                      verification_options=verification, device=pycolmap.Device.cpu)
-        else:
-            pycolmap.match_exhaustive(tmp, matching_options=matching, verification_options=verification,
-                                      device=pycolmap.Device.cpu)
-        with pycolmap.Database.open(str(tmp)) as db:
-            summary = {
-                "images": int(db.num_images()),
-                "keypoints": int(db.num_keypoints()),
-                "matched_pairs": int(db.num_matched_image_pairs()),
-                "verified_pairs": int(db.num_verified_image_pairs()),
-                "inlier_matches": int(db.num_inlier_matches()),
-                "extraction_seconds": round(extracted - started, 3),
-                "matching_seconds": round(time.perf_counter() - extracted, 3),
-            }
-    return summary
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = opts.camera_model
+    reader.camera_params = opts.camera_params
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.max_image_size = opts.max_image_size
+    extraction.num_threads = 1
+    extraction.use_gpu = False
+    extraction.sift.max_num_features = opts.max_num_features
+    pycolmap.extract_features(database, image_dir, image_names=image_names,
+                              camera_mode=CAMERA_MODE[opts.single_camera], reader_options=reader,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+    extracted = time.perf_counter()
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = threads
+    matching.use_gpu = False
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = 0
+    if opts.matching == "sequential":
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = opts.overlap
+        pairing.num_threads = threads
+        pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
+                                  verification_options=verification, device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.cpu)
+    with pycolmap.Database.open(str(database)) as db:
+        return {
+            "images": int(db.num_images()),
+            "keypoints": int(db.num_keypoints()),
+            "matched_pairs": int(db.num_matched_image_pairs()),
+            "verified_pairs": int(db.num_verified_image_pairs()),
+            "inlier_matches": int(db.num_inlier_matches()),
+            "extraction_seconds": round(extracted - started, 3),
+            "matching_seconds": round(time.perf_counter() - extracted, 3),
+        }
 
 
 def features_stage(scene: str, scene_cfg: dict, image_dir: Path, manifest: Path, database: Path,
