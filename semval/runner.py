@@ -42,6 +42,18 @@ def _log_to_stderr() -> None:
     logger.setLevel(logging.INFO)
 
 
+class _TerminalWarnings(logging.Handler):
+    """Warnings mean changed results (images skipped, fewer frames, a mapping retried): one
+    line each on the terminal too, not only in the log."""
+
+    def __init__(self, terminal: int):
+        super().__init__(logging.WARNING)
+        self.terminal = terminal
+
+    def emit(self, record: logging.LogRecord) -> None:
+        os.write(self.terminal, f"warning: {record.getMessage()}\n".encode())
+
+
 # A full or read-only disk is the user's to fix, like bad input: one line, not a traceback.
 DISK_ERRORS = {errno.ENOSPC: "free space there or point the results elsewhere",
                errno.EDQUOT: "free space there or point the results elsewhere",
@@ -56,6 +68,8 @@ def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
     """
     terminal = _redirect_output(log)
     _log_to_stderr()
+    if log is not None:
+        logger.addHandler(_TerminalWarnings(terminal))
     try:
         stage()
     except (InputError, OSError) as err:
