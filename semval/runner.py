@@ -61,6 +61,26 @@ DISK_ERRORS = {errno.ENOSPC: "free space there or point the results elsewhere",
                errno.EIO: "check the disk (free space, errors) and rerun"}
 
 
+# Libraries that wrap a disk error (pyarrow, image writers) keep only its message.
+DISK_MESSAGES = {os.strerror(code): code for code in DISK_ERRORS}
+
+
+def _disk_error(err: BaseException) -> str | None:
+    """The one line for a full or read-only disk anywhere in ``err``'s chain, else None."""
+    seen = set()
+    while err is not None and id(err) not in seen:
+        seen.add(id(err))
+        code = getattr(err, "errno", None)
+        if code in DISK_ERRORS:
+            where = getattr(err, "filename2", None) or getattr(err, "filename", None) or "output"
+            return f"{where}: {err.strerror or os.strerror(code)}; {DISK_ERRORS[code]}"
+        code = next((c for text, c in DISK_MESSAGES.items() if text in str(err)), None)
+        if code is not None:  # the message is all that is left; it names the file
+            return f"{str(err).splitlines()[0]}; {DISK_ERRORS[code]}"
+        err = err.__cause__ or err.__context__
+    return None
+
+
 def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
     """Run one stage with its output in ``log``; bad input is one line on the terminal too.
 
@@ -72,11 +92,12 @@ def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
         logger.addHandler(_TerminalWarnings(terminal))
     try:
         stage()
-    except (InputError, OSError) as err:
+    except Exception as err:  # only bad input and disk errors become a line; the rest re-raise
         if not isinstance(err, InputError):
-            if err.errno not in DISK_ERRORS:
+            disk = _disk_error(err)
+            if disk is None:
                 raise
-            err = f"{err.filename2 or err.filename or 'output'}: {err.strerror}; {DISK_ERRORS[err.errno]}"
+            err = disk
         message = f"error: {err}\n"
         sys.stderr.write(message)
         sys.stderr.flush()

@@ -153,3 +153,31 @@ def test_a_full_disk_during_feature_extraction_is_one_line_and_leaves_no_databas
     assert subprocess.run(command, capture_output=True, text=True, timeout=600).returncode == 0
     with pycolmap.Database.open(str(disk / "database.db")) as db:
         assert db.num_images() == len(names)
+
+
+def test_disk_errors_wrapped_by_libraries_are_still_one_line(tmp_path, capsys):
+    """pyarrow and image writers keep only the message of ENOSPC; a library may also raise its
+    own error while handling one. Both are the user's full disk, not a traceback."""
+    from semval.runner import run_stage
+
+    def arrow_like():
+        raise OSError("Failed to write results/s/table.parquet: No space left on device")
+
+    def chained():
+        try:
+            raise OSError(28, "No space left on device", "results/s/figure.png")
+        except OSError as err:
+            raise RuntimeError("libpng error: Write Error") from err
+
+    def unrelated():
+        raise RuntimeError("a bug")
+
+    assert run_stage(None, arrow_like) == 2
+    assert run_stage(None, chained) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[0] == ("error: Failed to write results/s/table.parquet: No space left on device; free space "
+                        "there or point the results elsewhere")
+    assert lines[1] == ("error: results/s/figure.png: No space left on device; free space there or point the "
+                        "results elsewhere")
+    with pytest.raises(RuntimeError, match="a bug"):
+        run_stage(None, unrelated)
