@@ -333,7 +333,9 @@ $defs:
         enum: [fail, skip]
         default: fail
       single_camera:
-        description: all images share one camera (they must then share one size)
+        description: >
+          all images share one camera (they must then share one size); false: a camera per
+          image size (COLMAP starts one wherever the size or EXIF focal length changes)
         type: boolean
         default: true
       synthetic: {$ref: "#/$defs/synthetic"}
