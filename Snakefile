@@ -4,9 +4,11 @@
 from pathlib import Path
 
 from snakemake.exceptions import WorkflowError
+from snakemake.logging import logger
 from snakemake.utils import min_version, validate
+from snakemake_interface_executor_plugins.settings import ExecMode
 
-from semval.config import config_error
+from semval.config import config_error, ground_truth_errors
 
 min_version("9.0")
 
@@ -22,6 +24,14 @@ if not workflow.overwrite_configfiles:
 if (problem := config_error(config, Path(workflow.basedir) / "workflow/schemas/config.schema.yaml")):
     raise WorkflowError(problem)
 validate(config, "workflow/schemas/config.schema.yaml")
+
+# Ground truth is read now, so that a missing or broken one is reported before any job; the
+# scene's registration and scoring then stop the run, or with --keep-going only that scene
+# (common.smk, ground_truth_input). A job on a cluster node reads this file again: the check
+# is the main process's alone.
+GROUND_TRUTH_ERRORS = ground_truth_errors(config) if workflow.exec_mode == ExecMode.DEFAULT else {}
+for line in GROUND_TRUTH_ERRORS.values():
+    logger.error(line)
 
 
 include: "workflow/rules/common.smk"
@@ -41,3 +51,20 @@ rule all:
         "results/report/statistics.html",
         "results/report/provenance.json",
         EVALUATION_TARGETS,
+
+
+# Under --keep-going, what the jobs needing a ground truth that failed the check wait on.
+rule ground_truth_error:
+    output:
+        "results/{scene}/ground_truth.error",  # never written: the job reports the check's line
+    wildcard_constraints:
+        scene=alternatives(GROUND_TRUTH_ERRORS),
+    params:
+        line=lambda wc: GROUND_TRUTH_ERRORS[wc.scene],
+    log:
+        "results/{scene}/logs/ground_truth.log",
+    localrule: True
+    conda:
+        "envs/semval.yaml"
+    shell:
+        "echo error: {params.line:q} | tee {log} >&2; exit 1"

@@ -34,17 +34,76 @@ def _registry(schema_dir: Path) -> Registry:
     return Registry().with_resources(resources)
 
 
+# What the workflow writes directly under results/, beside the scenes' folders (the
+# aggregate rules' outputs, logs and benchmarks): no scene can have one of these names.
+RESULTS_ENTRIES = ("benchmarks", "logs", "report", "statistics.parquet")
+
+
 def config_error(config: dict, schema_path: Path = CONFIG_SCHEMA) -> str | None:
-    """One line naming the first (most relevant) schema violation of ``config``, or None."""
+    """One line naming the first (most relevant) violation of ``config``, or None: of the
+    schema, then of the scene rules it cannot express."""
     schema_path = Path(schema_path)
     schema = yaml.safe_load(schema_path.read_text())
     validator = jsonschema.Draft202012Validator(schema, registry=_registry(schema_path.parent))
     error = jsonschema.exceptions.best_match(validator.iter_errors(config))
     if error is None:
-        return None
+        return next(filter(None, (_scene_error(name, scene) for name, scene in sorted(config["scenes"].items()))),
+                    None)
     key = ".".join(str(p) for p in error.absolute_path) or "(top level)"
     message = error.message if len(error.message) < 300 else error.message[:300] + "..."
     return f"config error at '{key}': {message} (allowed keys and types: workflow/schemas/{schema_path.name})"
+
+
+def _scene_error(name: str, scene: Mapping[str, Any]) -> str | None:
+    """A scene setting that would be ignored or overwrite another's outputs, as one line."""
+    key = f"config error at 'scenes.{name}"
+    if name.lower() in RESULTS_ENTRIES:  # lower: a disk that ignores letter case mixes them up
+        return (f"{key}': results/{name} would be the workflow's own output for all scenes "
+                f"({', '.join(RESULTS_ENTRIES)}); rename the scene")
+    segmentation = scene.get("segmentation") or {}
+    if segmentation.get("masks") is not None and "model" in segmentation:
+        return (f"{key}.segmentation': both `masks` and `model` are set, and masks switch the model off; "
+                "keep one of them")
+    if "synthetic" in scene and "ground_truth" in scene:
+        return (f"{key}.ground_truth': a synthetic scene is scored against its own rendered cameras; "
+                "remove `ground_truth:`")
+    return None
+
+
+def ground_truth_errors(config: Mapping[str, Any]) -> dict[str, str]:
+    """Scene -> one line, for each ``ground_truth:`` that is missing, does not read, or shares
+    no image name with the scene's image folder: read when the config is loaded, so that this
+    shows before any job rather than after the whole pipeline."""
+    problems = {name: _ground_truth_problem(scene) for name, scene in sorted(config["scenes"].items())
+                if "ground_truth" in scene}
+    return {name: f"config error at 'scenes.{name}.ground_truth': {problem}"
+            for name, problem in problems.items() if problem}
+
+
+def _ground_truth_problem(scene: Mapping[str, Any]) -> str | None:
+    from semval.evaluation.ground_truth import check_common_images, load_ground_truth
+    from semval.io import InputError
+
+    path = Path(scene["ground_truth"])
+    try:
+        gt = load_ground_truth(path)
+        # Only an image folder's names are known now: ingest names a video's frames, and the
+        # score stage compares those (a synthetic scene has no `ground_truth:`).
+        if names := _folder_images(scene.get("images")):
+            check_common_images(gt, names, path)
+    except InputError as err:
+        return str(err)
+    return None
+
+
+def _folder_images(folder: str | None) -> list[str]:
+    """The image file names in an ``images:`` folder; none for another source, or for a
+    missing folder (the ingest job reports it)."""
+    from semval.sfm.ingest import IMAGE_SUFFIXES
+
+    if folder is None or not Path(folder).is_dir():
+        return []
+    return sorted(p.name for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
 
 
 @functools.cache

@@ -15,6 +15,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.model_files import broken_model_file
+
 
 class InputError(ValueError):
     """Bad user input: the message is one line naming the file or key and the fix."""
@@ -68,9 +70,6 @@ def source_fingerprint(paths) -> str:
     return digest.hexdigest()
 
 
-MODEL_FILES = ("cameras.bin", "images.bin", "points3D.bin")
-
-
 def write_model(rec: pycolmap.Reconstruction, model_dir: Path) -> None:
     """Write ``rec`` as a COLMAP binary model to ``model_dir`` atomically, read back first.
 
@@ -93,8 +92,9 @@ def _counts(rec: pycolmap.Reconstruction) -> tuple[int, int, int]:
 
 
 def _model_counts(folder: Path) -> tuple[int, int, int] | None:
-    """Images, points and observations of the model in ``folder``; None if it does not read."""
-    if any(not (folder / name).is_file() or (folder / name).stat().st_size == 0 for name in MODEL_FILES):
+    """Images, points and observations of the model in ``folder``; None if it does not read
+    (its files are checked whole first: pycolmap can loop for ever on a truncated one)."""
+    if broken_model_file(folder) is not None:
         return None
     try:
         return _counts(pycolmap.Reconstruction(str(folder)))

@@ -8,8 +8,10 @@ import numpy as np
 import pycolmap
 
 from semval.io import InputError
+from semval.model_files import REQUIRED_BINARY_FILES, broken_model_file
 
 STRECHA_SUFFIX = ".camera"
+STRECHA_VALUES = 9 + 3 + 9 + 3 + 2  # K, distortion, R, C, width height
 
 
 def read_strecha_cameras(folder: Path) -> pycolmap.Reconstruction:
@@ -21,9 +23,7 @@ def read_strecha_cameras(folder: Path) -> pycolmap.Reconstruction:
     files = sorted(Path(folder).glob(f"*{STRECHA_SUFFIX}"))
     rec = pycolmap.Reconstruction()
     for image_id, path in enumerate(files, start=1):
-        values = np.array(path.read_text().split(), dtype=float)
-        if values.size != 9 + 3 + 9 + 3 + 2:
-            raise InputError(f"{path}: not a Strecha camera file (K, distortion, R, C, width height)")
+        values = _strecha_values(path)
         K = values[:9].reshape(3, 3)
         R = values[12:21].reshape(3, 3)
         centre = values[21:24]
@@ -39,6 +39,37 @@ def read_strecha_cameras(folder: Path) -> pycolmap.Reconstruction:
     return rec
 
 
+def _strecha_values(path: Path) -> np.ndarray:
+    """The file's numbers; a cut or garbled file is an error naming it, not a traceback."""
+    try:
+        values = np.array(path.read_text().split(), dtype=float)
+    except (ValueError, UnicodeDecodeError):
+        values = np.array([])
+    if values.size != STRECHA_VALUES or not np.isfinite(values).all() or min(values[24:]) < 1:
+        raise InputError(f"{path}: not a Strecha camera file ({STRECHA_VALUES} numbers: K, distortion, R, C, "
+                         "width height); copy it again from the dataset")
+    return values
+
+
+def _read_binary_model(path: Path) -> pycolmap.Reconstruction:
+    """A binary COLMAP model, each of whose files first proves whole (semval.model_files)."""
+    missing = [name for name in REQUIRED_BINARY_FILES if not (path / name).is_file()]
+    if missing:
+        raise InputError(f"{path / missing[0]}: missing from the COLMAP model; export the whole model")
+    broken = broken_model_file(path)
+    if broken is not None:
+        raise InputError(f"{broken}: truncated or corrupt COLMAP model file (its bytes do not hold the "
+                         "records it announces); export the model again")
+    try:
+        return pycolmap.Reconstruction(str(path))
+    except Exception as err:  # pycolmap raises whatever its reader hits
+        raise InputError(f"{path}: corrupt COLMAP model ({_first_line(err)}); export the model again") from None
+
+
+def _first_line(err: Exception) -> str:
+    return (str(err).strip().splitlines() or [type(err).__name__])[0]
+
+
 def load_ground_truth(path: Path) -> pycolmap.Reconstruction:
     """A scene's ``ground_truth``: a COLMAP model folder (binary or text) or Strecha cameras."""
     path = Path(path)
@@ -46,10 +77,16 @@ def load_ground_truth(path: Path) -> pycolmap.Reconstruction:
         raise InputError(f"{path}: ground truth not found; fix the scene's `ground_truth:` path")
     if any(path.glob(f"*{STRECHA_SUFFIX}")):
         return read_strecha_cameras(path)
-    if not ((path / "images.bin").exists() or (path / "images.txt").exists()):
+    if (path / "images.bin").exists():
+        return _read_binary_model(path)
+    if not (path / "images.txt").exists():
         raise InputError(f"{path}: neither a COLMAP model (images.bin/images.txt) nor Strecha "
                          "*.camera files; point `ground_truth:` at one")
-    return pycolmap.Reconstruction(str(path))
+    try:
+        return pycolmap.Reconstruction(str(path))
+    except Exception as err:  # pycolmap raises whatever its reader hits
+        raise InputError(f"{path}: unreadable COLMAP text model ({_first_line(err)}); "
+                         "export the model again") from None
 
 
 def check_common_images(gt: pycolmap.Reconstruction, image_names: list[str], path: Path) -> int:

@@ -15,7 +15,7 @@ import onnxruntime as ort
 
 from .errors import SegmentationError
 from .geometry import STRATEGIES, AxisCover, canvas_size, cover_axis, window_weights
-from .model_file import PROJECT_ROOT, locate_model, verify_model
+from .model_file import PROJECT_ROOT, locate_model, open_session, verify_model
 from .presets import ModelEntry
 
 
@@ -94,8 +94,7 @@ class OnnxSegmenter:
         session_options.inter_op_num_threads = 1
         # Idle workers sleep instead of spinning: the I/O thread and other jobs need the cores.
         session_options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self.session = ort.InferenceSession(str(self.model_path), session_options,
-                                            providers=["CPUExecutionProvider"])
+        self.session = open_session(self.model_path, session_options, ["CPUExecutionProvider"])
         self._check_declared_shapes()
         self._mean = None if entry.mean is None else np.asarray(entry.mean, np.float32)
         self._std = None if entry.std is None else np.asarray(entry.std, np.float32)

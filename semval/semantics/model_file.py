@@ -5,6 +5,9 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+import onnxruntime as ort
+from onnxruntime.capi.onnxruntime_pybind11_state import Fail, InvalidArgument, InvalidGraph, InvalidProtobuf
+
 from .errors import SegmentationError
 from .presets import ModelEntry
 
@@ -49,3 +52,16 @@ def verify_model(path: Path, expected_sha256: str) -> None:
             f"checksum mismatch for model {path}: expected sha256 {expected_sha256}, got {actual}; "
             f"replace the file or fix segmentation.model.sha256")
     _VERIFIED[key] = actual
+
+
+def open_session(path: Path, options: ort.SessionOptions, providers: list[str]) -> ort.InferenceSession:
+    """The onnxruntime session of a verified model file. A matching sha256 proves only that
+    the file is the one configured (its sum may have been taken of a cut download), so a
+    file onnxruntime cannot load is an error naming it, not onnxruntime's traceback."""
+    try:
+        return ort.InferenceSession(str(path), options, providers=providers)
+    except (InvalidProtobuf, InvalidArgument, InvalidGraph, Fail) as err:
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise SegmentationError(
+            f"model {path}: onnxruntime cannot load the file ({reason}); download or convert it again "
+            "(README, Segmentation) and fix segmentation.model.sha256 if you set it") from None

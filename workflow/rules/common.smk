@@ -87,9 +87,18 @@ def has_ground_truth(scene):
 
 
 def ground_truth_input(wildcards):
-    """What the scene's ground truth is read from: the rendered square, or the configured model."""
+    """What the scene's ground truth is read from: the rendered square, the configured model,
+    or (one that failed the check at start, under --keep-going) the job that fails the scene."""
     if is_synthetic(wildcards.scene):
         return f"results/{wildcards.scene}/synthetic"
+    if wildcards.scene in GROUND_TRUTH_ERRORS:
+        # Snakemake sets --keep-going only after reading the Snakefile (and never for --report
+        # and the like): without it the line stops the run before any job; with it only the
+        # scene's jobs that need its ground truth fail, in the job that reports the line.
+        settings = workflow.execution_settings
+        if not (settings and settings.keep_going):
+            raise WorkflowError(GROUND_TRUTH_ERRORS[wildcards.scene])
+        return f"results/{wildcards.scene}/ground_truth.error"
     return scene_config(wildcards.scene).get("ground_truth", [])
 
 

@@ -355,7 +355,9 @@ $defs:
         default: exhaustive
       overlap: {type: integer, minimum: 1, default: 10, description: sequential matching neighbours}
       ground_truth:
-        description: a COLMAP model (folder) with the scene's image names
+        description: >
+          a COLMAP model folder, or a folder of Strecha *.camera files, with the scene's image
+          names; read when the config is loaded (not for synthetic scenes, which have their own)
         type: string
       segmentation: {$ref: "segmentation.schema.yaml"}
   synthetic:

@@ -80,7 +80,7 @@ properties:
     minimum: 1
     default: 50
   masks:
-    description: directory of label PNGs named like the images (switches off inference)
+    description: directory of label PNGs named like the images (switches off inference; not with `model`)
     type: [string, "null"]
     default: null
   classes:
