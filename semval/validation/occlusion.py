@@ -186,15 +186,17 @@ def occluded_observations(obs: pd.DataFrame, centres: CameraCentres | pycolmap.R
 
 
 def carve(obs: pd.DataFrame, centres: CameraCentres, scene: OccluderScene, tolerance: float,
-          min_support: float, max_rounds: int = 8) -> np.ndarray:
-    """Cells of ``scene.surfaces`` that the observation rays show to be free space.
+          min_support: float, max_skips: int, max_rounds: int = 8) -> tuple[OccluderScene, np.ndarray, int]:
+    """``scene`` without the cells the observation rays show to be free space, the
+    ``occluded`` column against what is left, and how many cells were carved.
 
     A plane fitted to a facade also spans the recesses, doorways and gaps its cameras saw
     through. Every observation ray that meets a cell before reaching its point is evidence
     that the cell is open; every observation of a point lying on the cell (within
     ``tolerance``) is evidence that it is surface. A cell seen as surface fewer than
     ``min_support`` times per crossing ray is carved. A ray stops at the first cell it
-    meets, so carving repeats on what is left until no cell changes (``max_rounds``).
+    meets, so carving repeats on what is left until no cell changes (``max_rounds``); the
+    last cast, on the carved scene, is the occlusion answer.
     """
     cell_of = scene.surfaces.triangle_cell
     num_cells = int(cell_of.max()) + 1 if len(cell_of) else 0
@@ -207,16 +209,16 @@ def carve(obs: pd.DataFrame, centres: CameraCentres, scene: OccluderScene, toler
     segments = _segments(obs, centres)
     carved = np.zeros(num_cells, dtype=bool)
     current = scene
+    first = current.first_occluder(*segments, tolerance, max_skips)
     for _ in range(max_rounds):
-        first = current.first_occluder(*segments, tolerance)
         crossed = current.surfaces.triangle_cell[first[first >= 0]]
-        crossings = np.bincount(crossed, minlength=num_cells)
-        newly = ~carved & (support < min_support * crossings)
+        newly = ~carved & (support < min_support * np.bincount(crossed, minlength=num_cells))
         if not newly.any():
             break
         carved |= newly
         current = OccluderScene(scene.surfaces.without_cells(np.flatnonzero(carved)), None, scene.origin)
-    return np.flatnonzero(carved)
+        first = current.first_occluder(*segments, tolerance, max_skips)
+    return current, first >= 0, int(carved.sum())
 
 
 def _tolerance(obs: pd.DataFrame, centres: CameraCentres, options: OcclusionOptions) -> float:
@@ -269,13 +271,13 @@ class OcclusionCheck:
     def observe(self, obs: pd.DataFrame) -> np.ndarray:
         """The ``occluded`` column of ``obs`` (carved and cast on first use for this table)."""
         if self._table is not obs or self.occluded is None or len(self.occluded) != len(obs):
-            tolerance = _tolerance(obs, self.centres, self.options)
-            self.scene = self.fitted
             if self.options.min_support is not None and self.fitted.num_triangles:
-                carved = carve(obs, self.centres, self.fitted, tolerance, self.options.min_support)
-                self.carved_cells = len(carved)
-                self.scene = OccluderScene(self.fitted.surfaces.without_cells(carved), None, self.origin)
-            self.occluded, self.tolerance = occluded_observations(obs, self.centres, self.scene, self.options)
+                self.tolerance = _tolerance(obs, self.centres, self.options)
+                self.scene, self.occluded, self.carved_cells = carve(
+                    obs, self.centres, self.fitted, self.tolerance, self.options.min_support, self.options.max_skips)
+            else:
+                self.scene = self.fitted
+                self.occluded, self.tolerance = occluded_observations(obs, self.centres, self.scene, self.options)
             self._table = obs
         return self.occluded
 
