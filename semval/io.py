@@ -81,10 +81,15 @@ def write_model(rec: pycolmap.Reconstruction, model_dir: Path) -> None:
     with atomic_directory(model_dir) as tmp:
         rec.write_binary(str(tmp))
         if _model_counts(tmp) != _counts(rec):
-            free = shutil.disk_usage(tmp).free
-            code = errno.ENOSPC if free < 16 * 2**20 else errno.EIO
-            raise OSError(code, "the COLMAP model written there does not read back" +
-                          (" (No space left on device)" if code == errno.ENOSPC else ""), str(model_dir))
+            raise failed_write(model_dir, tmp.parent, "the COLMAP model written there does not read back")
+
+
+def failed_write(output: Path, disk: Path, what: str) -> OSError:
+    """The error for a write a library did not report (or died of): a full disk, the usual
+    cause, when ``disk`` has little room left, else an I/O error; both name ``output``."""
+    if shutil.disk_usage(disk).free < 64 * 2**20:
+        return OSError(errno.ENOSPC, f"No space left on device ({what})", str(output))
+    return OSError(errno.EIO, what, str(output))
 
 
 def _counts(rec: pycolmap.Reconstruction) -> tuple[int, int, int]:

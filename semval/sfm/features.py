@@ -1,10 +1,8 @@
 """The features stage: SIFT features and matching of a scene into its COLMAP database."""
 from __future__ import annotations
 
-import errno
 import json
 import multiprocessing
-import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -15,7 +13,7 @@ import pycolmap
 
 from semval import logger
 from semval.config import options_from_config
-from semval.io import atomic_file, write_text
+from semval.io import atomic_file, failed_write, write_text
 
 # single_camera -> COLMAP's camera mode (AUTO: a new camera where the image size changes)
 CAMERA_MODE = {True: pycolmap.CameraMode.SINGLE, False: pycolmap.CameraMode.AUTO}
@@ -62,14 +60,7 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
         try:
             return pool.submit(_extract_and_match, tmp, image_dir, image_names, opts, threads).result()
         except BrokenProcessPool:
-            raise _colmap_died(Path(database), tmp) from None
-
-
-def _colmap_died(database: Path, tmp: Path) -> OSError:
-    """Why COLMAP died writing ``database``: a full disk (the usual cause), or an I/O error."""
-    if shutil.disk_usage(tmp.parent).free < 64 * 2**20:
-        return OSError(errno.ENOSPC, "No space left on device (COLMAP aborted writing the database)", str(database))
-    return OSError(errno.EIO, "COLMAP aborted writing the database (see the log)", str(database))
+            raise failed_write(Path(database), tmp.parent, "COLMAP aborted writing the database") from None
 
 
 def _extract_and_match(database: Path, image_dir: Path, image_names: list[str], opts: FeatureOptions,
