@@ -99,11 +99,9 @@ def _ground_truth_problem(scene: Mapping[str, Any]) -> str | None:
 def _folder_images(folder: str | None) -> list[str]:
     """The image file names in an ``images:`` folder; none for another source, or for a
     missing folder (the ingest job reports it)."""
-    from semval.sfm.ingest import IMAGE_SUFFIXES
+    from semval.sfm.ingest import folder_images
 
-    if folder is None or not Path(folder).is_dir():
-        return []
-    return sorted(p.name for p in Path(folder).iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    return [] if folder is None else [p.name for p in folder_images(Path(folder))]
 
 
 @functools.cache

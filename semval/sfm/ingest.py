@@ -39,11 +39,19 @@ def _check_stems(files: list[Path]) -> None:
                              "both would get one label map; rename one of them")
 
 
+def folder_images(folder: Path) -> list[Path]:
+    """The image files of ``folder`` (by suffix), sorted; none when it is no folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+
+
 def _image_files(source: Path) -> list[Path]:
     """The folder's images, checked for what needs no decoding (so nothing is written on failure)."""
     if not source.is_dir():
         raise InputError(f"{source}: image folder not found; fix the scene's `images:` path")
-    files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    files = folder_images(source)
     if not files:
         raise InputError(f"{source}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder; "
                          "point `images:` at the folder holding them")
@@ -262,10 +270,7 @@ def image_count_hint(scene_cfg: dict) -> int:
         return int(scene_cfg["synthetic"].get("num_images", 36))
     if "video" in scene_cfg:
         return video_frame_count(Path(scene_cfg["video"]), scene_cfg.get("fps"), scene_cfg.get("max_frames"))
-    folder = Path(scene_cfg.get("images", ""))
-    if folder.is_dir():
-        return sum(1 for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    return 0
+    return len(folder_images(Path(scene_cfg.get("images", ""))))
 
 
 def ingest_scene(scene: str, scene_cfg: dict, images_out: Path, manifest_path: Path,
