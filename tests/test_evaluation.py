@@ -1,9 +1,12 @@
 """Robust similarity alignment to GT and per-image camera errors."""
 
+import json
+
 import numpy as np
 import pycolmap
+import pytest
 
-from semval.evaluation.cameras import align_to, camera_errors
+from semval.evaluation.cameras import Alignment, align_to, camera_errors
 
 
 def _rot(axis, degrees):
@@ -59,3 +62,54 @@ def test_missing_images_count_as_not_within():
     partial = _model(gt_centres[:6], rotations[:6])
     _, summary = camera_errors(partial, gt, 0.05)
     assert summary["common_images"] == 6 and np.isclose(summary["fraction_within"], 0.5)
+
+
+def test_aligned_and_gt_cameras_per_image_and_the_summary_figures():
+    """The run is GT under a known similarity with image 5 moved 3 m and turned 90 degrees, and
+    image 12 missing: the aligned cameras coincide with GT's, the errors and their summary are
+    those of the one moved image, and the alignment is the inverse similarity."""
+    gt_centres = _ring()
+    rotations = [_rot([0, 0, 1], a) @ _rot([1, 0, 0], -90) for a in range(0, 360, 30)]
+    gt = _model(gt_centres, rotations)
+    turn = _rot([0, 0, 1], 40)
+    run_centres = gt_centres.copy()
+    run_centres[4] += [3.0, 0.0, 0.0]
+    run_rotations = [r.copy() for r in rotations]
+    run_rotations[4] = run_rotations[4] @ _rot([0, 0, 1], 90)
+    run = _model(0.5 * run_centres[:11] @ turn.T + 3.0, [r @ turn.T for r in run_rotations[:11]])
+    per_image, summary = camera_errors(run, gt, 0.05)
+    table = per_image.set_index("image_name")
+    assert len(table) == 12 and np.isnan(table.loc["012.jpg", ["centre_error", "aligned_x", "aligned_view_x"]]).all()
+    xyz = ["x", "y", "z"]
+    gt_views = np.stack([r[2] for r in rotations])  # the optical axis: cam_from_world's third row
+    np.testing.assert_allclose(table[[f"gt_centre_{a}" for a in xyz]], gt_centres, atol=1e-9)
+    np.testing.assert_allclose(table[[f"gt_view_{a}" for a in xyz]], gt_views, atol=1e-9)
+    aligned = table[[f"aligned_{a}" for a in xyz]].to_numpy()
+    np.testing.assert_allclose(aligned[:11], run_centres[:11], atol=1e-6)
+    views = table[[f"aligned_view_{a}" for a in xyz]].to_numpy()
+    np.testing.assert_allclose(np.delete(views[:11], 4, axis=0), np.delete(gt_views[:11], 4, axis=0), atol=1e-6)
+    assert np.degrees(np.arccos(views[4] @ gt_views[4])) == pytest.approx(90, abs=1e-4)
+    assert table.loc["005.jpg", "centre_error"] == pytest.approx(3.0)
+    assert table.loc["005.jpg", "rotation_error_deg"] == pytest.approx(90, abs=1e-4)
+    threshold = 0.05 * np.linalg.norm(gt_centres.max(axis=0) - gt_centres.min(axis=0))
+    centre_errors, rotation_errors = np.r_[np.zeros(10), 3.0], np.r_[np.zeros(10), 90.0]
+    assert summary["threshold"] == pytest.approx(threshold)
+    assert summary["images"] == 12 and summary["images_within"] == 10
+    assert summary["fraction_within"] == pytest.approx(10 / 12)
+    assert summary["p90_centre_error"] == pytest.approx(np.percentile(centre_errors, 90), abs=1e-6)
+    assert summary["p90_rotation_error_deg"] == pytest.approx(np.percentile(rotation_errors, 90), abs=1e-4)
+    assert summary["max_rotation_error_deg"] == pytest.approx(90, abs=1e-4)
+    alignment = summary["alignment"]
+    assert alignment.scale == pytest.approx(2.0) and alignment.inliers == 10
+    np.testing.assert_allclose(alignment.rotation, turn.T, atol=1e-9)
+    again = Alignment.from_json(json.loads(json.dumps(alignment.to_json())))
+    np.testing.assert_allclose(again.apply(run_centres), alignment.apply(run_centres))
+    assert (again.threshold, again.inliers) == (alignment.threshold, alignment.inliers)
+
+
+def test_too_few_common_images_keep_the_gt_cameras_and_no_alignment():
+    gt_centres = _ring()
+    rotations = [np.eye(3)] * 12
+    per_image, summary = camera_errors(_model(gt_centres[:2], rotations[:2]), _model(gt_centres, rotations), 0.05)
+    assert summary["alignment"] is None and summary["images_within"] == 0 and np.isnan(summary["p90_centre_error"])
+    assert per_image["gt_centre_x"].notna().all() and per_image["centre_error"].isna().all()

@@ -218,3 +218,54 @@ def test_a_hand_built_correct_ring_gets_no_verdict(tmp_path):
     assert verdict.ordered and len(verdict.groups) == 1
     assert not verdict.images.misregistered.any() and (verdict.images.verdict == "ok").all()
     assert not verdict.pairs.contradicted.any()
+
+
+def test_the_verdict_table_holds_each_camera_in_the_run_and_gt_frames(tmp_path):
+    """The hand fold against its unfolded ring as GT, with frame 15 not registered: the
+    alignment is the identity (the unfolded majority), the folded frames' aligned cameras are
+    the turned ones, and registration.json keeps the alignment."""
+    import json
+
+    from semval.registration.verdict import RegistrationOptions, judge, read_verdict, write_verdict
+
+    folded, n = set(range(4, 10)), 16
+    database, rec = _hand_fold(tmp_path, folded, n)
+    (tmp_path / "gt").mkdir()
+    _, gt = _hand_fold(tmp_path / "gt", set(), n)
+    rec.deregister_frame(rec.image(16).frame_id)
+    verdict = judge(database, rec, RegistrationOptions.from_config(), gt=gt, threshold_fraction=0.05)
+    table = verdict.images.set_index("image_name")
+    xyz = ["x", "y", "z"]
+    turn = np.diag([-1.0, -1.0, 1.0])
+    truth = [_ring_pose(i, n) for i in range(n)]
+    run_centres = np.array([turn @ c if i in folded else c for i, (_, c) in enumerate(truth)])
+    run_views = np.array([(R @ turn.T)[2] if i in folded else R[2] for i, (R, _) in enumerate(truth)])
+    registered = np.arange(n) != 15
+    assert table["registered"].tolist() == registered.tolist()
+    np.testing.assert_allclose(table[[f"centre_{a}" for a in xyz]].to_numpy()[registered], run_centres[registered], atol=1e-9)
+    np.testing.assert_allclose(table[[f"view_{a}" for a in xyz]].to_numpy()[registered], run_views[registered], atol=1e-9)
+    assert table.loc["frame_0015.jpg", ["centre_x", "view_x", "gt_aligned_x", "gt_centre_error"]].isna().all()
+    # GT cameras for every image, the run's registered ones aligned into the GT frame (identity here)
+    np.testing.assert_allclose(table[[f"gt_centre_{a}" for a in xyz]], [c for _, c in truth], atol=1e-9)
+    np.testing.assert_allclose(table[[f"gt_view_{a}" for a in xyz]], [R[2] for R, _ in truth], atol=1e-9)
+    np.testing.assert_allclose(table[[f"gt_aligned_{a}" for a in xyz]].to_numpy()[registered],
+                               run_centres[registered], atol=1e-6)
+    np.testing.assert_allclose(table[[f"gt_aligned_view_{a}" for a in xyz]].to_numpy()[registered],
+                               run_views[registered], atol=1e-6)
+    off = table.index.isin([f"frame_{i:04d}.jpg" for i in folded])
+    np.testing.assert_allclose(table.loc[off, "gt_centre_error"], 2 * RING, atol=1e-6)
+    assert table.loc[off, "gt_misregistered"].all() and not table.loc[~off, "gt_misregistered"].any()
+    alignment = verdict.gt_alignment
+    assert alignment.inliers == 9 and alignment.scale == pytest.approx(1.0)
+    np.testing.assert_allclose(alignment.rotation, np.eye(3), atol=1e-9)
+    files = [tmp_path / "registration.parquet", tmp_path / "pairs.parquet", tmp_path / "registration.json"]
+    write_verdict(verdict, *files)
+    record = json.loads(files[2].read_text())["gt_alignment"]
+    assert set(record) == {"scale", "rotation", "translation", "inliers", "threshold"}
+    assert record["threshold"] == pytest.approx(0.05 * np.linalg.norm(np.ptp([c for _, c in truth], axis=0)))
+    again = read_verdict(*files).gt_alignment
+    np.testing.assert_allclose(again.apply(run_centres), alignment.apply(run_centres))
+    # without GT: no alignment, null in the file
+    write_verdict(judge(database, rec, RegistrationOptions.from_config()), *files)
+    assert json.loads(files[2].read_text())["gt_alignment"] is None
+    assert read_verdict(*files).gt_alignment is None

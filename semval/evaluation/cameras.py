@@ -8,6 +8,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+XYZ = ("x", "y", "z")
+
 
 @dataclass
 class Alignment:
@@ -22,15 +24,28 @@ class Alignment:
     def apply(self, points: np.ndarray) -> np.ndarray:
         return self.scale * points @ self.rotation.T + self.translation
 
+    def to_json(self) -> dict:
+        """Plain lists and numbers (registration.json's ``gt_alignment``)."""
+        return {"scale": self.scale, "rotation": np.asarray(self.rotation).tolist(),
+                "translation": np.asarray(self.translation).tolist(), "inliers": int(self.inliers),
+                "threshold": float(self.threshold)}
+
+    @classmethod
+    def from_json(cls, record: dict) -> Alignment:
+        return cls(float(record["scale"]), np.asarray(record["rotation"], dtype=float),
+                   np.asarray(record["translation"], dtype=float), float(record["threshold"]),
+                   int(record["inliers"]))
+
 
 def camera_poses(rec: pycolmap.Reconstruction) -> pd.DataFrame:
-    """Name, centre and world-from-camera rotation of every registered image."""
+    """Name, centre, viewing direction (optical axis in world coordinates) and world-from-camera
+    rotation of every registered image."""
     rows = []
     for image_id in rec.reg_image_ids():
         image = rec.image(image_id)
         pose = image.cam_from_world()
-        rows.append((image.name, image.projection_center(), pose.rotation.matrix()))
-    frame = pd.DataFrame(rows, columns=["image_name", "centre", "cam_from_world_R"])
+        rows.append((image.name, image.projection_center(), image.viewing_direction(), pose.rotation.matrix()))
+    frame = pd.DataFrame(rows, columns=["image_name", "centre", "view", "cam_from_world_R"])
     return frame.set_index("image_name")
 
 
@@ -60,41 +75,79 @@ def align_to(src: np.ndarray, tgt: np.ndarray, threshold: float, seed: int = 0) 
     return alignment
 
 
+def _stacked(poses: pd.DataFrame, column: str, names: pd.Index) -> np.ndarray:
+    """(len(names), 3) of ``column``, NaN rows for names ``poses`` lacks."""
+    out = np.full((len(names), 3), np.nan)
+    present = names.isin(poses.index)
+    if present.any():
+        out[present] = np.stack(poses.loc[names[present], column].to_numpy())
+    return out
+
+
+def _columns(prefix: str, values: np.ndarray) -> dict[str, np.ndarray]:
+    return {f"{prefix}{axis}": values[:, k] for k, axis in enumerate(XYZ)}
+
+
 def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
                   threshold_fraction: float) -> tuple[pd.DataFrame, dict]:
     """Per-image centre and rotation error of ``rec`` against ``gt``, and their summary.
 
-    The threshold (for RANSAC inliers and the "within" fraction) is ``threshold_fraction`` of
-    the GT camera extent. Images of the GT missing from ``rec`` count as not within.
+    One row per image of the GT or the run: ``centre_error`` and ``rotation_error_deg``
+    (images in both, after the alignment), the run's centre and viewing direction in the GT
+    frame (``aligned_x..z``, ``aligned_view_x..z``: every registered image of the run) and the
+    GT camera's (``gt_centre_x..z``, ``gt_view_x..z``: every GT image), NaN where unknown.
+    The threshold (for RANSAC inliers and the "within" count) is ``threshold_fraction`` of
+    the GT camera extent; GT images missing from ``rec`` count as not within. The summary
+    holds the ``alignment`` (gt_from_run, None when it failed) so that the run's 3D points can
+    be mapped into the GT frame with the very similarity the errors were measured after.
     """
     run = camera_poses(rec)
     truth = camera_poses(gt)
     common = run.index.intersection(truth.index)
-    gt_centres = np.stack(truth["centre"].to_numpy()) if len(truth) else np.zeros((0, 3))
-    threshold = threshold_fraction * scene_extent(gt_centres)
-    summary = {"gt_images": len(truth), "common_images": len(common), "threshold": threshold}
-    if len(common) < 3 or threshold <= 0:
-        summary.update(median_centre_error=np.nan, max_centre_error=np.nan,
-                       median_rotation_error_deg=np.nan, fraction_within=0.0, aligned_inliers=0)
-        return pd.DataFrame(columns=["image_name", "centre_error", "rotation_error_deg"]), summary
-    src = np.stack(run.loc[common, "centre"].to_numpy())
-    tgt = np.stack(truth.loc[common, "centre"].to_numpy())
-    alignment = align_to(src, tgt, threshold)
+    names = truth.index.union(run.index)
+    gt_centres = _stacked(truth, "centre", names)
+    threshold = threshold_fraction * scene_extent(gt_centres[names.isin(truth.index)])
+    per_image = pd.DataFrame({"image_name": names, "centre_error": np.nan, "rotation_error_deg": np.nan,
+                              **_columns("aligned_", np.full((len(names), 3), np.nan)),
+                              **_columns("aligned_view_", np.full((len(names), 3), np.nan)),
+                              **_columns("gt_centre_", gt_centres),
+                              **_columns("gt_view_", _stacked(truth, "view", names))})
+    summary = {"images": len(truth), "common_images": len(common), "threshold": threshold,
+               "images_within": 0, "fraction_within": 0.0, "aligned_inliers": 0, "alignment": None,
+               **dict.fromkeys(("median_centre_error", "p90_centre_error", "max_centre_error",
+                                "median_rotation_error_deg", "p90_rotation_error_deg",
+                                "max_rotation_error_deg"), np.nan)}
+    alignment = None
+    if len(common) >= 3 and threshold > 0:
+        alignment = align_to(np.stack(run.loc[common, "centre"].to_numpy()),
+                             np.stack(truth.loc[common, "centre"].to_numpy()), threshold)
     if alignment is None:
-        summary.update(median_centre_error=np.nan, max_centre_error=np.nan,
-                       median_rotation_error_deg=np.nan, fraction_within=0.0, aligned_inliers=0)
-        return pd.DataFrame(columns=["image_name", "centre_error", "rotation_error_deg"]), summary
-    centre_error = np.linalg.norm(alignment.apply(src) - tgt, axis=1)
-    r_run = np.stack(run.loc[common, "cam_from_world_R"].to_numpy()) @ alignment.rotation.T
-    r_gt = np.stack(truth.loc[common, "cam_from_world_R"].to_numpy())
-    rotation_error = [pycolmap.Rotation3d(g).angle_to(pycolmap.Rotation3d(r)) for g, r in zip(r_gt, r_run)]
-    per_image = pd.DataFrame({"image_name": common, "centre_error": centre_error,
-                              "rotation_error_deg": np.degrees(rotation_error)})
+        return per_image, summary
+    in_run = names.isin(run.index)
+    aligned = alignment.apply(_stacked(run, "centre", names[in_run]))
+    per_image.loc[in_run, [f"aligned_{a}" for a in XYZ]] = aligned
+    per_image.loc[in_run, [f"aligned_view_{a}" for a in XYZ]] = \
+        _stacked(run, "view", names[in_run]) @ alignment.rotation.T
+    both = names.isin(common)
+    centre_error = np.linalg.norm(aligned[both[in_run]] - gt_centres[both], axis=1)
+    # cam_from_gt_world of the run's camera: cam_from_run_world composed with run_from_gt's rotation
+    r_run = np.stack(run.loc[names[both], "cam_from_world_R"].to_numpy()) @ alignment.rotation.T
+    r_gt = np.stack(truth.loc[names[both], "cam_from_world_R"].to_numpy())
+    rotation_error = np.degrees([pycolmap.Rotation3d(g).angle_to(pycolmap.Rotation3d(r))
+                                 for g, r in zip(r_gt, r_run)])
+    per_image.loc[both, "centre_error"] = centre_error
+    per_image.loc[both, "rotation_error_deg"] = rotation_error
+    within = int((centre_error < threshold).sum())
     summary.update(
         median_centre_error=float(np.median(centre_error)),
+        p90_centre_error=float(np.percentile(centre_error, 90)),
         max_centre_error=float(centre_error.max()),
-        median_rotation_error_deg=float(per_image["rotation_error_deg"].median()),
-        fraction_within=float((centre_error < threshold).sum() / len(truth)),
+        median_rotation_error_deg=float(np.median(rotation_error)),
+        p90_rotation_error_deg=float(np.percentile(rotation_error, 90)),
+        max_rotation_error_deg=float(rotation_error.max()),
+        images_within=within,
+        fraction_within=within / len(truth),
         aligned_inliers=alignment.inliers,
+        alignment=alignment,
     )
     return per_image, summary

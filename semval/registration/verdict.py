@@ -48,7 +48,7 @@ import pycolmap
 
 from semval import logger
 from semval.config import options_from_config
-from semval.evaluation.cameras import align_to, camera_errors
+from semval.evaluation.cameras import XYZ, Alignment, align_to, camera_errors
 from semval.io import write_table, write_text
 
 
@@ -80,6 +80,7 @@ class Verdict:
     reference: int = -1
     ordered: bool = False
     seconds: float = 0.0
+    gt_alignment: Alignment | None = None  # gt_from_run of the gt_* columns (None: no GT, or it failed)
 
 
 # --------------------------------------------------------------------------- database
@@ -391,9 +392,17 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
                               np.where(img["misregistered"], "ambiguous" if tie else "misregistered", "ok"))
     for g, d in groups.items():
         d["size"] = sizes[g]
+    # The camera in the run's frame: centre and optical axis (third row of cam_from_world).
+    centres, views = np.full((len(img), 3), np.nan), np.full((len(img), 3), np.nan)
+    for k, name in enumerate(img["image_name"]):
+        if name in poses:
+            centres[k], views[k] = poses[name]["centre"], poses[name]["R"][2]
+    img = img.assign(**{f"centre_{axis}": centres[:, k] for k, axis in enumerate(XYZ)},
+                     **{f"view_{axis}": views[:, k] for k, axis in enumerate(XYZ)})
+    alignment = None
     if gt is not None and rec is not None:
-        img = add_ground_truth(img, rec, gt, threshold_fraction)
-    return Verdict(img, table, groups, reference, ordered, round(time.perf_counter() - started, 3))
+        img, alignment = add_ground_truth(img, rec, gt, threshold_fraction)
+    return Verdict(img, table, groups, reference, ordered, round(time.perf_counter() - started, 3), alignment)
 
 
 def _segment_correction(rec, poses, matches, names, window, between, seg_of, s, extent_points, opts):
@@ -482,15 +491,20 @@ def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.n
     return T
 
 
-def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> pd.DataFrame:
-    """gt_centre_error, gt_rotation_error_deg, gt_misregistered (centre error above the
-    threshold gt_fraction_within uses: ``evaluation.threshold_fraction`` of the GT extent)."""
+def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> tuple[pd.DataFrame, Alignment | None]:
+    """The GT columns and the gt_from_run alignment they were measured after:
+    gt_centre_error, gt_rotation_error_deg, gt_misregistered (centre error above the
+    threshold gt_fraction_within uses: ``evaluation.threshold_fraction`` of the GT extent), the
+    run's centre and viewing direction in the GT frame (gt_aligned_x..z, gt_aligned_view_x..z)
+    and the GT camera's (gt_centre_x..z, gt_view_x..z, also for images the run did not register)."""
     per, summary = camera_errors(rec, gt, threshold_fraction)
-    img = img.merge(per.rename(columns={"centre_error": "gt_centre_error",
-                                        "rotation_error_deg": "gt_rotation_error_deg"}),
-                    on="image_name", how="left")
+    per = per.rename(columns={"centre_error": "gt_centre_error", "rotation_error_deg": "gt_rotation_error_deg",
+                              **{c: f"gt_{c}" for c in per.columns if c.startswith("aligned_")}})
+    img = img.merge(per, on="image_name", how="left")
     img["gt_misregistered"] = img["registered"] & ~(img["gt_centre_error"] < summary["threshold"])
-    return img
+    first = ["gt_centre_error", "gt_rotation_error_deg", "gt_misregistered"]
+    rest = [c for c in per.columns if c != "image_name" and c not in first]
+    return img[[c for c in img.columns if c not in first + rest] + first + rest], summary["alignment"]
 
 
 def gt_scores(img: pd.DataFrame) -> dict:
@@ -524,10 +538,14 @@ def verdict_scores(img: pd.DataFrame, tied: list[int] | None = None) -> dict:
 
 
 def write_verdict(verdict: Verdict, table: Path, pairs: Path, groups: Path) -> None:
-    """registration.parquet (per image), its pair table, and the groups with their corrections."""
+    """registration.parquet (per image), its pair table, and registration.json: the groups with
+    their corrections and ``gt_alignment`` (the gt_from_run similarity of the gt_* columns:
+    scale, rotation 3x3, translation, inliers, threshold in metres; null without GT or when the
+    alignment failed), with which the report maps the run's points into the GT frame."""
     write_table(verdict.images, table)
     write_table(verdict.pairs, pairs)
     record = {"reference": int(verdict.reference), "ordered": bool(verdict.ordered), "seconds": verdict.seconds,
+              "gt_alignment": None if verdict.gt_alignment is None else verdict.gt_alignment.to_json(),
               "groups": {str(g): {"images": list(d["images"]), "size": int(d["size"]),
                                   "correction": None if d["correction"] is None else np.asarray(d["correction"]).tolist()}
                          for g, d in verdict.groups.items()}}
@@ -539,8 +557,9 @@ def read_verdict(table: Path, pairs: Path, groups: Path) -> Verdict:
     parsed = {int(g): {"images": d["images"], "size": d["size"],
                        "correction": None if d["correction"] is None else np.asarray(d["correction"])}
               for g, d in record["groups"].items()}
+    alignment = record.get("gt_alignment")  # absent in files written before it was recorded
     return Verdict(pd.read_parquet(table), pd.read_parquet(pairs), parsed, record["reference"],
-                   record["ordered"], record["seconds"])
+                   record["ordered"], record["seconds"], None if alignment is None else Alignment.from_json(alignment))
 
 
 def registration_stage(scene: str, run: str, database: Path, model_dir: Path, reprojection_images: Path,
