@@ -79,7 +79,7 @@ def cmd_score(args) -> None:
     from semval.evaluation.scoring import EvaluationOptions, score_run
 
     score_run(args.scene, args.run, args.model, args.observations, args.ground_truth, args.output,
-              EvaluationOptions.from_config(_json(args.options)))
+              EvaluationOptions.from_config(_json(args.options)), args.points)
 
 
 def cmd_compare(args) -> None:
@@ -235,6 +235,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--observations", type=Path, required=True)
     p.add_argument("--ground-truth", type=Path, required=True)
     p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--points", type=Path, required=True, help="gt_points.parquet: the raw points' GT verdict")
     p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
 
     p = stage("compare", cmd_compare, "pairwise run alignment and the ranking of a scene's runs")

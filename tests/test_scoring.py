@@ -7,6 +7,10 @@ import pytest
 
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import (
+    CAMERA_ERROR_COLUMNS,
+    GT_POINT_COLUMNS,
+    SCORING_COLUMNS,
+    camera_error_columns,
     gt_point_errors,
     precision_recall,
     score_observations,
@@ -42,10 +46,11 @@ def _gt_and_points(n_images=5, n_points=30, seed=0):
     return gt, points
 
 
-def _run(gt, points, swap=None, scale=1.0):
+def _run(gt, points, swap=None, scale=1.0, poses=None):
     """A run with the GT images' names, another camera (``scale`` x the resolution, other
     focal length), keypoints = the GT projections; ``swap=(image, p, q)`` exchanges the
-    keypoints of points p and q in one image (one wrong observation in each track)."""
+    keypoints of points p and q in one image (one wrong observation in each track).
+    ``poses``: image id -> cam_from_world (default: no rotation, centres along x)."""
     run = pycolmap.Reconstruction()
     run.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(W * scale),
                                                     height=int(H * scale), params=[80, 50, 40],
@@ -63,7 +68,7 @@ def _run(gt, points, swap=None, scale=1.0):
     for image_id, xy in keypoints.items():
         run.add_image_with_trivial_frame(
             pycolmap.Image(name=gt.images[image_id].name, keypoints=xy, camera_id=1, image_id=image_id),
-            pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([float(image_id), 0, 0])))
+            poses[image_id] if poses else pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([float(image_id), 0, 0])))
     for k, xyz in enumerate(points):
         track = pycolmap.Track()
         for image_id in keypoints:
@@ -187,3 +192,51 @@ def test_score_run_rejects_ground_truth_without_common_image_names(tmp_path):
         score_run("s", "r", run, tmp_path / "obs.parquet", gt, tmp_path / "scoring.parquet",
                   EvaluationOptions.from_config())
     assert not (tmp_path / "scoring.parquet").exists()
+
+
+def test_score_run_writes_the_camera_summary_and_the_raw_points_verdict(tmp_path):
+    """The run's cameras are GT's under a similarity, but image 5 is 2 m off and turned 90
+    degrees: 4 of 5 images within the threshold, and the summary says by how much."""
+    gt, points = _gt_and_points()
+    run_from_gt = pycolmap.Sim3d(2.0, pycolmap.Rotation3d(np.array([0, 0, 0.7])), np.array([1.0, -2.0, 0.5]))
+    poses = {i: image.cam_from_world() for i, image in gt.images.items()}
+    R = _look_at(gt.images[5].projection_center(), [0, 0, 0])
+    turned = np.array([[0, -1, 0], [1, 0, 0], [0, 0, 1.0]]) @ R  # 90 degrees about the optical axis
+    poses[5] = pycolmap.Rigid3d(pycolmap.Rotation3d(turned), -turned @ (gt.images[5].projection_center() + [2, 0, 0]))
+    run = _run(gt, points, swap=(3, 4, 17), poses={i: run_from_gt.transform_camera_world(p) for i, p in poses.items()})
+    for name, model in (("sparse", run), ("gt", gt)):
+        (tmp_path / name).mkdir()
+        model.write_binary(str(tmp_path / name))
+    obs = _obs(run)
+    obs.to_parquet(tmp_path / "observations.parquet")
+    score_run("s", "r", tmp_path / "sparse", tmp_path / "observations.parquet", tmp_path / "gt",
+              tmp_path / "scoring.parquet", EvaluationOptions.from_config(), tmp_path / "gt_points.parquet")
+    table = pd.read_parquet(tmp_path / "scoring.parquet")
+    assert tuple(table.columns) == SCORING_COLUMNS and set(CAMERA_ERROR_COLUMNS) < set(table.columns)
+    raw = table[table.stage == "raw"].iloc[0]
+    centres = np.stack([image.projection_center() for image in gt.images.values()])
+    assert raw.gt_threshold == pytest.approx(0.05 * np.linalg.norm(centres.max(axis=0) - centres.min(axis=0)))
+    assert (raw.gt_images, raw.gt_images_within, raw.gt_fraction_within) == (5, 4, pytest.approx(0.8))
+    assert raw.gt_max_centre_error == pytest.approx(2.0, abs=1e-6)
+    assert raw.gt_p90_centre_error == pytest.approx(np.percentile([0, 0, 0, 0, 2.0], 90), abs=1e-6)
+    assert raw.gt_max_rotation_error_deg == pytest.approx(90, abs=1e-4)
+    assert raw.gt_p90_rotation_error_deg == pytest.approx(np.percentile([0, 0, 0, 0, 90.0], 90), abs=1e-4)
+    run_level = camera_error_columns(tmp_path / "scoring.parquet")  # what the statistics rows get
+    assert set(run_level) == set(CAMERA_ERROR_COLUMNS) and type(run_level["gt_images_within"]) is int
+    points_table = pd.read_parquet(tmp_path / "gt_points.parquet")
+    assert tuple(points_table.columns) == GT_POINT_COLUMNS
+    expected = gt_point_errors(obs, gt, 4.0, _sizes(run)).sort_index().reset_index()
+    pd.testing.assert_frame_equal(points_table, expected[list(GT_POINT_COLUMNS)])
+    assert points_table.gt_erroneous.sum() == 2 == raw.gt_erroneous_points
+
+
+def test_a_failed_run_writes_an_empty_points_verdict(tmp_path):
+    gt, _ = _gt_and_points()
+    (tmp_path / "sparse").mkdir()
+    (tmp_path / "gt").mkdir()
+    gt.write_binary(str(tmp_path / "gt"))
+    pd.DataFrame({"point3D_id": []}).to_parquet(tmp_path / "obs.parquet")
+    score_run("s", "r", tmp_path / "sparse", tmp_path / "obs.parquet", tmp_path / "gt", tmp_path / "scoring.parquet",
+              EvaluationOptions.from_config(), tmp_path / "gt_points.parquet")
+    points_table = pd.read_parquet(tmp_path / "gt_points.parquet")
+    assert points_table.empty and tuple(points_table.columns) == GT_POINT_COLUMNS

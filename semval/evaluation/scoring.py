@@ -12,6 +12,9 @@ its track) or when its maximum reprojection error in the GT images exceeds
 ``max_error`` (4 px by default). Points with fewer than two observations in GT images
 cannot be judged: ``gt_evaluable`` is False and they are left out of every fraction.
 
+**Per point.** The raw model's verdict, one row per point (``GT_POINT_COLUMNS``), is
+``gt_points.parquet``; ``points_all.ply`` carries it as ``gt_erroneous``.
+
 **Per stage.** The fraction of erroneous points among the points of each stage's model
 (raw, consistent, static, unoccluded / reprojection when present, validated), re-triangulated
 from the observations the stage keeps (its ``drop_{stage}`` flag plus COLMAP's minimum track
@@ -45,17 +48,24 @@ VALIDATORS: dict[str, str] = {
     "combined": "validated",
 }
 
-# The run's camera errors against GT (semval.evaluation.camera_errors), one value per run.
+# The run's camera errors against GT (semval.evaluation.camera_errors), one value per run:
+# gt_X is the summary's X. gt_threshold is the centre error (m, GT frame) an image must stay
+# below to count as within; gt_fraction_within = gt_images_within / gt_images (GT images).
 CAMERA_ERROR_COLUMNS: tuple[str, ...] = (
     "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg",
-    "gt_fraction_within",
+    "gt_fraction_within", "gt_threshold", "gt_images", "gt_images_within", "gt_p90_centre_error",
+    "gt_p90_rotation_error_deg", "gt_max_rotation_error_deg",
 )
 
 SCORING_COLUMNS: tuple[str, ...] = (
     "scene", "run", "stage", "validator", "points", "gt_evaluable_points", "gt_erroneous_points",
     "gt_erroneous_fraction", "flagged_points", "true_positives", "precision", "recall", "f1",
-    "gt_correct_removed_points", "gt_correct_removed_fraction",
-    "gt_median_centre_error", "gt_max_centre_error", "gt_median_rotation_error_deg", "gt_fraction_within",
+    "gt_correct_removed_points", "gt_correct_removed_fraction", *CAMERA_ERROR_COLUMNS,
+)
+
+# gt_points.parquet: the raw model's per-point GT verdict (gt_point_errors).
+GT_POINT_COLUMNS: tuple[str, ...] = (
+    "point3D_id", "gt_observations", "gt_evaluable", "gt_max_error", "gt_erroneous",
 )
 
 # Columns of the scoring table that belong in the statistics rows (per run and stage).
@@ -192,9 +202,12 @@ def drop_stages(obs: pd.DataFrame) -> list[str]:
 
 
 def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: float,
-                       image_sizes: dict[str, tuple[int, int]] | None = None) -> pd.DataFrame:
-    """One row per stage (raw first): erroneous fraction, and the validator's precision/recall."""
-    raw = gt_point_errors(obs, gt, max_error, image_sizes)
+                       image_sizes: dict[str, tuple[int, int]] | None = None,
+                       raw: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One row per stage (raw first): erroneous fraction, and the validator's precision/recall.
+    ``raw``: the raw model's :func:`gt_point_errors` when the caller has it already."""
+    if raw is None:
+        raw = gt_point_errors(obs, gt, max_error, image_sizes)
     rows = [_stage_row("raw", None, raw)]
     codes, ids = point_codes(obs)
     truth = raw.reindex(ids)
@@ -227,8 +240,10 @@ def _stage_row(stage: str, validator: str | None, verdict: pd.DataFrame) -> dict
 
 
 def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_truth: Path,
-              output: Path, options: EvaluationOptions) -> pd.DataFrame:
-    """The score_run stage: camera errors (semval.evaluation.cameras) and the per-stage scoring table."""
+              output: Path, options: EvaluationOptions, points_output: Path | None = None) -> pd.DataFrame:
+    """The score_run stage: camera errors (semval.evaluation.cameras) and the per-stage scoring
+    table; with ``points_output`` also the raw model's per-point verdict (``GT_POINT_COLUMNS``,
+    one row per point, none for a failed run)."""
     from semval.evaluation.cameras import camera_errors
     from semval.evaluation.ground_truth import check_common_images, load_ground_truth
     from semval.sfm.mapping import load_model
@@ -241,9 +256,15 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
     if rec is None or obs.empty:
         frame = pd.DataFrame([{"stage": "raw", "points": 0, "gt_evaluable_points": 0,
                                "gt_erroneous_points": 0, "gt_erroneous_fraction": np.nan}])
+        points = pd.DataFrame({"point3D_id": np.zeros(0, np.int64), "gt_observations": np.zeros(0, np.int64),
+                               "gt_evaluable": np.zeros(0, bool), "gt_max_error": np.zeros(0),
+                               "gt_erroneous": np.zeros(0, bool)})
         summary = {}
     else:
-        frame = score_observations(obs, gt, options.max_reprojection_error, run_image_sizes(rec))
+        sizes = run_image_sizes(rec)
+        raw_points = gt_point_errors(obs, gt, options.max_reprojection_error, sizes)
+        frame = score_observations(obs, gt, options.max_reprojection_error, sizes, raw=raw_points)
+        points = raw_points.sort_index().reset_index()
         summary = camera_errors(rec, gt, options.threshold_fraction)[1]
     frame.insert(0, "scene", scene)
     frame.insert(1, "run", run)
@@ -251,6 +272,8 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
         frame[column] = summary.get(column.removeprefix("gt_"), np.nan)
     frame = frame.reindex(columns=list(SCORING_COLUMNS))
     write_table(frame, output)
+    if points_output is not None:
+        write_table(points[list(GT_POINT_COLUMNS)], points_output)
     raw = frame.iloc[0]
     logger.info(f"{scene}/{run}: {raw.gt_erroneous_points} of {raw.gt_evaluable_points} points "
                 f"GT-erroneous ({raw.gt_erroneous_fraction:.3f}); "
@@ -259,11 +282,12 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
     return frame
 
 
-def camera_error_columns(scoring: pd.DataFrame | Path) -> dict[str, float]:
-    """The run's GT camera errors (the raw statistics row's gt_* columns), computed once here."""
+def camera_error_columns(scoring: pd.DataFrame | Path) -> dict[str, float | int]:
+    """The run's GT camera errors (the raw statistics row's gt_* columns), computed once here;
+    the image counts stay integers."""
     frame = pd.read_parquet(scoring) if not isinstance(scoring, pd.DataFrame) else scoring
     raw = frame[frame["stage"] == "raw"]
-    return {c: float(raw[c].iloc[0]) for c in CAMERA_ERROR_COLUMNS} if len(raw) else {}
+    return {c: raw[c].iloc[0].item() for c in CAMERA_ERROR_COLUMNS} if len(raw) else {}
 
 
 def statistics_extra(scoring: pd.DataFrame | Path) -> dict[str, dict]:

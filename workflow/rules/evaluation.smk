@@ -13,7 +13,8 @@ rule score_run:
         stages=rules.validate.output.rows,
         ground_truth=lambda wc: source_inputs(scored_ground_truth(wc)),
     output:
-        "results/{scene}/runs/{run}/scoring.parquet",
+        table="results/{scene}/runs/{run}/scoring.parquet",
+        points="results/{scene}/runs/{run}/gt_points.parquet",
     params:
         ground_truth=ground_truth_model,
         ground_truth_files=lambda wc: source_fingerprint(user_sources(scored_ground_truth(wc))),
@@ -31,7 +32,8 @@ rule score_run:
     shell:
         "semval --log {log} score --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --observations {input.observations}"
-        " --ground-truth {params.ground_truth:q} --output {output} --options {params.options:q}"
+        " --ground-truth {params.ground_truth:q} --output {output.table} --points {output.points}"
+        " --options {params.options:q}"
 
 
 rule compare_runs:
