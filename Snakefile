@@ -51,6 +51,7 @@ rule all:
         "results/report/statistics.html",
         "results/report/provenance.json",
         EVALUATION_TARGETS,
+        [f for scene in SCENES for f in run_files(scene, "points_all.ply")],
 
 
 # Under --keep-going, what the jobs needing a ground truth that failed the check wait on.

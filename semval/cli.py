@@ -82,6 +82,12 @@ def cmd_score(args) -> None:
               EvaluationOptions.from_config(_json(args.options)), args.points)
 
 
+def cmd_points_all(args) -> None:
+    from semval.report.point_cloud import points_all_stage
+
+    points_all_stage(args.model, args.observations, args.gt_points, args.output)
+
+
 def cmd_compare(args) -> None:
     from semval.evaluation.compare import compare_scene
     from semval.evaluation.scoring import EvaluationOptions
@@ -237,6 +243,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", type=Path, required=True)
     p.add_argument("--points", type=Path, required=True, help="gt_points.parquet: the raw points' GT verdict")
     p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
+
+    p = stage("points-all", cmd_points_all, "points_all.ply: every raw point with its stage and GT fields")
+    p.add_argument("--model", type=Path, required=True, help="the run's raw sparse/ model")
+    p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
+    p.add_argument("--gt-points", type=Path, default=None, help="the run's gt_points.parquet (scenes with GT)")
+    p.add_argument("--output", type=Path, required=True)
 
     p = stage("compare", cmd_compare, "pairwise run alignment and the ranking of a scene's runs")
     p.add_argument("--scene", required=True)

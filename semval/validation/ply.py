@@ -77,11 +77,12 @@ def _ply_properties(dtype: np.dtype) -> list[str]:
     return lines
 
 
-def write_ply(path: Path, comment: str, vertex: np.ndarray, face: np.ndarray | None = None) -> None:
+def write_ply(path: Path, comment: str | list[str], vertex: np.ndarray, face: np.ndarray | None = None) -> None:
     """Binary little-endian PLY of structured arrays, atomically; the header is derived from
-    their dtypes, so it cannot disagree with the data."""
+    their dtypes, so it cannot disagree with the data. ``comment``: one line or several."""
     elements = [("vertex", vertex)] + ([("face", face)] if face is not None else [])
-    header = ["ply", "format binary_little_endian 1.0", f"comment {comment}"]
+    comments = [comment] if isinstance(comment, str) else comment
+    header = ["ply", "format binary_little_endian 1.0", *(f"comment {line}" for line in comments)]
     for name, array in elements:
         header += [f"element {name} {len(array)}", *_ply_properties(array.dtype)]
     header.append("end_header\n")

@@ -1,4 +1,5 @@
-# Segmentation in chunks of images (not one job per image), then validation per run.
+# Segmentation in chunks of images (not one job per image), then validation per run and each
+# run's points_all.ply (every raw point with its stage and GT fields).
 
 
 rule segment:
@@ -93,3 +94,29 @@ rule validate:
         "semval --log {log} validate --scene {wildcards.scene:q} --run {wildcards.run}"
         " --model {input.model} --result {input.result} --labels {input.labels}"
         " --segmentation {params.segmentation:q} --options {params.options:q} {params.outputs}"
+
+
+rule points_all:
+    input:
+        model="results/{scene}/runs/{run}/sparse",
+        observations=rules.validate.output.observations,
+        # score_run is defined later (evaluation.smk): its output is looked up when the DAG is built
+        gt_points=lambda wc: expand(rules.score_run.output.points, scene=wc.scene, run=wc.run)
+        if has_ground_truth(wc.scene) else [],
+    output:
+        "results/{scene}/runs/{run}/points_all.ply",
+    params:
+        gt_points=lambda wc, input: f"--gt-points {input.gt_points}" if input.gt_points else "",
+    log:
+        "results/{scene}/logs/points_all-{run}.log",
+    benchmark:
+        "results/{scene}/benchmarks/points_all-{run}.tsv"
+    threads: 1
+    resources:
+        mem_mb=scaled_mem(1000, 5),
+        runtime=scaled_runtime(5, 0.01),
+    conda:
+        CONDA_ENV
+    shell:
+        "semval --log {log} points-all --model {input.model} --observations {input.observations}"
+        " {params.gt_points} --output {output}"
