@@ -10,8 +10,8 @@ from semval.evaluation.compare import (
     pairwise,
     rank_runs,
     ranking_text,
+    variability_matrices,
     variability_matrix,
-    variability_table,
 )
 
 
@@ -55,8 +55,27 @@ def test_pairwise_table_and_heatmap_matrix():
     matrix = variability_matrix(pairs)
     assert list(matrix.index) == ["a", "b", "c"] and matrix.loc["a", "b"] < 1e-6
     assert np.isnan(matrix.loc["a", "c"]) and matrix.loc["a", "a"] == 0
-    table = variability_table(pairs).set_index("run")
-    assert table.loc["c", "min_shared_images"] == 0
+    errors, inliers, disagree = variability_matrices(pairs)
+    assert inliers.loc["a", "b"] == "12/12" and not disagree.loc["a", "b"]
+    assert disagree.loc["a", "c"] and not disagree.loc["a", "a"]
+
+
+def test_variability_is_in_units_of_the_reference_runs_robust_extent():
+    """One camera thrown km away must not set the unit: two runs 0.2 m apart (one of them with
+    such a camera) are as far apart in both directions (before, 0.0001 one way and 0.025 the
+    other); and a pair whose cameras do not align says disagree."""
+    centres = _ring(18)
+    jittered = centres + np.array([0.0, 0.0, 0.2]) * np.where(np.arange(18) % 2, 1, -1)[:, None]
+    jittered[0] = [2363.0, 0.0, 0.0]
+    pairs = pairwise("s", {"a": _model(centres), "b": _model(jittered)}, 0.05)
+    errors, _, disagree = variability_matrices(pairs)
+    assert errors.loc["a", "b"] == pytest.approx(errors.loc["b", "a"], rel=0.2)
+    assert errors.loc["a", "b"] == pytest.approx(0.2 / 8, rel=0.2)
+    assert not disagree.loc["a", "b"] and not disagree.loc["b", "a"]
+    centres = _ring()
+    shuffled = centres[np.random.default_rng(0).permutation(len(centres))]
+    pairs = pairwise("s", {"a": _model(centres), "c": _model(shuffled)}, 0.05)
+    assert variability_matrices(pairs)[2].loc["a", "c"]
 
 
 def _stats(run, registered, points, violations, flagged, within=None, median=None, status="ok"):

@@ -1,11 +1,13 @@
 """Comparing the runs of a scene with each other, and ranking them without ground truth.
 
 **Pairwise comparison.** For runs A and B, the camera centres of the images both registered
-(matched by name) are aligned A -> B with the RANSAC similarity of
-:func:`semval.evaluation.align_to`; the inlier threshold is ``threshold_fraction`` (5%) of
-the extent (bounding-box diagonal) of B's shared centres, since runs have arbitrary scales.
-Errors are reported relative to that extent (``median_relative_error`` 0.01 = 1% of the
-scene). Every ordered pair is computed (A -> B and B -> A may differ slightly).
+(matched by name) are aligned A -> B (A is the row, B the reference column) with the RANSAC
+similarity of :func:`semval.evaluation.align_to`. Runs have arbitrary scales, so errors are in
+units of B's robust diameter (twice the median distance of its shared centres from their
+median: one camera thrown km away must not set the unit); the inlier threshold is ``threshold_fraction``
+(5%) of it. ``median_relative_error`` 0.01 = 1% of the scene. Every ordered pair is computed;
+a pair whose alignment keeps fewer than half of the shared images as inliers does not agree
+on a common geometry (``agree`` false), whatever its error.
 
 **Run score (no ground truth).** From each run's statistics rows, using only the evidence
 that says a run is wrong (measured in bench/bench_precision.py: on correct real models these
@@ -44,23 +46,33 @@ import pandas as pd
 import pycolmap
 
 from semval import logger
-from semval.evaluation.cameras import align_to, camera_poses, scene_extent
+from semval.evaluation.cameras import align_to, camera_poses
 from semval.evaluation.options import EvaluationOptions
 from semval.io import read_manifest, write_table
 
 PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_relative_error",
-                "max_relative_error", "fraction_within")
+                "max_relative_error", "fraction_within", "agree")
+# A pair agrees when its alignment keeps at least this share of the shared images as inliers.
+MIN_AGREEING_FRACTION = 0.5
 RANKING_COLUMNS = ("scene", "run", "status", "registered_images", "scene_images",
                    "registered_fraction", "raw_points", "flagged_fraction", "violation_fraction",
                    "occluded_fraction", "suspected_misregistered_images", "score", "rank", "gt_fraction_within",
                    "gt_median_centre_error", "gt_images_off", "gt_best", "top_is_gt_best")
 
 
+def robust_diameter(centres: np.ndarray) -> float:
+    """Twice the median distance of the centres from their median: the size of a run that up to
+    half of its cameras, however far off, cannot change."""
+    if len(centres) < 2:
+        return 0.0
+    return 2.0 * float(np.median(np.linalg.norm(centres - np.median(centres, axis=0), axis=1)))
+
+
 def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction | None,
                  threshold_fraction: float) -> dict:
     """Shared registered images of two runs and A's centre error after alignment to B."""
     empty = {"shared_images": 0, "inliers": 0, "median_relative_error": np.nan,
-             "max_relative_error": np.nan, "fraction_within": np.nan}
+             "max_relative_error": np.nan, "fraction_within": np.nan, "agree": False}
     if a is None or b is None:
         return empty
     pa, pb = camera_poses(a), camera_poses(b)
@@ -70,7 +82,7 @@ def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction |
         return out
     src = np.stack(pa.loc[shared, "centre"].to_numpy())
     tgt = np.stack(pb.loc[shared, "centre"].to_numpy())
-    extent = scene_extent(tgt)
+    extent = robust_diameter(tgt)
     if extent <= 0:
         return out
     alignment = align_to(src, tgt, threshold_fraction * extent)
@@ -79,7 +91,8 @@ def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction |
     error = np.linalg.norm(alignment.apply(src) - tgt, axis=1) / extent
     out.update(inliers=alignment.inliers, median_relative_error=float(np.median(error)),
                max_relative_error=float(error.max()),
-               fraction_within=float((error < threshold_fraction).mean()))
+               fraction_within=float((error < threshold_fraction).mean()),
+               agree=bool(alignment.inliers >= MIN_AGREEING_FRACTION * len(shared)))
     return out
 
 
@@ -101,17 +114,18 @@ def variability_matrix(pairs: pd.DataFrame, value: str = "median_relative_error"
     return matrix
 
 
-def variability_table(pairs: pd.DataFrame) -> pd.DataFrame:
-    """Per run: median relative error to the other runs, worst pair, fewest shared images."""
-    if pairs.empty:
-        return pd.DataFrame(columns=["run", "median_error_to_others", "max_error_to_others",
-                                     "min_shared_images"])
-    grouped = pairs.groupby("run_a")
-    return pd.DataFrame({
-        "median_error_to_others": grouped.median_relative_error.median(),
-        "max_error_to_others": grouped.median_relative_error.max(),
-        "min_shared_images": grouped.shared_images.min(),
-    }).rename_axis("run").reset_index()
+def variability_matrices(pairs: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """The heatmap's three runs x runs matrices (row aligned to column): median relative error,
+    "inliers / shared images" as text, and whether the pair disagrees."""
+    errors = variability_matrix(pairs)
+    text = pairs.assign(cell=[f"{int(i)}/{int(n)}" for i, n in zip(pairs.inliers, pairs.shared_images)])
+    inliers = text.pivot(index="run_a", columns="run_b", values="cell").reindex(index=errors.index,
+                                                                                columns=errors.columns)
+    disagree = (~pairs.pivot(index="run_a", columns="run_b", values="agree").astype(bool)).reindex(
+        index=errors.index, columns=errors.columns)
+    for run in errors.index:
+        inliers.loc[run, run], disagree.loc[run, run] = "", False
+    return errors, inliers.fillna(""), disagree.fillna(True).astype(bool)
 
 
 def _stage_value(frame: pd.DataFrame, run: str, stage: str, column: str) -> float:
