@@ -62,8 +62,22 @@ def statistics_row(
     return row
 
 
+def stage_categories(stages) -> pd.Categorical:
+    """``stages`` as an ordered Categorical in report order (STAGES, then any other stage by
+    name), so sorting and Parquet readers keep the report's order, not the alphabet's."""
+    values = pd.Series(stages, dtype=object)
+    others = sorted(set(values.dropna()) - set(STAGES))
+    return pd.Categorical(values, categories=[*STAGES, *others], ordered=True)
+
+
 def rows_to_frame(rows: list[dict]) -> pd.DataFrame:
-    """A statistics DataFrame with the contract columns first, extra columns after."""
+    """A statistics DataFrame with the contract columns first, extra columns after; ``stage``
+    ordered by :func:`stage_categories`, ``reason`` a string on every row ("" when there is
+    nothing to say)."""
     frame = pd.DataFrame(rows)
     extra = [c for c in frame.columns if c not in COLUMNS]
-    return frame.reindex(columns=[*COLUMNS, *extra])
+    frame = frame.reindex(columns=[*COLUMNS, *extra])
+    frame["stage"] = stage_categories(frame["stage"])
+    if "reason" in frame:
+        frame["reason"] = frame["reason"].fillna("").astype(str)
+    return frame

@@ -1,9 +1,10 @@
 """Statistics rows equal pycolmap's Reconstruction summary (COLMAP's model_analyzer)."""
 
 import numpy as np
+import pandas as pd
 import pycolmap
 
-from semval.statistics import COLUMNS, model_statistics, rows_to_frame, statistics_row
+from semval.statistics import COLUMNS, STAGES, model_statistics, rows_to_frame, statistics_row
 
 
 def _model():
@@ -53,3 +54,66 @@ def test_removed_counts_are_relative_to_the_reference():
 def test_empty_model_row_is_all_zeros():
     row = statistics_row(None, scene="s", run="r", mapper="global", seed=1, stage="raw", status="failed")
     assert row["status"] == "failed" and row["points"] == 0 and row["mean_track_length"] == 0.0
+
+
+def test_stage_is_an_ordered_categorical_in_report_order_through_parquet_and_concat(tmp_path):
+    rows = [statistics_row(None, scene="s", run="r", mapper="global", seed=0, stage=stage)
+            for stage in ("validated", "raw", "reprojection", "static", "mystery", "consistent", "unoccluded")]
+    frame = rows_to_frame(rows)
+    assert frame.stage.cat.ordered
+    assert frame.sort_values("stage").stage.tolist() == [*STAGES, "mystery"]
+    assert (frame.stage == "raw").sum() == 1 and frame.query("stage == 'raw'").run.tolist() == ["r"]
+    frame.to_parquet(tmp_path / "s.parquet")
+    reread = pd.read_parquet(tmp_path / "s.parquet")
+    assert reread.stage.cat.ordered and list(reread.stage.cat.categories) == [*STAGES, "mystery"]
+    both = pd.concat([reread, reread], ignore_index=True)
+    assert isinstance(both.stage.dtype, pd.CategoricalDtype) and both.stage.max() == "mystery"
+
+
+def test_reason_is_a_string_on_every_row():
+    base = dict(scene="s", mapper="global", seed=0, stage="raw")
+    frame = rows_to_frame([statistics_row(None, run="a", reason=None, **base),
+                           statistics_row(None, run="b", **base),
+                           statistics_row(None, run="c", reason="no initial pair", **base)])
+    assert frame.reason.tolist() == ["", "", "no initial pair"]
+
+
+def test_run_level_values_are_on_every_stage_row(tmp_path):
+    from semval.evaluation.scoring import CAMERA_ERROR_COLUMNS
+    from semval.io import write_model
+    from semval.report.run_statistics import run_statistics
+    from semval.sfm.mapping import RunResult, write_run_result
+
+    rec = _model()
+    write_model(rec, tmp_path / "sparse")
+    write_run_result(RunResult(mapper="incremental", seed=0, status="ok", other_models=2, seconds=3.5,
+                               repair="copied"), tmp_path / "reconstruction.json")
+    stage_rows = [statistics_row(rec, scene="s", run="r", mapper="incremental", seed=0, stage=stage, reference=rec,
+                                 violation_points=0, outside_image=4, unknown_label=1)
+                  for stage in ("consistent", "static", "unoccluded", "validated")]
+    stage_rows.append(statistics_row(rec, scene="s", run="r", mapper="incremental", seed=0, stage="reprojection",
+                                     reference=rec, flagged_points=2, outside_image=4, unknown_label=1))
+    rows_to_frame(stage_rows).to_parquet(tmp_path / "validation.parquet")
+    pd.DataFrame({"registered": [True, True, True], "misregistered": [False, True, False],
+                  "group": [0, 1, 0], "verdict": ["ok", "misregistered", "ok"]}).to_parquet(tmp_path / "reg.parquet")
+    scoring = pd.DataFrame({"stage": ["raw", "consistent", "static", "unoccluded", "reprojection", "validated"],
+                            "gt_erroneous_points": [3, 3, 2, 3, 3, 2], "flagged_points": [np.nan, 0, 1, 0, 2, 1],
+                            "true_positives": [np.nan, 0, 1, 0, 1, 1], "precision": [np.nan, np.nan, 1, np.nan, .5, 1]})
+    for i, column in enumerate(CAMERA_ERROR_COLUMNS):
+        scoring[column] = float(i + 1)
+    scoring.to_parquet(tmp_path / "scoring.parquet")
+
+    frame = run_statistics("s", "r", tmp_path / "sparse", tmp_path / "reconstruction.json", tmp_path / "out.parquet",
+                           [tmp_path / "validation.parquet"], "none", tmp_path / "reg.parquet",
+                           tmp_path / "scoring.parquet")
+    assert frame.stage.tolist()[0] == "raw" and len(frame) == 6
+    run_level = ["other_models", "mapping_seconds", "repair", "gating", "suspected_misregistered_images",
+                 "registration_groups", "ambiguous_images", "outside_image", "unknown_label", *CAMERA_ERROR_COLUMNS]
+    assert frame[run_level].notna().all().all(), frame[run_level].isna().sum()
+    assert (frame[run_level].nunique() == 1).all()
+    assert frame.other_models.iloc[-1] == 2 and frame.suspected_misregistered_images.iloc[-1] == 1
+    assert frame.reason.tolist() == [""] * 6
+    by_stage = frame.set_index("stage")
+    assert by_stage.loc["static", "gt_flagged_points"] == 1 and by_stage.loc["reprojection", "gt_true_positives"] == 1
+    assert by_stage.loc["reprojection", "flagged_points"] == 2, "the check's own count stays"
+    assert isinstance(pd.read_parquet(tmp_path / "out.parquet").stage.dtype, pd.CategoricalDtype)

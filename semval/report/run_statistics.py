@@ -11,41 +11,55 @@ from semval.io import write_table
 from semval.registration.verdict import gt_scores
 from semval.statistics import rows_to_frame, statistics_row
 
+# Figures of the run's observation table (the validate stage puts them on its stage rows).
+OBSERVATION_TABLE_COLUMNS: tuple[str, ...] = ("outside_image", "unknown_label")
+
+# Scoring columns -> statistics columns: the n behind each stage's validator precision
+# (precision = gt_true_positives / gt_flagged_points; recall's n is the raw row's
+# gt_erroneous_points). Renamed because ``flagged_points`` is the reprojection check's own count.
+SCORING_COUNTS = {"flagged_points": "gt_flagged_points", "true_positives": "gt_true_positives"}
+
 
 def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
                    stage_tables: list[Path], gating: str, registration: Path,
                    scoring: Path | None = None) -> pd.DataFrame:
     """The statistics stage: the run's ``raw`` row followed by the rows of the validated
-    stages (``stage_tables``). ``registration`` (the run's verdict) adds the suspected
-    mis-registered images to the raw row; ``scoring`` (the run's GT scoring table, scenes with
-    ground truth) adds the GT camera errors to the raw row and, per stage, the GT-erroneous
-    fraction and each validator's precision/recall."""
+    stages (``stage_tables``). Values of the run as a whole (mapping, the verdict's suspected
+    mis-registered images, with ``scoring`` the GT camera errors, the observation table's
+    figures) are on every row, so a filter on one stage loses nothing; ``scoring`` (the run's
+    GT scoring table, scenes with ground truth) adds per stage the GT-erroneous points and
+    each validator's precision/recall with their counts."""
     from semval.sfm.mapping import load_model, read_run_result
 
     result = read_run_result(result_path)
     rec = load_model(model_dir)
-    extra = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
-             "mapping_seconds": result.seconds, "repair": result.repair,
-             **registration_columns(pd.read_parquet(registration))}
-    row = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
-                         stage="raw", status=result.status, **extra)
-    rows = [row] + [{**r, "gating": gating}
-                    for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
+    stage_rows = [r for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
+    run_level = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
+                 "mapping_seconds": result.seconds, "repair": result.repair,
+                 **registration_columns(pd.read_parquet(registration)),
+                 **{c: stage_rows[0][c] for c in OBSERVATION_TABLE_COLUMNS
+                    if stage_rows and c in stage_rows[0]}}
+    by_stage = {}
     if scoring is not None:
         from semval.evaluation.scoring import camera_error_columns, statistics_extra
 
+        scores = pd.read_parquet(scoring)
         if rec is not None:
-            row.update(camera_error_columns(scoring))
-        by_stage = statistics_extra(scoring)
-        for r in rows:
-            r.update(by_stage.get(r["stage"], {}))
+            run_level.update(camera_error_columns(scores))
+        by_stage = statistics_extra(scores)
+        counts = scores.set_index("stage")[[c for c in SCORING_COUNTS if c in scores]]
+        for stage, values in counts.rename(columns=SCORING_COUNTS).to_dict("index").items():
+            by_stage.setdefault(stage, {}).update(values)
+    raw = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
+                         stage="raw", status=result.status)
+    rows = [{**r, **run_level, **by_stage.get(r["stage"], {})} for r in [raw, *stage_rows]]
     frame = rows_to_frame(rows)
     write_table(frame, output)
     return frame
 
 
 def registration_columns(verdict: pd.DataFrame) -> dict:
-    """The raw row's verdict figures: suspected mis-registered images and image groups, and with
+    """The run's verdict figures: suspected mis-registered images and image groups, and with
     ground truth how many images are really off."""
     registered = verdict[verdict["registered"]]
     columns = {"suspected_misregistered_images": int(registered["misregistered"].sum()),
