@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 CORES  ?= $(shell nproc)
 CONFIG ?= config/config.yaml
 
-.PHONY: demo test lint venv system-deps bench clean-results
+.PHONY: demo test lint venv system-deps bench clean-results readme-figure
 
 demo: system-deps $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
@@ -39,6 +39,12 @@ $(STAMP): envs/requirements.txt envs/requirements-test.txt pyproject.toml
 	$(BIN)/python -m pip install -q -r envs/requirements-test.txt
 	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
+
+# The README's picture of the report (verdict panel and first top-down view), after `make demo`;
+# needs Debian's chromium (apt-get install chromium).
+readme-figure: $(STAMP)
+	$(BIN)/semval screenshot --page results/report/index.html --output docs/report-at-a-glance.png \
+	  --width 1400 --height 1250 --max-bytes 200000
 
 bench: system-deps $(STAMP)
 	$(BIN)/python bench/bench_workflow.py

@@ -138,7 +138,7 @@ def cmd_aggregate(args) -> None:
 def cmd_report(args) -> None:
     from semval.report.html import build_report
 
-    build_report(args.results, args.output, args.figures, args.statistics, args.scene)
+    build_report(args.results, args.output, args.figures, args.statistics, args.scene, args.provenance)
 
 
 def cmd_summary(args) -> None:
@@ -147,6 +147,13 @@ def cmd_summary(args) -> None:
 
     print(summarise(args.results), flush=True)
     print(ranking_summary(args.results), flush=True)
+
+
+def cmd_screenshot(args) -> None:
+    from semval.report.screenshot import small_screenshot
+
+    path, size = small_screenshot(args.page, args.output, args.width, args.height, args.max_bytes)
+    print(f"{path}: {size / 1000:.0f} kB", flush=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -319,9 +326,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", type=Path, required=True)
     p.add_argument("--figures", type=Path, required=True)
     p.add_argument("--scene", action="append", required=True, help="a scene to report (repeat)")
+    p.add_argument("--provenance", type=Path, required=True, help="provenance.json (config, versions, models)")
 
     p = stage("summary", cmd_summary, "where the tables and report are, headline figures, rankings")
     p.add_argument("--results", type=Path, default=Path("results"))
+
+    p = stage("screenshot", cmd_screenshot, "a small PNG of the top of the report in headless Chromium")
+    p.add_argument("--page", type=Path, required=True, help="the report (results/report/index.html)")
+    p.add_argument("--output", type=Path, required=True)
+    p.add_argument("--width", type=int, required=True, help="window width (px)")
+    p.add_argument("--height", type=int, required=True, help="window height (px): the part of the page shown")
+    p.add_argument("--max-bytes", type=int, required=True, help="shrink the PNG until it is this small")
     return parser
 
 

@@ -2,13 +2,17 @@
 the same files the workflow writes, without running COLMAP)."""
 
 import base64
+import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pycolmap
+from PIL import Image
 from test_scoring import _gt_and_points, _obs, _run
 
+from semval.config import block_defaults
 from semval.evaluation.compare import compare_scene
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import score_run
@@ -40,6 +44,7 @@ def _scene(results):
                   "class_name": ["building", "car"] * len(names), "fraction": [0.8, 0.2] * len(names)}
                  ).to_parquet(scene / "class_fractions.parquet")
     stats, models = [], {}
+    gt_centres = {im.name: im.projection_center() for im in gt.images.values()}
     for run, swap in (("incremental-seed0", None), ("global-seed0", (3, 4, 17))):
         run_dir = scene / "runs" / run
         (run_dir / "sparse").mkdir(parents=True)
@@ -56,7 +61,15 @@ def _scene(results):
         group = [int(n in ("im3.jpg", "im4.jpg")) if swap else 0 for n in names]
         pd.DataFrame({"image_name": names, "registered": True, "group": group,
                       "misregistered": [g == 1 for g in group], "verdict": ["misregistered" if g else "ok" for g in group],
-                      "gt_misregistered": [g == 1 for g in group]}).to_parquet(run_dir / "registration.parquet")
+                      "gt_misregistered": [g == 1 for g in group],
+                      "gt_centre_error": [1.5 if g else 0.01 for g in group],
+                      "gt_rotation_error_deg": [170.0 if g else 0.2 for g in group],
+                      **{f"gt_centre_{axis}": [gt_centres[n][k] for n in names] for k, axis in enumerate("xyz")}}
+                     ).to_parquet(run_dir / "registration.parquet")
+        # the run drawn in the GT frame: its similarity to GT is the identity
+        (run_dir / "registration.json").write_text(json.dumps({"gt_alignment": {
+            "scale": 1.0, "rotation": np.eye(3).tolist(), "translation": [0.0, 0.0, 0.0], "inliers": len(names),
+            "threshold": 0.5}}))
         score_run("tiny", run, run_dir / "sparse", run_dir / "observations.parquet", scene / "gt",
                   run_dir / "scoring.parquet", EvaluationOptions.from_config())
         fields = dict(scene="tiny", run=run, mapper=run.split("-")[0], seed=0)
@@ -75,37 +88,107 @@ def _scene(results):
                   scene / "manifest.csv", EvaluationOptions.from_config())
 
 
-def test_report_renders_every_section(tmp_path):
+def _provenance(results):
+    path = results / "report" / "provenance.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = {"software": {"pycolmap": "x"}, "models": {"tiny": {"masks": "labels"}},
+              "config": {"scenes": {"tiny": {"images": "x", "segmentation": {"masks": "x", "classes": "cityscapes"}}},
+                         "validation": block_defaults("validation")}}
+    path.write_text(json.dumps(record))
+    return path
+
+
+def _images_and_labels(results, names):
+    for folder in ("images", "labels"):
+        (results / "tiny" / folder).mkdir(parents=True, exist_ok=True)
+    for k, name in enumerate(names):
+        labels = np.full((60, 80), 2, np.uint8)
+        labels[40:, :] = 0
+        labels[10:30, 10 + 5 * k:30 + 5 * k] = 13
+        Image.fromarray(labels).save(results / "tiny" / "labels" / f"{Path(name).stem}.png")
+        Image.fromarray(np.full((60, 80, 3), 120, np.uint8)).save(results / "tiny" / "images" / name)
+
+
+def _built(tmp_path, monkeypatch):
+    """The tiny scene's report, and every figure it drew."""
+    from semval.report import figures as fg
+
+    drawn = []
+    save = fg.save_png
+
+    def keep(fig, path=None, dpi=100):
+        drawn.append((Path(path).name if path else "", fg.figure_problems(fig)))
+        return save(fig, path, dpi)
+
+    monkeypatch.setattr(fg, "save_png", keep)
     results = tmp_path / "results"
     _scene(results)
+    names = sorted(pd.read_csv(results / "tiny" / "manifest.csv").name)
+    _images_and_labels(results, names)
     index = build_report(results, results / "report" / "index.html", results / "report" / "figures",
-                         results / "statistics.parquet", ["tiny"])
+                         results / "statistics.parquet", ["tiny"], _provenance(results))
+    return results, index, drawn
+
+
+def test_report_renders_every_section(tmp_path, monkeypatch):
+    results, index, drawn = _built(tmp_path, monkeypatch)
     page = index.read_text()
     for key in SECTIONS:
         assert f"id='tiny-{key}'" in page, key
-    assert "Reconstruction Statistics for Raw Sparse Models" in page
-    assert "Fraction of GT-erroneous points per stage" in page and "combined" in page
-    assert "Top-ranked run is the GT-best run: <b>yes</b>" in page
+    # the verdict panel says in words which run is folded, which images, and the ranking
+    assert "folded: 2 images in another group" in page and "im3.jpg..im4.jpg" in page
+    assert "1 of 2 runs folded (global-seed0)" in page
+    assert "Ranked first without ground truth: incremental-seed0" in page
+    assert "Is that the GT-best run? yes" in page
+    assert re.search(r"GT cameras within \(&lt; [0-9.]+ m\)", page) and "Top-down views in the GT frame" in page
     assert "this scene has no ground truth" not in page
+    # the long statistics tables are in statistics.html, not on the front page
+    assert "Reconstruction Statistics for Raw Sparse Models" not in page and "statistics.html" in page
+    assert "validated</code>) = consistency, motion removal and occlusion" in page
+    assert "labels imported from masks" in page and "id='provenance'" in page
     # Every section has content except gating, which these inputs do not run.
     assert page.count("class='note'") == 1 and "no gated runs" in page
-    assert "folded: images in several groups" in page and "im3.jpg..im4.jpg" in page
     images = re.findall(r"src='data:image/png;base64,([^']+)'", page)
-    assert len(images) == 2 + 4  # two top-down views, matches, classes, precision/recall, heatmap
     assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)
     pngs = sorted(p.name for p in (results / "report" / "figures" / "tiny").glob("*.png"))
-    assert pngs == ["classes.png", "matches.png", "precision_recall.png", "topdown-global-seed0.png",
-                    "topdown-incremental-seed0.png", "variability.png"]
+    assert pngs == ["classes.png", "funnel.png", "matches.png", "point_labels.png", "precision_recall.png",
+                    "segmentation.png", "topdown-global-seed0.png", "topdown-incremental-seed0.png",
+                    "variability.png"]
+    assert len(images) == len(pngs)
     assert "src='http" not in page and "<link" not in page  # self-contained
     text = ranking_summary(results)
     assert str(index) in text and "1. incremental-seed0" in text and "GT-best: yes" in text
+
+
+def test_every_figure_has_a_legend_and_axis_labels_and_holds_its_cameras(tmp_path, monkeypatch):
+    _, _, drawn = _built(tmp_path, monkeypatch)
+    assert len(drawn) == 9
+    assert [(name, problems) for name, problems in drawn if problems] == []
+
+
+def test_a_camera_far_off_is_drawn_on_the_border():
+    from semval.report import figures as fg
+
+    gt, points = _gt_and_points()
+    rec = _run(gt, points)
+    obs = _obs(rec)
+    obs["label_id"], obs["label"] = np.uint8(2), "building"
+    obs["drop_validated"] = False
+    scene = fg.top_down_scene(obs, rec)
+    scene.centres[0] = [2363.0, 0.0, 0.0]
+    figure = fg.top_down_figure(scene, "thrown", {2: "building"}, fg.label_palette(obs))
+    assert fg.figure_problems(figure) == []
+    border = [c for ax in figure.axes for c in ax.collections if c.get_gid() == "cameras" and
+              c.get_offsets().shape[0] == 1]
+    assert border, "the far camera has its own border marker"
+    assert any("beyond the border" in t.get_text() for t in figure.legends[0].get_texts())
 
 
 def test_report_of_a_scene_without_inputs_still_has_every_section(tmp_path):
     results = tmp_path / "results"
     (results / "empty" / "runs").mkdir(parents=True)
     page = build_report(results, tmp_path / "index.html", tmp_path / "figures", results / "statistics.parquet",
-                        ["empty"]).read_text()
+                        ["empty"], _provenance(results)).read_text()
     for key in SECTIONS:
         assert f"id='empty-{key}'" in page, key
     assert "this scene has no ground truth" in page

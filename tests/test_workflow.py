@@ -1,37 +1,21 @@
 """The Snakemake workflow end to end on a tiny synthetic scene, its DAG, and a failed scene."""
 
 import json
-import subprocess
-import sys
 
 import cv2
 import numpy as np
 import pandas as pd
 import pycolmap
 import pytest
-import yaml
-from conftest import ROOT, TINY_SYNTHETIC
+from conftest import ROOT, TINY_SYNTHETIC, run_snakemake, write_config
 
 from semval.statistics import COLUMNS, model_statistics
 
-SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
-
-
-def _config(tmp_path, scenes, runs):
-    path = tmp_path / "config.yaml"
-    path.write_text(yaml.safe_dump({"scenes": scenes, "runs": runs}))
-    return path
-
-
-def _snakemake(workdir, config, *extra, timeout=1200):
-    cmd = [*SNAKEMAKE, "--directory", str(workdir), "--configfile", str(config), "--cores", "2", *extra]
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
-
 
 def test_dry_run_lists_one_job_per_stage_and_run(tmp_path):
-    config = _config(tmp_path, {"sq": {"synthetic": TINY_SYNTHETIC}},
-                     {"seeds": [0, 1, 2], "mappers": ["incremental", "global"]})
-    out = _snakemake(tmp_path, config, "-n", "--quiet", "rules")
+    config = write_config(tmp_path, {"sq": {"synthetic": TINY_SYNTHETIC}},
+                          {"seeds": [0, 1, 2], "mappers": ["incremental", "global"]})
+    out = run_snakemake(tmp_path, config, "-n", "--quiet", "rules")
     assert out.returncode == 0, out.stderr[-3000:]
     counts = dict(line.split()[:2] for line in out.stdout.splitlines()
                   if len(line.split()) == 2 and line.split()[1].isdigit())
@@ -40,10 +24,10 @@ def test_dry_run_lists_one_job_per_stage_and_run(tmp_path):
     assert counts["registration"] == "12" and counts["validate"] == "12"
     assert counts["features"] == "1" and counts["ingest"] == "1" and counts["aggregate"] == "1"
     assert counts["score_run"] == "12" and counts["compare_runs"] == "1" and counts["report"] == "1"
-    no_repair = _config(tmp_path, {"sq": {"synthetic": TINY_SYNTHETIC}},
-                        {"seeds": [0], "mappers": ["incremental"], "repair": False})
-    counts = dict(line.split()[:2] for line in _snakemake(tmp_path, no_repair, "-n", "--quiet", "rules").stdout
-                  .splitlines() if len(line.split()) == 2 and line.split()[1].isdigit())
+    no_repair = write_config(tmp_path, {"sq": {"synthetic": TINY_SYNTHETIC}},
+                             {"seeds": [0], "mappers": ["incremental"], "repair": False})
+    planned = run_snakemake(tmp_path, no_repair, "-n", "--quiet", "rules").stdout.splitlines()
+    counts = dict(line.split()[:2] for line in planned if len(line.split()) == 2 and line.split()[1].isdigit())
     assert "repair" not in counts and counts["registration"] == "1" and counts["statistics"] == "1"
 
 
@@ -57,9 +41,9 @@ def test_until_segment_plans_only_ingest_and_segment_jobs(tmp_path):
     images.mkdir()
     for i in range(7):
         cv2.imwrite(str(images / f"i{i}.jpg"), np.zeros((8, 8, 3), np.uint8))
-    config = _config(tmp_path, {"s": {"images": str(images), "segmentation": {"chunk_size": 3}}},
-                     {"seeds": [0], "mappers": ["incremental"]})
-    out = _snakemake(tmp_path, config, "-n", "--quiet", "rules", "--until", "segment")
+    config = write_config(tmp_path, {"s": {"images": str(images), "segmentation": {"chunk_size": 3}}},
+                          {"seeds": [0], "mappers": ["incremental"]})
+    out = run_snakemake(tmp_path, config, "-n", "--quiet", "rules", "--until", "segment")
     assert out.returncode == 0, out.stdout[-3000:]
     counts = _job_counts(out.stdout)
     assert counts.get("segment") == 3 and counts.get("ingest") == 1
@@ -69,35 +53,26 @@ def test_until_segment_plans_only_ingest_and_segment_jobs(tmp_path):
 def test_a_configfile_replaces_the_default_config(tmp_path):
     (tmp_path / "config").mkdir()
     (tmp_path / "config" / "config.yaml").write_text((ROOT / "config" / "config.yaml").read_text())
-    config = _config(tmp_path, {"other": {"synthetic": TINY_SYNTHETIC}}, {"seeds": [0], "mappers": ["global"]})
-    out = _snakemake(tmp_path, config, "-n")
+    config = write_config(tmp_path, {"other": {"synthetic": TINY_SYNTHETIC}}, {"seeds": [0], "mappers": ["global"]})
+    out = run_snakemake(tmp_path, config, "-n")
     assert out.returncode == 0
     assert "scene=other" in out.stdout and "scene=square" not in out.stdout
 
 
 def test_config_typo_stops_the_run_naming_the_key(tmp_path):
-    config = _config(tmp_path, {"sq": {"synthetic": {**TINY_SYNTHETIC, "num_imagse": 3}}},
-                     {"seeds": [0], "mappers": ["incremental"]})
-    out = _snakemake(tmp_path, config, "-n")
+    config = write_config(tmp_path, {"sq": {"synthetic": {**TINY_SYNTHETIC, "num_imagse": 3}}},
+                          {"seeds": [0], "mappers": ["incremental"]})
+    out = run_snakemake(tmp_path, config, "-n")
     assert out.returncode != 0
     assert "config error at 'scenes.sq.synthetic'" in out.stdout + out.stderr
     assert "num_imagse" in out.stdout + out.stderr
 
 
 @pytest.mark.slow
-def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
-    noise = tmp_path / "noise_images"
-    noise.mkdir()
-    rng = np.random.default_rng(2)
-    for i in range(4):
-        cv2.imwrite(str(noise / f"n{i}.jpg"), rng.integers(0, 255, (120, 160, 3), np.uint8))
-    config = _config(tmp_path, {"tiny": {"synthetic": TINY_SYNTHETIC, "max_image_size": 320,
-                                         "segmentation": {"chunk_size": 5}},
-                                "noise": {"images": str(noise)}},
-                     {"seeds": [0], "mappers": ["incremental", "global"], "gating": ["none", "semantic"]})
-    out = _snakemake(tmp_path, config)
+def test_end_to_end_tiny_scene_and_a_failed_scene(tiny_workflow, tmp_path):
+    out, config = tiny_workflow.process, tiny_workflow.config
     assert out.returncode == 0, out.stderr[-4000:]
-    res = tmp_path / "results"
+    res = tiny_workflow.workdir / "results"
     manifest = pd.read_csv(res / "tiny" / "manifest.csv")
     assert len(manifest) == 12 and list(manifest.columns) == ["name", "width", "height", "sha1"]
     assert len([p for p in (res / "tiny" / "images").iterdir() if not p.name.startswith(".")]) == 12
@@ -168,7 +143,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     assert "Gated vs ungated runs" in index and "inliers after gating" not in index  # titles are in PNGs
     assert (res / "report" / "figures" / "tiny" / "matches-after-gating.png").exists()
     # Snakemake's own report collects the same figures.
-    smk = _snakemake(tmp_path, config, "--report", str(tmp_path / "smk-report.html"))
+    smk = run_snakemake(tiny_workflow.workdir, config, "--report", str(tmp_path / "smk-report.html"))
     assert smk.returncode == 0, smk.stdout[-2000:]
     assert (tmp_path / "smk-report.html").stat().st_size > 10000
     assert list((res / "report" / "figures").rglob("*.png"))
@@ -184,5 +159,5 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tmp_path):
     assert "Semantic Consistency Validated" in markdown and "Motion Removed" in markdown
     assert "<table>" in (res / "report" / "statistics.html").read_text()
     # Nothing to do on a rerun: finished jobs are not recomputed.
-    again = _snakemake(tmp_path, config, "-n")
+    again = run_snakemake(tiny_workflow.workdir, config, "-n")
     assert "Nothing to be done" in again.stdout + again.stderr

@@ -1,50 +1,81 @@
 """``results/report/index.html``: one self-contained page (figures as base64 PNG), one section per scene.
 
-Sections of every scene, in order (each one present even when its inputs are missing, with
-a line saying why): statistics tables (:func:`semval.report.tables_by_scene`), top-down
-views of each run (raw vs validated), the match matrix, class histograms, GT scoring
-(erroneous fraction per stage, per-validator precision/recall), run variability, ranking.
+Each scene opens with what a reader must know first: a sentence and a verdict panel (one row
+per run, a repaired run right after its base run) saying which runs are folded or broken, how
+many cameras are off, how many points are GT-erroneous before and after validation, and the
+ranking. Then, in order (each present even when its inputs are missing, with a line saying
+why): top-down views of every run, the stage funnel with what each validator does,
+segmentation samples and label histograms, GT scoring, run variability, the match matrix,
+gating, the ranking's details. The full statistics tables are in ``statistics.html``.
 Figures are also written as PNG under ``figures/{scene}/``.
 
-Files read, by the workflow's layout under ``results/``: ``statistics.parquet``,
-``{scene}/database.db``, ``{scene}/class_fractions.parquet``,
-``{scene}/runs/{run}/{sparse/,observations.parquet,scoring.parquet}``,
-``{scene}/comparison/{pairs,ranking}.parquet``.
+Files read, by the workflow's layout under ``results/`` (all inputs of the ``report`` rule):
+``statistics.parquet``, ``report/provenance.json``, ``{scene}/database.db``,
+``{scene}/class_fractions.parquet``, ``{scene}/images/``, ``{scene}/labels/``,
+``{scene}/runs/{run}/{sparse/,observations.parquet,scoring.parquet,gt_points.parquet,
+registration.parquet,registration.json}``, ``{scene}/comparison/{pairs,ranking}.parquet``.
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from semval import logger
 from semval.io import write_text
-from semval.report.tables import STAGE_TITLES, _format, tables_by_scene
+from semval.report.tables import format_number
 
-SECTIONS = ("registration", "tables", "top-down", "matches", "gating", "classes", "ground-truth", "variability",
-            "ranking")
+SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "variability", "matches",
+            "gating", "ranking")
 
 # Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
 GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "gt_fraction_within",
                      "gt_erroneous_fraction")
-STYLE = ("body{font-family:sans-serif;margin:2em;max-width:90em}table{border-collapse:collapse;"
-         "margin-bottom:1.5em}td,th{border-bottom:1px dashed #999;padding:.3em .8em;text-align:right}"
-         "th:first-child,td:first-child{text-align:left}caption{font-weight:bold;padding:.5em}"
-         "img{max-width:100%;border:1px solid #ddd;margin:.5em 0}.note{color:#666}")
+# The stages whose removals the funnel shows, with what each one is.
+FUNNEL_STAGES = {"consistent": "semantic consistency", "static": "motion removal",
+                 "unoccluded": "occlusion", "reprojection": "reprojection check (flags only)"}
+SAMPLE_IMAGES = 4
+STYLE = ("body{font-family:sans-serif;margin:1em 2em;max-width:96em;font-size:14px}"
+         "h1{font-size:1.5em;margin:.2em 0}h2{font-size:1.3em;margin:.8em 0 .3em}h3{font-size:1.1em}"
+         "table{border-collapse:collapse;margin-bottom:1em}td,th{border-bottom:1px dashed #999;"
+         "padding:.2em .6em;text-align:right}th{background:#f2f2f2}"
+         "th:first-child,td:first-child{text-align:left}caption{font-weight:bold;padding:.3em;text-align:left}"
+         "img{max-width:100%;border:1px solid #ddd;margin:.4em 0}.note{color:#555}"
+         "td.bad{background:#fbd5d5;font-weight:bold;text-align:left}td.warn{background:#fdf0c4;text-align:left}"
+         "td.good{background:#d8f0d8;text-align:left}.lead{font-size:1.05em;margin:.3em 0 .5em}"
+         "nav{margin:.2em 0}code{background:#f4f4f4}")
 
 
-def _table_html(table: pd.DataFrame, caption: str = "", index: bool = True) -> str:
-    frame = table if index else table.set_index(table.columns[0])
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in [frame.index.name or "", *frame.columns])
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(v if isinstance(v, str) else _format(v))}</td>"
-                         for v in [str(label), *values]) + "</tr>"
-        for label, values in zip(frame.index, frame.to_numpy().tolist()))
+def _format(value) -> str:
+    """A number as the statistics tables write it (:func:`semval.report.tables.format_number`),
+    counts with separators, "-" where there is none."""
+    if value is None or value is pd.NA or (isinstance(value, float) and not np.isfinite(value)):
+        return "-"
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, (int, np.integer)) or float(value).is_integer() and abs(value) >= 1:
+        return f"{int(value):,}"
+    return format_number(value)
+
+
+def _table_html(frame: pd.DataFrame, caption: str = "", classes: pd.DataFrame | None = None) -> str:
+    """A table of already formatted cells; ``classes`` (same shape) gives cells a CSS class."""
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in frame.columns)
+    rows = []
+    for i, values in enumerate(frame.itertuples(index=False)):
+        cells = []
+        for j, value in enumerate(values):
+            css = classes.iat[i, j] if classes is not None else ""
+            text = value if isinstance(value, str) else _format(value)
+            cells.append(f"<td class='{css}'>{html.escape(text)}</td>" if css else f"<td>{html.escape(text)}</td>")
+        rows.append("<tr>" + "".join(cells) + "</tr>")
     cap = f"<caption>{html.escape(caption)}</caption>" if caption else ""
-    return f"<table>{cap}<tr>{head}</tr>{body}</table>"
+    return f"<table>{cap}<tr>{head}</tr>{''.join(rows)}</table>"
 
 
 def _img(data: bytes, alt: str) -> str:
@@ -60,151 +91,151 @@ def _read(path: Path) -> pd.DataFrame | None:
     return pd.read_parquet(path) if Path(path).exists() else None
 
 
+def run_order(runs) -> list[str]:
+    """Runs sorted by name with every repaired run right after its base run."""
+    return sorted(runs, key=lambda r: (r.removesuffix("-repaired"), r.endswith("-repaired")))
+
+
 def scene_runs(results: Path, scene: str, statistics: pd.DataFrame | None) -> list[str]:
     if statistics is not None and len(statistics):
         runs = statistics[statistics.scene == scene].run.unique().tolist()
         if runs:
-            return sorted(runs)
+            return run_order(runs)
     runs_dir = Path(results) / scene / "runs"
-    return sorted(p.name for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
+    return run_order(p.name for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
 
 
-def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path) -> str:
-    """The HTML of one scene's section (figures written under ``figures/{scene}/``)."""
-    from semval.evaluation.compare import top_run_verdict, variability_matrix, variability_table
-    from semval.report import figures as fg
-    from semval.sfm.mapping import load_model
+class SceneFiles:
+    """The files of one scene's runs that the report reads, loaded once."""
 
-    results, out = Path(results), Path(figures) / scene
-    scene_dir = results / scene
-    runs = scene_runs(results, scene, statistics)
-    parts = [f"<section id='scene-{html.escape(scene)}'><h2>Scene <code>{html.escape(scene)}</code></h2>"]
+    def __init__(self, results: Path, scene: str, statistics: pd.DataFrame | None):
+        self.dir = Path(results) / scene
+        self.runs = scene_runs(results, scene, statistics)
+        self.statistics = (statistics[statistics.scene == scene] if statistics is not None
+                           else pd.DataFrame(columns=["run", "stage"]))
+        self.ranking = _read(self.dir / "comparison" / "ranking.parquet")
+        self.verdicts = {run: t for run in self.runs
+                         if (t := _read(self.run_dir(run) / "registration.parquet")) is not None}
 
-    def heading(key: str, title: str) -> None:
-        parts.append(f"<h3 id='{html.escape(scene)}-{key}'>{html.escape(title)}</h3>")
+    def run_dir(self, run: str) -> Path:
+        return self.dir / "runs" / run
 
-    heading("registration", "Registration verdict: which images each run mis-registered")
-    verdicts = {run: t for run in runs if (t := _read(scene_dir / "runs" / run / "registration.parquet")) is not None}
-    if verdicts:
-        parts.append(_table_html(verdict_table(verdicts), "Per run: registered images, images the verdict "
-                                 "suspects (groups of mutually consistent images other than the largest), and "
-                                 "with ground truth the images really off", index=False))
-    else:
-        parts.append(_note("no registration verdicts"))
+    def row(self, run: str, stage: str) -> pd.Series | None:
+        rows = self.statistics[(self.statistics.run == run) & (self.statistics.stage == stage)]
+        return rows.iloc[0] if len(rows) else None
 
-    heading("tables", "Reconstruction statistics")
-    frame = statistics[statistics.scene == scene] if statistics is not None else None
-    if frame is not None and len(frame):
-        for _, stage, table in tables_by_scene(frame):
-            parts.append(_table_html(table, f"{STAGE_TITLES.get(stage, stage)} ({stage})"))
-    else:
-        parts.append(_note("no statistics rows for this scene"))
-
-    heading("top-down", "Top-down views: raw vs validated")
-    shown = 0
-    for run in runs:
-        obs_path = scene_dir / "runs" / run / "observations.parquet"
-        if not obs_path.exists():
-            continue
-        obs = pd.read_parquet(obs_path)
-        model = scene_dir / "runs" / run / "sparse"
-        rec = load_model(model) if model.is_dir() else None
-        data = fg.save_png(fg.top_down_figure(obs, rec, f"{scene} / {run}"), out / f"topdown-{run}.png")
-        parts.append(_img(data, f"top-down view of {run}"))
-        shown += 1
-    if not shown:
-        parts.append(_note("no observation tables (failed or missing runs)"))
-
-    heading("matches", "Match matrix")
-    database = scene_dir / "database.db"
-    if database.exists():
-        names, matrix = fg.match_matrix(database)
-        parts.append(_img(fg.save_png(fg.match_matrix_figure(names, matrix, f"{scene}: verified matches"),
-                                      out / "matches.png"), "match matrix"))
-    else:
-        parts.append(_note("no database"))
-
-    heading("gating", "Semantic match gating: matches before and after, gated vs ungated runs")
-    gating_pairs = _read(scene_dir / "gating_pairs.parquet")
-    if gating_pairs is not None and len(gating_pairs):
-        parts.append(gating_html(scene, gating_pairs, _read(scene_dir / "gating.parquet"), frame, out))
-    else:
-        parts.append(_note("no gated runs (runs.gating has no 'semantic')"))
-
-    heading("classes", "Class histogram")
-    fractions = _read(scene_dir / "class_fractions.parquet")
-    if fractions is not None:
-        parts.append(_img(fg.save_png(fg.class_histogram_figure(fractions, f"{scene}: classes"),
-                                      out / "classes.png"), "class histogram"))
-    else:
-        parts.append(_note("no class fractions"))
-
-    heading("ground-truth", "Ground truth: erroneous points and validators' precision / recall")
-    scoring = [t for run in runs if (t := _read(scene_dir / "runs" / run / "scoring.parquet")) is not None]
-    if scoring:
-        scores = pd.concat(scoring, ignore_index=True)
-        fractions_table = scores.pivot(index="stage", columns="run", values="gt_erroneous_fraction")
-        fractions_table = fractions_table.reindex(list(dict.fromkeys(scores.stage)))
-        fractions_table.index.name = "Stage"
-        parts.append(_table_html(fractions_table, "Fraction of GT-erroneous points per stage"))
-        validators = scores[scores.validator.notna()][
-            ["run", "validator", "flagged_points", "true_positives", "precision", "recall", "f1"]]
-        parts.append(_table_html(validators, "Validators against GT-erroneous points (raw model)",
-                                 index=False))
-        parts.append(_img(fg.save_png(fg.precision_recall_figure(scores, f"{scene}: validators"),
-                                      out / "precision_recall.png"), "precision and recall"))
-    else:
-        parts.append(_note("this scene has no ground truth"))
-
-    heading("variability", "Run variability")
-    pairs = _read(scene_dir / "comparison" / "pairs.parquet")
-    if pairs is not None and len(pairs):
-        parts.append(_table_html(variability_table(pairs), "Per run: median relative centre error "
-                                 "to the other runs (after similarity alignment)", index=False))
-        parts.append(_table_html(variability_matrix(pairs, "shared_images"), "Shared registered images"))
-        parts.append(_img(fg.save_png(fg.variability_heatmap(variability_matrix(pairs),
-                                                              f"{scene}: run variability"),
-                                      out / "variability.png"), "run variability heatmap"))
-    else:
-        parts.append(_note("fewer than two runs to compare"))
-
-    heading("ranking", "Run ranking (no ground truth used)")
-    ranking = _read(scene_dir / "comparison" / "ranking.parquet")
-    if ranking is not None and len(ranking):
-        cols = ["rank", "run", "suspected_misregistered_images", "score", "registered_fraction",
-                "violation_fraction", "occluded_fraction", "flagged_fraction", "gt_fraction_within",
-                "gt_images_off", "gt_median_centre_error", "gt_best"]
-        parts.append(_table_html(ranking.reindex(columns=cols),
-                                 "runs with suspected mis-registered images rank last; score = registered "
-                                 "fraction x (1 - violation fraction) x (1 - occluded fraction); runs sharing "
-                                 "a rank are a tie (scores within evaluation.score_tie_tolerance)", index=False))
-        verdict = top_run_verdict(ranking)
-        if verdict is not None:
-            parts.append(f"<p>Top-ranked run is the GT-best run: <b>{html.escape(verdict)}</b></p>")
-    else:
-        parts.append(_note("no ranking"))
-    parts.append("</section>")
-    return "\n".join(parts)
+    def alignment(self, run: str) -> dict | None:
+        path = self.run_dir(run) / "registration.json"
+        return json.loads(path.read_text()).get("gt_alignment") if path.exists() else None
 
 
-def verdict_table(verdicts: dict[str, pd.DataFrame]) -> pd.DataFrame:
-    """One row per run (a repaired run right after its base run): the verdict in words."""
-    rows = []
-    for run in sorted(verdicts, key=lambda r: (r.removesuffix("-repaired"), r.endswith("-repaired"))):
-        table = verdicts[run]
-        registered = table[table.registered]
-        suspected = registered[registered.misregistered]
-        row = {"run": run, "registered": f"{len(registered)} of {len(table)}",
-               "image groups": registered.group.nunique(),
-               "suspected mis-registered": f"{len(suspected)}" + (" (ambiguous: tied groups)"
-                                                                  if (suspected.verdict == "ambiguous").any() else ""),
-               "which": _name_ranges(suspected.image_name.tolist(), table.image_name.tolist())}
-        if "gt_misregistered" in table:
-            row["really off (GT)"] = int(registered.gt_misregistered.sum())
-        row["state"] = ("folded: images in several groups" if len(suspected)
-                        else "failed" if registered.empty else "consistent")
+def _value(row: pd.Series | None, column: str):
+    if row is None or column not in row.index:
+        return None
+    value = row[column]
+    return None if value is None or value is pd.NA or (isinstance(value, float) and np.isnan(value)) else value
+
+
+def _percent(value) -> str:
+    return "-" if value is None else f"{format_number(100 * float(value))}%"
+
+
+def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
+    """One row per run in words and figures, the CSS class of each cell (the state cell red for
+    a folded or failed run), and the scene's lead sentence parts."""
+    rows, states = [], []
+    ranking = files.ranking.set_index("run") if files.ranking is not None and len(files.ranking) else None
+    shared = ranking["rank"].value_counts() if ranking is not None else pd.Series(dtype=int)
+    for run in files.runs:
+        raw, validated = files.row(run, "raw"), files.row(run, "validated")
+        table = files.verdicts.get(run)
+        status = _value(raw, "status") or "missing"
+        registered = int(_value(raw, "registered_images") or 0)
+        images = len(table) if table is not None else int(_value(raw, "images") or 0)
+        row = {"run": run}
+        suspected = table[table.registered & table.misregistered] if table is not None else None
+        n_suspected = len(suspected) if suspected is not None else 0
+        has_gt = table is not None and "gt_centre_error" in table and table["gt_centre_error"].notna().any()
+        off = int((table.registered & table.gt_misregistered).sum()) if has_gt else None
+        if status == "failed":
+            state, css = f"failed: {_value(raw, 'reason') or 'nothing registered'}", "bad"
+        elif n_suspected:
+            state, css = f"folded: {n_suspected} images in another group", "bad"
+        elif status == "partial":
+            state, css = f"partial: {_value(raw, 'reason') or 'few images registered'}", "warn"
+        elif off:
+            state, css = f"{off} cameras off, not detected", "warn"
+        else:
+            state, css = "consistent", "good"
+        row["verdict"] = state
+        row["registered"] = f"{registered} of {images}"
+        row["suspected mis-registered"] = (
+            f"{n_suspected}: {_name_ranges(suspected.image_name.tolist(), table.image_name.tolist())}"
+            if n_suspected else "0")
+        classes = {"verdict": css}
+        if has_gt:
+            threshold = _value(raw, "gt_threshold") or (files.alignment(run) or {}).get("threshold")
+            limit = f" (< {threshold:.3g} m)" if threshold else ""
+            gt_images = int(table["gt_centre_error"].notna().sum() + (~table.registered).sum())
+            within = int((table.registered & ~table.gt_misregistered & table.gt_centre_error.notna()).sum())
+            row[f"GT cameras within{limit}"] = f"{within} of {gt_images}"
+            classes[f"GT cameras within{limit}"] = "good" if within == gt_images else "bad" if off else "warn"
+            errors = table.loc[table.registered, ["gt_centre_error", "gt_rotation_error_deg"]].dropna()
+            if len(errors):
+                p90 = errors.quantile(0.9)
+                top = errors.max()
+                row["centre error p90 / max (m)"] = f"{_format(p90.gt_centre_error)} / {_format(top.gt_centre_error)}"
+                row["rotation error p90 / max (deg)"] = (f"{_format(p90.gt_rotation_error_deg)} / "
+                                                         f"{_format(top.gt_rotation_error_deg)}")
+            else:
+                row["centre error p90 / max (m)"] = row["rotation error p90 / max (deg)"] = "-"
+            row["GT-erroneous points raw -> validated"] = (f"{_percent(_value(raw, 'gt_erroneous_fraction'))} -> "
+                                                         f"{_percent(_value(validated, 'gt_erroneous_fraction'))}")
+        points = _value(raw, "points")
+        removed = _value(validated, "points_removed")
+        row["points removed by validation"] = (
+            f"{_format(removed)} of {_format(points)} ({_percent(removed / points)})"
+            if points and removed is not None else "-")
+        if ranking is not None and run in ranking.index:
+            rank = int(ranking.loc[run, "rank"])
+            row["rank (no GT)"] = f"{rank}" + (" (tie)" if shared.get(rank, 0) > 1 else "")
         rows.append(row)
-    return pd.DataFrame(rows)
+        states.append(classes)
+    frame = pd.DataFrame(rows).fillna("-")
+    css = pd.DataFrame([{c: s.get(c, "") for c in frame.columns} for s in states], columns=frame.columns)
+    return frame, css, _lead(files, frame)
+
+
+def _lead(files: SceneFiles, panel: pd.DataFrame) -> list[str]:
+    """The scene's verdict in a few sentences."""
+    if panel.empty:
+        return ["No runs."]
+    folded = panel[panel.verdict.str.startswith("folded")].run.tolist()
+    failed = panel[panel.verdict.str.startswith("failed")].run.tolist()
+    parts = [f"{len(folded)} of {len(panel)} runs folded ({', '.join(folded)})." if folded
+             else f"No run of {len(panel)} is folded by the verdict."]
+    if failed:
+        parts.append(f"{len(failed)} failed ({', '.join(failed)}).")
+    within = [c for c in panel.columns if c.startswith("GT cameras within")]
+    if within:
+        off = []
+        for run, text in zip(panel.run, panel[within[0]]):
+            if text != "-":
+                good, total = (int(x) for x in text.split(" of "))
+                if good < total:
+                    off.append(f"{run} {total - good}")
+        parts.append(f"Ground truth: cameras off in {len(off)} runs ({', '.join(off)})." if off
+                     else "Ground truth: every run places every camera within the threshold.")
+    if files.ranking is not None and len(files.ranking):
+        from semval.evaluation.compare import top_run_verdict
+
+        top = files.ranking[files.ranking["rank"] == files.ranking["rank"].min()].run.tolist()
+        sentence = f"Ranked first without ground truth: {', '.join(top)}" + (" (a tie)" if len(top) > 1 else "") + "."
+        verdict = top_run_verdict(files.ranking)
+        if verdict is not None:
+            sentence += f" Is that the GT-best run? {verdict}."
+        parts.append(sentence)
+    return parts
 
 
 def _name_ranges(names: list[str], everything: list[str]) -> str:
@@ -221,6 +252,275 @@ def _name_ranges(names: list[str], everything: list[str]) -> str:
     if current:
         runs.append(current)
     return ", ".join(r[0] if len(r) == 1 else f"{r[0]}..{r[-1]}" for r in runs)
+
+
+def funnel_table(files: SceneFiles) -> pd.DataFrame:
+    """Per run: raw points and observations, what each validator removes from the raw model on
+    its own, what the validated model (all three) keeps, and what the reprojection check flags."""
+    rows = []
+    for run in files.runs:
+        raw = files.row(run, "raw")
+        row = {"run": run, "raw points (observations)":
+               f"{_format(_value(raw, 'points'))} ({_format(_value(raw, 'observations'))})"}
+        for stage, name in FUNNEL_STAGES.items():
+            stats = files.row(run, stage)
+            if stage == "reprojection":
+                row[f"{name}: points flagged"] = _format(_value(stats, "flagged_points"))
+                continue
+            row[f"{name}: removes points (obs.)"] = (f"{_format(_value(stats, 'points_removed'))} "
+                                                      f"({_format(_value(stats, 'observations_removed'))})")
+        validated = files.row(run, "validated")
+        row["validated keeps points (obs.)"] = (f"{_format(_value(validated, 'points'))} "
+                                                f"({_format(_value(validated, 'observations'))})")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def validator_sentences(config: dict, scene: str, results: Path) -> list[str]:
+    """One sentence per validator with the thresholds this run used (the resolved config)."""
+    v = config.get("validation", {})
+    groups = scene_groups(config, scene, results)
+    dynamic = ", ".join(groups.get("dynamic", ())) or "none"
+
+    def get(key: str):
+        return v.get(key, "?")
+
+    occluded = ("any one of its observations" if v.get("occlusion_min_fraction") is None
+                else f"at least {get('occlusion_min_fraction')} of its observations")
+    return [
+        f"<b>Semantic consistency</b> (<code>consistent</code>): labels are compared by class group, and a label "
+        f"votes only when its keypoint is at least {get('label_boundary_fraction')} of the image's longer side "
+        f"from another group; observations of a group other than the point's majority and unlabelled ones are "
+        f"dropped (a tie keeps them all), then points with fewer than {get('min_track_length')} observations.",
+        f"<b>Motion removal</b> (<code>static</code>): points whose majority group is <i>dynamic</i> "
+        f"({html.escape(dynamic)}) are removed; a point with no reliable label loses only its dynamic-labelled "
+        f"observations.",
+        f"<b>Occlusion</b> (<code>unoccluded</code>): planes are fitted to opaque points (cells of "
+        f"{get('surface_cell_fraction')} of the median camera-to-point distance, carved where seen fewer than "
+        f"{get('occlusion_min_support')} times per ray crossing them); a point is removed when {occluded} "
+        f"are occluded by a surface more than {get('occlusion_tolerance_fraction')} of the median distance before it.",
+        f"<b>Reprojection check</b> (<code>reprojection</code>): each point is projected into the images that "
+        f"see it; it is flagged when more than {get('reprojection_point_threshold')} of its projections land on "
+        f"another class group, and an image is an outlier at robust z above {get('outlier_z')}. It flags, and "
+        f"is not part of <code>validated</code>.",
+        "<b>Validated</b> (<code>validated</code>) = consistency, motion removal and occlusion together, each "
+        "applied to the raw model.",
+    ]
+
+
+def scene_groups(config: dict, scene: str, results: Path) -> dict[str, tuple[str, ...]]:
+    """The class groups the scene's validators used (preset defaults or ``segmentation.groups``)."""
+    from semval.semantics import SegmentationConfig
+    from semval.semantics.chunks import scene_segmentation
+
+    scene_cfg = config.get("scenes", {}).get(scene)
+    if scene_cfg is None:
+        return {}
+    block = scene_segmentation(scene_cfg, Path(results) / scene / "synthetic")
+    return SegmentationConfig.from_mapping(block).label_space()[1]
+
+
+def label_source(provenance: dict, scene: str) -> str:
+    """Where the scene's labels came from, in words."""
+    record = provenance.get("models", {}).get(scene)
+    if record is None:
+        return "label source not recorded"
+    if "masks" in record:
+        return f"labels imported from masks ({record['masks']})"
+    return f"labels from the network {record.get('model')} ({record.get('file')})"
+
+
+def segmentation_samples(scene_dir: Path, count: int = SAMPLE_IMAGES,
+                         max_side: int = 480) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """``count`` images spread over the scene with their label maps, reduced to ``max_side``."""
+    from PIL import Image
+
+    labels_dir, images_dir = scene_dir / "labels", scene_dir / "images"
+    if not labels_dir.is_dir() or not images_dir.is_dir():
+        return []
+    images = {p.stem: p for p in images_dir.iterdir() if not p.name.startswith(".")}
+    maps = sorted(p for p in labels_dir.glob("*.png") if p.stem in images)
+    chosen = [maps[int(i)] for i in np.unique(np.linspace(0, len(maps) - 1, min(count, len(maps))).round())] \
+        if maps else []
+    samples = []
+    for path in chosen:
+        with Image.open(images[path.stem]) as im, Image.open(path) as lab:
+            step = max(1, int(np.ceil(max(im.size) / max_side)))
+            picture = np.asarray(im.convert("RGB"))[::step, ::step]
+            labels = np.asarray(lab)[::step, ::step]
+        samples.append((images[path.stem].name, picture, labels))
+    return samples
+
+
+def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,
+                  provenance: dict) -> str:
+    """The HTML of one scene's section (figures written under ``figures/{scene}/``)."""
+    from semval.report import figures as fg
+    from semval.sfm.mapping import load_model
+
+    files = SceneFiles(results, scene, statistics)
+    out = Path(figures) / scene
+    parts = [f"<section id='scene-{html.escape(scene)}'><h2>Scene <code>{html.escape(scene)}</code></h2>"]
+
+    def heading(key: str, title: str) -> None:
+        parts.append(f"<h3 id='{html.escape(scene)}-{key}'>{html.escape(title)}</h3>")
+
+    parts.append(f"<div id='{html.escape(scene)}-verdict'>")
+    if files.runs:
+        panel, css, lead = verdict_panel(files)
+        parts.append(f"<p class='lead'>{html.escape(' '.join(lead))}</p>")
+        parts.append(_table_html(panel, "Verdict per run (a repaired run follows its base run; rank: the "
+                                 "ranking below, computed without ground truth)", css))
+    else:
+        parts.append(_note("no runs"))
+    parts.append("</div>")
+
+    heading("top-down", "Top-down views" + (" in the GT frame" if any(files.alignment(r) for r in files.runs) else ""))
+    shown = 0
+    observations = {}
+    for run in files.runs:
+        obs_path = files.run_dir(run) / "observations.parquet"
+        if not obs_path.exists():
+            continue
+        obs = observations[run] = pd.read_parquet(obs_path)
+        model = files.run_dir(run) / "sparse"
+        rec = load_model(model) if model.is_dir() else None
+        view = fg.top_down_scene(obs, rec, files.verdicts.get(run), files.alignment(run),
+                                 _read(files.run_dir(run) / "gt_points.parquet"))
+        names = dict(zip(obs.label_id.astype(int), obs.label))
+        figure = fg.top_down_figure(view, f"{scene} / {run}", names, fg.label_palette(obs))
+        parts.append(_img(fg.save_png(figure, out / f"topdown-{run}.png"), f"top-down view of {run}"))
+        shown += 1
+    if not shown:
+        parts.append(_note("no observation tables (failed or missing runs)"))
+
+    heading("funnel", "What each validator removes")
+    if files.runs and len(files.statistics):
+        parts.append(_table_html(funnel_table(files), "Points and observations per stage (full tables: "
+                                 "statistics.html)"))
+    parts.append("<ul>" + "".join(f"<li>{s}</li>" for s in validator_sentences(provenance.get("config", {}), scene, results))
+                 + "</ul>")
+    counts = {run: fg.point_label_counts(obs, (*FUNNEL_STAGES, "validated")) for run, obs in observations.items()
+              if len(obs)}
+    if counts:
+        parts.append(_img(fg.save_png(fg.funnel_figure(counts, FUNNEL_STAGES, f"{scene}: points removed per "
+                                                       "stage, by majority label"), out / "funnel.png"),
+                          "points removed per stage and label"))
+    else:
+        parts.append(_note("no observation tables"))
+
+    heading("segmentation", "Segmentation")
+    source = label_source(provenance, scene)
+    parts.append(f"<p>{html.escape(source)}.</p>")
+    fractions = _read(files.dir / "class_fractions.parquet")
+    class_names = (dict(zip(fractions.class_id.astype(int), fractions.class_name)) if fractions is not None
+                   else {})
+    samples = segmentation_samples(files.dir)
+    if samples:
+        parts.append(_img(fg.save_png(fg.segmentation_samples_figure(samples, class_names, f"{scene}: images and "
+                                                                     "their label maps", source),
+                                      out / "segmentation.png"), "segmentation samples"))
+    else:
+        parts.append(_note("no images with label maps"))
+    if fractions is not None:
+        parts.append(_img(fg.save_png(fg.class_histogram_figure(fractions, f"{scene}: pixel classes of the "
+                                                                "label maps", source), out / "classes.png"),
+                          "class histogram"))
+    else:
+        parts.append(_note("no class fractions"))
+    if counts:
+        parts.append(_img(fg.save_png(fg.point_label_figure(counts, f"{scene}: 3D points by majority label"),
+                                      out / "point_labels.png"), "3D points by label"))
+
+    heading("ground-truth", "Ground truth: erroneous points and validators' precision / recall")
+    scoring = [t for run in files.runs if (t := _read(files.run_dir(run) / "scoring.parquet")) is not None]
+    if scoring:
+        scores = pd.concat(scoring, ignore_index=True)
+        parts.append(_table_html(scoring_table(scores), "Per run and stage: GT-erroneous points, and each "
+                                 "validator's precision and recall against them (n beside each)"))
+        parts.append(_img(fg.save_png(fg.precision_recall_figure(scores, f"{scene}: validators"),
+                                      out / "precision_recall.png"), "precision and recall"))
+    else:
+        parts.append(_note("this scene has no ground truth"))
+
+    heading("variability", "Run variability (each run aligned to each other run)")
+    pairs = _read(files.dir / "comparison" / "pairs.parquet")
+    if pairs is not None and len(pairs):
+        from semval.evaluation.compare import variability_matrices
+
+        errors, inliers, disagree = variability_matrices(pairs)
+        parts.append(_img(fg.save_png(fg.variability_heatmap(errors, inliers, disagree, f"{scene}: run variability"),
+                                      out / "variability.png"), "run variability heatmap"))
+    else:
+        parts.append(_note("fewer than two runs to compare"))
+
+    heading("matches", "Match matrix")
+    database = files.dir / "database.db"
+    if database.exists():
+        names, matrix = fg.match_matrix(database)
+        parts.append(_img(fg.save_png(fg.match_matrix_figure(names, matrix, f"{scene}: verified matches"),
+                                      out / "matches.png"), "match matrix"))
+    else:
+        parts.append(_note("no database"))
+
+    heading("gating", "Semantic match gating: matches before and after, gated vs ungated runs")
+    gating_pairs = _read(files.dir / "gating_pairs.parquet")
+    if gating_pairs is not None and len(gating_pairs):
+        parts.append(gating_html(scene, gating_pairs, _read(files.dir / "gating.parquet"), files.statistics, out))
+    else:
+        parts.append(_note("no gated runs (runs.gating has no 'semantic')"))
+
+    heading("ranking", "Run ranking (no ground truth used)")
+    if files.ranking is not None and len(files.ranking):
+        parts.append(_table_html(ranking_table(files.ranking), "Runs the verdict suspects of a fold rank last; "
+                                 "score = registered fraction x (1 - consistency violations) x (1 - occlusion "
+                                 "flags); scores within evaluation.score_tie_tolerance share a rank"))
+    else:
+        parts.append(_note("no ranking"))
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def scoring_table(scores: pd.DataFrame) -> pd.DataFrame:
+    """The scoring rows for a reader: fractions with their counts, precision and recall with n."""
+    rows = []
+    for r in scores.to_dict("records"):
+        def ratio(value, part, whole):
+            return "-" if value is None or pd.isna(value) else f"{value:.2f} ({_format(part)} of {_format(whole)})"
+
+        rows.append({"run": r["run"], "stage": r["stage"],
+                     "GT-erroneous points": (f"{_format(r.get('gt_erroneous_points'))} of "
+                                             f"{_format(r.get('gt_evaluable_points'))}"),
+                     "precision": ratio(r.get("precision"), r.get("true_positives"), r.get("flagged_points")),
+                     "recall": ratio(r.get("recall"), r.get("true_positives"),
+                                     _raw_erroneous(scores, r["run"])),
+                     "GT-correct points removed": _format(r.get("gt_correct_removed_points"))})
+    return pd.DataFrame(rows)
+
+
+def _raw_erroneous(scores: pd.DataFrame, run: str):
+    raw = scores[(scores.run == run) & (scores.stage == "raw")]
+    return raw.gt_erroneous_points.iloc[0] if len(raw) else None
+
+
+def ranking_table(ranking: pd.DataFrame) -> pd.DataFrame:
+    shared = ranking["rank"].value_counts()
+    return pd.DataFrame({
+        "rank": [f"{int(r)}" + (" (tie)" if shared[r] > 1 else "") for r in ranking["rank"]],
+        "run": ranking.run,
+        "suspected mis-registered images": ranking.suspected_misregistered_images.map(_format),
+        "score": ranking.score.map(lambda v: f"{v:.3f}"),
+        "registered": [f"{_format(a)} of {_format(b)}" for a, b in zip(ranking.registered_images, ranking.scene_images)],
+        "consistency violations": ranking.violation_fraction.map(_percent_or_dash),
+        "occlusion flags": ranking.occluded_fraction.map(_percent_or_dash),
+        "any validator": ranking.flagged_fraction.map(_percent_or_dash),
+        "GT cameras off": ranking.gt_images_off.map(_format),
+        "GT-best": ranking.gt_best.map(lambda b: "GT-best" if b else ""),
+    })
+
+
+def _percent_or_dash(value) -> str:
+    return "-" if value is None or pd.isna(value) else _percent(value)
 
 
 def gating_comparison(statistics: pd.DataFrame) -> pd.DataFrame:
@@ -245,25 +545,33 @@ def gating_html(scene: str, pairs: pd.DataFrame, stats: pd.DataFrame | None,
         figure = fg.match_matrix_figure(list(matrix.index), matrix.to_numpy(), f"{scene}: inliers {name} gating")
         parts.append(_img(fg.save_png(figure, out / f"matches-{name}-gating.png"), f"match matrix {name} gating"))
     if stats is not None and len(stats):
-        parts.append(_table_html(stats.T.rename(columns=lambda c: "value"), "Gating statistics"))
+        values = stats.iloc[0]
+        parts.append(_table_html(pd.DataFrame({"statistic": values.index, "value": values.to_numpy()}),
+                                 "Gating statistics"))
     if statistics is not None and "gating" in statistics.columns and statistics.gating.nunique() > 1:
-        parts.append(_table_html(gating_comparison(statistics), "Gated vs ungated runs (raw models)",
-                                 index=False))
+        parts.append(_table_html(gating_comparison(statistics), "Gated vs ungated runs (raw models)"))
     return "\n".join(parts)
 
 
-def build_report(results: Path, output: Path, figures: Path, statistics: Path, scenes: list[str]) -> Path:
+def build_report(results: Path, output: Path, figures: Path, statistics: Path, scenes: list[str],
+                 provenance: Path) -> Path:
     """Write the self-contained report and its PNG figures; return the report's path.
 
     Every file read under ``results`` is an input of the ``report`` rule.
     """
+    from semval.report.provenance import provenance_html
+
     results = Path(results)
     stats = _read(statistics)
-    index = "".join(f"<li><a href='#scene-{html.escape(s)}'>{html.escape(s)}</a></li>" for s in scenes)
-    body = [scene_section(results, scene, stats, Path(figures)) for scene in scenes]
+    record = json.loads(Path(provenance).read_text())
+    index = " | ".join(f"<a href='#scene-{html.escape(s)}'>{html.escape(s)}</a>" for s in scenes)
+    body = [scene_section(results, scene, stats, Path(figures), record) for scene in scenes]
     page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>semval report</title>"
-            f"<style>{STYLE}</style></head><body><h1>semval report</h1><ul>{index}</ul>\n"
-            + "\n".join(body) + "</body></html>")
+            f"<style>{STYLE}</style></head><body><h1>semval report</h1>"
+            f"<nav>scenes: {index} | <a href='statistics.html'>full statistics tables</a> | "
+            "<a href='#provenance'>provenance</a></nav>\n"
+            + "\n".join(body) + f"<section id='provenance'><h2>Provenance</h2>{provenance_html(record)}</section>"
+            + "</body></html>")
     Path(figures).mkdir(parents=True, exist_ok=True)
     write_text(Path(output), page)
     logger.info("%s", output)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pandas as pd
 
+from semval.report.tables import format_number
+
 
 def summarise(results: Path) -> str:
     results = Path(results)
@@ -20,8 +22,9 @@ def summarise(results: Path) -> str:
     if index.exists():
         lines.append(f"report:           {index}")
     lines.append("")
-    cols = ["scene", "run", "status", "registered_images", "images", "points", "mean_reprojection_error"]
-    cols += [c for c in ("gt_median_centre_error", "gt_fraction_within") if c in raw.columns]
-    lines.append(raw[cols].to_string(index=False))
+    cols = [c for c in ("scene", "run", "status", "registered_images", "images", "suspected_misregistered_images",
+                        "points", "mean_reprojection_error", "gt_images_within", "gt_median_centre_error",
+                        "gt_max_centre_error") if c in raw.columns]
+    lines.append(raw[cols].to_string(index=False, float_format=format_number))
     return "\n".join(lines)
 

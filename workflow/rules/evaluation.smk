@@ -66,13 +66,18 @@ rule compare_runs:
 rule report:
     input:
         statistics=rules.aggregate.output.table,
+        provenance=rules.provenance.output,
         rankings=expand("results/{scene}/comparison/ranking.parquet", scene=SCENES),
         pairs=expand("results/{scene}/comparison/pairs.parquet", scene=SCENES),
         scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
+        gt_points=[f for scene in GT_SCENES for f in run_files(scene, "gt_points.parquet")],
         observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
         models=[f for scene in SCENES for f in run_files(scene, "sparse")],
         registration=[f for scene in SCENES for f in run_files(scene, "registration.parquet")],
+        alignments=[f for scene in SCENES for f in run_files(scene, "registration.json")],
         classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
+        images=expand("results/{scene}/images", scene=SCENES),
+        labels=expand("results/{scene}/labels", scene=SCENES),
         databases=expand("results/{scene}/database.db", scene=SCENES),
         gating=gated_files("gating.parquet"),
         gating_pairs=gated_files("gating_pairs.parquet"),
@@ -100,4 +105,4 @@ rule report:
         CONDA_ENV
     shell:
         "semval --log {log} report --results results --statistics {input.statistics}"
-        " --output {output.html} --figures {output.figures} {params.scenes}"
+        " --provenance {input.provenance} --output {output.html} --figures {output.figures} {params.scenes}"

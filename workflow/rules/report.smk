@@ -31,8 +31,10 @@ rule statistics:
 
 rule provenance:
     input:
-        # the model files whose sha256 it records (mask folders are recorded by path only)
-        models=lambda wc: [f for scene in SCENES for f in label_source_files(scene) if not Path(f).is_dir()],
+        # the model files and mask folders whose sha256 it records (a synthetic scene's masks
+        # are in its rendered folder)
+        sources=lambda wc: [f for scene in SCENES for f in label_source_files(scene)],
+        synthetic=[f"results/{scene}/synthetic" for scene in SCENES if is_synthetic(scene)],
     output:
         "results/report/provenance.json",
     params:
