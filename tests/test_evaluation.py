@@ -84,6 +84,8 @@ def test_aligned_and_gt_cameras_per_image_and_the_summary_figures():
     gt_views = np.stack([r[2] for r in rotations])  # the optical axis: cam_from_world's third row
     np.testing.assert_allclose(table[[f"gt_centre_{a}" for a in xyz]], gt_centres, atol=1e-9)
     np.testing.assert_allclose(table[[f"gt_view_{a}" for a in xyz]], gt_views, atol=1e-9)
+    # the image's up: minus COLMAP's camera y axis (it points down the image), in world coordinates
+    np.testing.assert_allclose(table[[f"gt_up_{a}" for a in xyz]], -np.stack([r[1] for r in rotations]), atol=1e-9)
     aligned = table[[f"aligned_{a}" for a in xyz]].to_numpy()
     np.testing.assert_allclose(aligned[:11], run_centres[:11], atol=1e-6)
     views = table[[f"aligned_view_{a}" for a in xyz]].to_numpy()

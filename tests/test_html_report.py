@@ -192,3 +192,23 @@ def test_report_of_a_scene_without_inputs_still_has_every_section(tmp_path):
     for key in SECTIONS:
         assert f"id='empty-{key}'" in page, key
     assert "this scene has no ground truth" in page
+
+
+def test_the_gt_frame_view_is_level_with_the_gt_cameras_whatever_the_runs_tilt():
+    """An alignment fitted to a few centres on an arc can tilt a run; the top-down view of the
+    GT frame takes its up direction from the GT cameras (registration.parquet's gt_up_*)."""
+    from semval.report import figures as fg
+
+    gt, points = _gt_and_points()
+    rec = _run(gt, points)
+    obs = _obs(rec)
+    obs["label_id"], obs["label"], obs["drop_validated"] = np.uint8(2), "building", False
+    names = sorted(im.name for im in rec.images.values())
+    table = pd.DataFrame({"image_name": names, "registered": True, "misregistered": False,
+                          "gt_misregistered": False, "gt_centre_x": 0.0, "gt_centre_y": 0.0, "gt_centre_z": 0.0,
+                          "gt_up_x": 0.0, "gt_up_y": 0.6, "gt_up_z": 0.8})
+    tilt = pycolmap.Rotation3d(np.array([0.3, 0.0, 0.0])).matrix()
+    alignment = {"scale": 1.0, "rotation": tilt.tolist(), "translation": [0, 0, 0], "inliers": 3, "threshold": 0.1}
+    scene = fg.top_down_scene(obs, rec, table, alignment)
+    np.testing.assert_allclose(scene.up, [0.0, 0.6, 0.8])
+    assert scene.in_gt_frame

@@ -38,14 +38,15 @@ class Alignment:
 
 
 def camera_poses(rec: pycolmap.Reconstruction) -> pd.DataFrame:
-    """Name, centre, viewing direction (optical axis in world coordinates) and world-from-camera
-    rotation of every registered image."""
+    """Name, centre, viewing direction (optical axis in world coordinates), the image's up
+    direction in world coordinates (COLMAP's camera y axis points down the image) and the
+    cam_from_world rotation of every registered image."""
     rows = []
     for image_id in rec.reg_image_ids():
         image = rec.image(image_id)
-        pose = image.cam_from_world()
-        rows.append((image.name, image.projection_center(), image.viewing_direction(), pose.rotation.matrix()))
-    frame = pd.DataFrame(rows, columns=["image_name", "centre", "view", "cam_from_world_R"])
+        rotation = image.cam_from_world().rotation.matrix()
+        rows.append((image.name, image.projection_center(), image.viewing_direction(), -rotation[1], rotation))
+    frame = pd.DataFrame(rows, columns=["image_name", "centre", "view", "up", "cam_from_world_R"])
     return frame.set_index("image_name")
 
 
@@ -111,7 +112,8 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
                               **_columns("aligned_", np.full((len(names), 3), np.nan)),
                               **_columns("aligned_view_", np.full((len(names), 3), np.nan)),
                               **_columns("gt_centre_", gt_centres),
-                              **_columns("gt_view_", _stacked(truth, "view", names))})
+                              **_columns("gt_view_", _stacked(truth, "view", names)),
+                              **_columns("gt_up_", _stacked(truth, "up", names))})
     summary = {"images": len(truth), "common_images": len(common), "threshold": threshold,
                "images_within": 0, "fraction_within": 0.0, "aligned_inliers": 0, "alignment": None,
                **dict.fromkeys(("median_centre_error", "p90_centre_error", "max_centre_error",

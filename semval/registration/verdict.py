@@ -496,7 +496,8 @@ def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> t
     gt_centre_error, gt_rotation_error_deg, gt_misregistered (centre error above the
     threshold gt_fraction_within uses: ``evaluation.threshold_fraction`` of the GT extent), the
     run's centre and viewing direction in the GT frame (gt_aligned_x..z, gt_aligned_view_x..z)
-    and the GT camera's (gt_centre_x..z, gt_view_x..z, also for images the run did not register)."""
+    and the GT camera's (gt_centre_x..z, gt_view_x..z, gt_up_x..z: the image's up direction,
+    also for images the run did not register)."""
     per, summary = camera_errors(rec, gt, threshold_fraction)
     per = per.rename(columns={"centre_error": "gt_centre_error", "rotation_error_deg": "gt_rotation_error_deg",
                               **{c: f"gt_{c}" for c in per.columns if c.startswith("aligned_")}})

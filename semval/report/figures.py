@@ -154,10 +154,15 @@ def top_down_scene(obs: pd.DataFrame, rec: pycolmap.Reconstruction | None,
         points[["X", "Y", "Z"]] = gt_from_run.apply(points[["X", "Y", "Z"]].to_numpy(dtype=float))
         centres = gt_from_run.apply(centres)
         views = views @ gt_from_run.rotation.T
-        up = gt_from_run.rotation @ up if up is not None else None
         rows = by_name.reindex(names)
         gt_centres = _xyz(rows, "gt_centre_")
         off = rows["gt_misregistered"].fillna(False).to_numpy(dtype=bool) if "gt_misregistered" in rows else off
+        # up is the GT cameras' (an alignment fitted to a few centres on an arc can tilt the run)
+        gt_up = np.nanmean(_xyz(by_name, "gt_up_"), axis=0) if "gt_up_x" in by_name else None
+        if gt_up is not None and np.isfinite(gt_up).all() and np.linalg.norm(gt_up) > 1e-6:
+            up = gt_up / np.linalg.norm(gt_up)
+        else:
+            up = gt_from_run.rotation @ up if up is not None else None
         unregistered = by_name[~by_name.index.isin(names)]
         gt_only = _xyz(unregistered, "gt_centre_")
         gt_only = gt_only[np.isfinite(gt_only).all(axis=1)]
