@@ -7,8 +7,25 @@ import numpy as np
 import pycolmap
 
 from semval.classes import CITYSCAPES_ID
-from semval.synthetic.render import camera_prior, image_names, render_scene
+from semval.synthetic.render import (
+    camera_intrinsics,
+    camera_path,
+    camera_prior,
+    image_names,
+    people_positions,
+    render_frame,
+    render_scene,
+)
 from semval.synthetic.scene import SyntheticOptions, build_scene
+
+# sha1 of the default scene's rendered RGB and label arrays, and of its 36 poses, before the
+# walk generator: the demo's images must not change.
+DEFAULT_FRAME_DIGESTS = {
+    0: ("f18f93f72a0b157e33ed37e44b2cf324f645b13f", "03486d4153223040400a9ad4ba28d6ebf77adae6"),
+    35: ("5cf420f35be2c0796cb66ab175b95095b5a23043", "78901b1f0b72a6ad8b18a872020a3b9d8b1783d3"),
+}
+DEFAULT_POSES_DIGEST = "3ab76792dbf5f19b444bdd75e4d2fdb945fe7a9d"
+WALK = {"num_images": 300, "path_degrees": 3.6 * 300, "people_turn_back": True}
 
 
 def _digest(folder):
@@ -92,3 +109,62 @@ def test_camera_prior_matches_model_parameter_order():
     f, cx, cy, k = (float(v) for v in camera_prior(opts, "SIMPLE_RADIAL").split(","))
     assert (round(f, 3), cx, cy, k) == (320.0, 320.0, 240.0, 0.0)
     assert camera_prior(opts, "PINHOLE").count(",") == 3
+
+
+def _poses_digest(poses) -> str:
+    return hashlib.sha1(np.array([np.concatenate([rot.ravel(), centre]) for rot, centre in poses]).tobytes()).hexdigest()
+
+
+def test_default_scene_renders_as_before_the_walk_generator():
+    opts = SyntheticOptions.from_config({})
+    poses = camera_path(opts)
+    assert _poses_digest(poses) == DEFAULT_POSES_DIGEST
+    scene, cam = build_scene(opts), camera_intrinsics(opts)
+    for frame, (image_digest, label_digest) in DEFAULT_FRAME_DIGESTS.items():
+        image, label = render_frame(scene, *poses[frame], frame, cam)
+        assert hashlib.sha1(image.tobytes()).hexdigest() == image_digest
+        assert hashlib.sha1(label.tobytes()).hexdigest() == label_digest
+
+
+def test_walk_frames_names_and_later_loops():
+    opts = SyntheticOptions.from_config(WALK)
+    poses = camera_path(opts)
+    assert len(poses) == 300 and image_names(opts)[-1] == "frame_0299.jpg"
+    centres = np.array([centre for _, centre in poses])
+    radius = opts.ring_radius * opts.size
+    np.testing.assert_allclose(np.linalg.norm(centres[:, :2], axis=1), radius)
+    step = np.linalg.norm(np.diff(centres[:, :2], axis=0), axis=1)
+    np.testing.assert_allclose(step, 2 * radius * np.sin(np.radians(3.6) / 2), rtol=1e-9)
+    # Frames 100 frames apart stand at the same place of the ring, one loop later, with other views.
+    np.testing.assert_allclose(centres[100:200, :2], centres[:100, :2], atol=1e-9)
+    np.testing.assert_allclose(centres[200:, :2], centres[:100, :2], atol=1e-9)
+    heights = centres[:, 2].reshape(3, 100)
+    assert np.abs(heights[1] - heights[0]).min() > 0 and np.abs(heights[2] - heights[0]).mean() > 0.03
+    forward = np.array([rot[2] for rot, _ in poses]).reshape(3, 100, 3)
+    angle = np.degrees(np.arccos(np.clip((forward[1] * forward[0]).sum(axis=1), -1, 1)))
+    assert angle.min() > 0 and np.median(angle) > 3  # heading and pitch jitter of a few degrees
+    assert _poses_digest(camera_path(opts)) == _poses_digest(poses)
+    assert image_names(SyntheticOptions.from_config({"num_images": 10001}))[-1] == "frame_10000.jpg"
+
+
+def test_walkers_turn_back_and_stay_in_the_square():
+    walk = build_scene(SyntheticOptions.from_config({**WALK, "texture_px_per_m": 32, "people": 6}))
+    inside = walk.options.size / 2 - 0.5
+    tracks = np.array([people_positions(walk, frame) for frame in range(300)])
+    assert np.abs(tracks[..., :2]).max() <= inside + 1e-9
+    assert (np.linalg.norm(np.diff(tracks, axis=0), axis=2) <= np.sqrt(0.5) + 1e-9).all()  # speed kept
+    straight = build_scene(SyntheticOptions.from_config({"texture_px_per_m": 32, "people": 6}))
+    assert np.abs(people_positions(straight, 299)[:, :2]).max() > inside
+
+
+def test_walk_renders_every_frame_deterministically(tmp_path):
+    opts = SyntheticOptions.from_config({"num_images": 6, "path_degrees": 720.0, "width": 64, "height": 48,
+                                         "supersample": 1, "texture_px_per_m": 32, "people_turn_back": True})
+    render_scene(opts, tmp_path / "a")
+    render_scene(opts, tmp_path / "b")
+    assert sorted(p.name for p in (tmp_path / "a" / "images").iterdir()) == image_names(opts)
+    for sub in ("images", "labels"):
+        assert _digest(tmp_path / "a" / sub) == _digest(tmp_path / "b" / sub)
+    gt = pycolmap.Reconstruction(str(tmp_path / "a" / "gt_sparse"))
+    first, third = (gt.find_image_with_name(name).projection_center() for name in ("frame_0000.jpg", "frame_0003.jpg"))
+    np.testing.assert_allclose(third[:2], first[:2], atol=1e-6)  # 3 frames a loop: frame 3 starts loop 2

@@ -18,6 +18,8 @@ from semval.classes import CITYSCAPES_ID
 from semval.io import atomic_directory, write_image
 from semval.synthetic.scene import DISTINGUISHING_KINDS, Scene, SyntheticOptions, build_scene
 
+PEOPLE_FACADE_MARGIN = 0.5  # metres: where a walker turning back turns (body radius 0.28)
+
 
 @dataclass(frozen=True)
 class PinholeCamera:
@@ -52,7 +54,11 @@ def camera_prior(opts: SyntheticOptions, camera_model: str) -> str:
 
 
 def camera_path(opts: SyntheticOptions) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(R cam_from_world, centre) for each frame: a walk on a ring, looking outward with jitter."""
+    """(R cam_from_world, centre) for each frame: a walk on a ring, looking outward with jitter.
+
+    ``path_degrees`` over 360 walks the ring several times in small steps, a video-like walk;
+    each frame draws its own height, heading and pitch jitter, so a later loop passes the same
+    places with other views, not copies of the first loop's."""
     rng = np.random.default_rng(opts.seed + 1)
     radius = opts.ring_radius * opts.size
     poses = []
@@ -120,14 +126,28 @@ def _cast(scene: Scene, rays: np.ndarray, frame: int):
     return t, gid, normals
 
 
+def people_positions(scene: Scene, frame: int) -> np.ndarray:
+    """Each walker's foot point at ``frame``: straight on, or with ``people_turn_back`` reflected
+    back into the square at 0.5 m from the facades, so a long walk keeps meeting people."""
+    starts = np.array([start for start, _ in scene.people])
+    positions = starts + np.array([velocity for _, velocity in scene.people]) * frame
+    if not scene.options.people_turn_back:
+        return positions
+    low = -(scene.options.size / 2 - PEOPLE_FACADE_MARGIN)
+    span = -2 * low
+    folded = np.mod(positions[:, :2] - low, 2 * span)
+    positions[:, :2] = low + np.where(folded > span, 2 * span - folded, folded)
+    return positions
+
+
 def _cast_people(scene: Scene, rays: np.ndarray, frame: int) -> tuple[np.ndarray, np.ndarray]:
     """Hit distance and index of the walking people at ``frame`` (a small scene built per frame)."""
     if not scene.people:
         return np.full(rays.shape[0], np.inf, np.float32), np.zeros(rays.shape[0], np.int64)
     walkers = o3d.t.geometry.RaycastingScene()
-    for start, velocity in scene.people:
+    for position in people_positions(scene, frame):
         body = o3d.geometry.TriangleMesh.create_cylinder(radius=0.28, height=1.75, resolution=16)
-        body.translate(start + velocity * frame + np.array([0, 0, 0.875]))
+        body.translate(position + np.array([0, 0, 0.875]))
         walkers.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(body))
     ans = walkers.cast_rays(o3d.core.Tensor(rays))
     t = ans["t_hit"].numpy()
@@ -210,7 +230,9 @@ def ground_truth_model(cam: PinholeCamera, poses, names: list[str]) -> pycolmap.
 
 
 def image_names(opts: SyntheticOptions) -> list[str]:
-    return [f"frame_{i:04d}.jpg" for i in range(opts.num_images)]
+    """frame_0000.jpg, ...; more digits from 10,000 frames, so names still sort in walk order."""
+    digits = max(4, len(str(opts.num_images - 1)))
+    return [f"frame_{i:0{digits}d}.jpg" for i in range(opts.num_images)]
 
 
 def render_scene(opts: SyntheticOptions, out_dir: Path) -> dict:

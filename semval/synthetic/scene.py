@@ -36,9 +36,10 @@ class SyntheticOptions:
     height: int
     fov_degrees: float
     ring_radius: float  # camera ring radius as a fraction of the square's size
-    path_degrees: float  # how much of the ring the camera walks
+    path_degrees: float  # how much of the ring the camera walks; over 360: several loops
     parked_cars: int  # per side pair (placed 180-degree symmetric when duplicated)
     people: int
+    people_turn_back: bool  # walkers reflect off the square's edges instead of leaving it
     seed: int
     supersample: int
     texture_px_per_m: int

@@ -381,9 +381,24 @@ $defs:
       height: {type: integer, minimum: 32, default: 480}
       fov_degrees: {type: number, exclusiveMinimum: 10, exclusiveMaximum: 150, default: 65.0}
       ring_radius: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 0.4, default: 0.2}
-      path_degrees: {type: number, exclusiveMinimum: 0, maximum: 360, default: 360.0}
+      path_degrees:
+        description: >
+          how far round the ring the camera walks, spread evenly over num_images; over 360 it
+          walks the ring several times in smaller steps, a video-like walk for `matching:
+          sequential` (e.g. 3.6 x num_images: 100 frames per loop); each frame has its own
+          height, heading and pitch jitter, so later loops are other views of the same places
+        type: number
+        exclusiveMinimum: 0
+        default: 360.0
       parked_cars: {type: integer, minimum: 0, default: 1}
       people: {type: integer, minimum: 0, default: 4}
+      people_turn_back:
+        description: >
+          true: the walking people turn back 0.5 m before the facades, so a long walk keeps
+          meeting them; false: they walk straight on and leave the square within a few dozen
+          frames (the demo's scene)
+        type: boolean
+        default: false
       seed: {type: integer, minimum: 0, default: 0}
       supersample: {type: integer, minimum: 1, maximum: 4, default: 2}
       texture_px_per_m: {type: integer, minimum: 16, default: 96}
