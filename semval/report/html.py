@@ -481,26 +481,21 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     return "\n".join(parts)
 
 
+def _ratio_with_n(value, part, whole) -> str:
+    return "-" if value is None or pd.isna(value) else f"{value:.2f} ({_format(part)} of {_format(whole)})"
+
+
 def scoring_table(scores: pd.DataFrame) -> pd.DataFrame:
-    """The scoring rows for a reader: fractions with their counts, precision and recall with n."""
-    rows = []
-    for r in scores.to_dict("records"):
-        def ratio(value, part, whole):
-            return "-" if value is None or pd.isna(value) else f"{value:.2f} ({_format(part)} of {_format(whole)})"
-
-        rows.append({"run": r["run"], "stage": r["stage"],
-                     "GT-erroneous points": (f"{_format(r.get('gt_erroneous_points'))} of "
-                                             f"{_format(r.get('gt_evaluable_points'))}"),
-                     "precision": ratio(r.get("precision"), r.get("true_positives"), r.get("flagged_points")),
-                     "recall": ratio(r.get("recall"), r.get("true_positives"),
-                                     _raw_erroneous(scores, r["run"])),
-                     "GT-correct points removed": _format(r.get("gt_correct_removed_points"))})
-    return pd.DataFrame(rows)
-
-
-def _raw_erroneous(scores: pd.DataFrame, run: str):
-    raw = scores[(scores.run == run) & (scores.stage == "raw")]
-    return raw.gt_erroneous_points.iloc[0] if len(raw) else None
+    """The scoring rows for a reader: counts beside fractions, precision and recall with their n
+    (recall's n: the run's GT-erroneous raw points)."""
+    raw = scores[scores.stage == "raw"].set_index("run").gt_erroneous_points
+    return pd.DataFrame([{
+        "run": r["run"], "stage": r["stage"],
+        "GT-erroneous points": f"{_format(r.get('gt_erroneous_points'))} of {_format(r.get('gt_evaluable_points'))}",
+        "precision": _ratio_with_n(r.get("precision"), r.get("true_positives"), r.get("flagged_points")),
+        "recall": _ratio_with_n(r.get("recall"), r.get("true_positives"), raw.get(r["run"])),
+        "GT-correct points removed": _format(r.get("gt_correct_removed_points")),
+    } for r in scores.to_dict("records")])
 
 
 def ranking_table(ranking: pd.DataFrame) -> pd.DataFrame:
