@@ -33,11 +33,17 @@ def cmd_ingest(args) -> None:
     ingest_scene(args.scene, _json(args.scene_config), args.images, args.manifest, args.synthetic)
 
 
+def cmd_extract_features(args) -> None:
+    from semval.sfm.features import extract_stage
+
+    extract_stage(_json(args.scene_config), args.images, args.manifest, args.chunk, args.chunks, args.output)
+
+
 def cmd_features(args) -> None:
     from semval.sfm.features import features_stage
 
-    features_stage(args.scene, _json(args.scene_config), args.images, args.manifest,
-                   args.database, args.summary, args.synthetic, args.threads)
+    features_stage(args.scene, _json(args.scene_config), args.database, args.summary, args.threads,
+                   args.chunks, args.images, args.manifest)
 
 
 def cmd_reconstruct(args) -> None:
@@ -180,14 +186,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--manifest", type=Path, required=True)
     p.add_argument("--synthetic", type=Path, default=None)
 
-    p = stage("features", cmd_features, "SIFT features and matching into database.db")
-    p.add_argument("--scene", required=True)
+    p = stage("extract-features", cmd_extract_features, "SIFT features of one chunk of the images, on one thread")
     p.add_argument("--scene-config", default="{}", help="the scene's block as JSON")
     p.add_argument("--images", type=Path, required=True)
     p.add_argument("--manifest", type=Path, required=True)
+    p.add_argument("--chunk", type=int, required=True, help="this chunk's index, from 0")
+    p.add_argument("--chunks", type=int, required=True, help="how many chunks the images are split into")
+    p.add_argument("--output", type=Path, required=True, help="the chunk's database")
+
+    p = stage("features", cmd_features, "chunk databases merged into database.db, and matched")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--scene-config", default="{}", help="the scene's block as JSON")
+    p.add_argument("--chunks", type=Path, nargs="+", default=None,
+                   help="the extract-features databases, in chunk order; without them the images are extracted "
+                        "here, in --threads chunks at once")
+    p.add_argument("--images", type=Path, default=None, help="(without --chunks) the images")
+    p.add_argument("--manifest", type=Path, default=None, help="(without --chunks) the image list")
     p.add_argument("--database", type=Path, required=True)
     p.add_argument("--summary", type=Path, required=True)
-    p.add_argument("--synthetic", type=Path, default=None)
     p.add_argument("--threads", type=int, required=True)
 
     p = stage("reconstruct", cmd_reconstruct, "one seeded mapping run")

@@ -1,8 +1,11 @@
-"""The features stage: SIFT features and matching of a scene into its COLMAP database."""
+"""The features stage: SIFT features of a scene's images, extracted in chunks, merged into
+the scene's COLMAP database in image order, and matched."""
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
+import sqlite3
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -13,10 +16,15 @@ import pycolmap
 
 from semval import logger
 from semval.config import options_from_config
-from semval.io import atomic_file, failed_write, write_text
+from semval.io import InputError, atomic_file, failed_write, read_manifest, write_text
 
-# single_camera -> COLMAP's camera mode (AUTO: a new camera where the image size changes)
+# single_camera -> COLMAP's camera mode (AUTO: a camera per EXIF make, model, focal length
+# and image size; an image without them gets its own)
 CAMERA_MODE = {True: pycolmap.CameraMode.SINGLE, False: pycolmap.CameraMode.AUTO}
+# What a chunk database adds to COLMAP's tables for the merge: its extraction time and the
+# EXIF camera key of each of its cameras (COLMAP keeps that key only while extracting).
+CHUNK_TABLE = "semval_extraction"
+_FORK = multiprocessing.get_context("fork")
 
 
 @dataclass(frozen=True)
@@ -29,7 +37,7 @@ class FeatureOptions:
     matching: str  # exhaustive | sequential
     overlap: int  # sequential matching: neighbours per image
     camera_params: str  # known intrinsics in the camera model's order ("" = from EXIF/guess)
-    single_camera: bool  # one camera for all images; false: a camera per image size
+    single_camera: bool  # one camera for all images; false: COLMAP's automatic camera mode
 
     @classmethod
     def from_scene(cls, scene_cfg: dict | None = None) -> FeatureOptions:
@@ -37,34 +45,86 @@ class FeatureOptions:
         return options_from_config(cls, "scene", scene_cfg)
 
 
+def chunk_count(image_count: int, chunk_size: int) -> int:
+    """How many extraction chunks (``extract_features`` jobs) a scene of ``image_count`` has."""
+    return max(1, -(-image_count // chunk_size))
+
+
+def chunk_names(names: list[str], chunk: int, chunks: int) -> list[str]:
+    """Chunk ``chunk`` of ``chunks`` consecutive, nearly equal parts of ``names``: the chunks
+    are planned from the image count known before ingest, and any count fits them."""
+    return names[chunk * len(names) // chunks:(chunk + 1) * len(names) // chunks]
+
+
+def extract_chunk(image_dir: Path, image_names: list[str], database: Path, opts: FeatureOptions) -> None:
+    """SIFT features of ``image_names`` into a chunk database of their own, written atomically.
+
+    One thread: COLMAP's multi-threaded extraction numbers the images in the order its
+    threads finish them (measured here: frame_0004 got id 4, frame_0003 id 5), so image ids,
+    and the pairs and models keyed by them, change from run to run. On one thread an image's
+    features do not depend on the other images of its chunk, so chunks extracted in parallel
+    and merged in order (``match_chunks``) give the database one extraction of all would.
+    """
+    with atomic_file(Path(database)) as tmp:
+        _in_child(Path(database), _extract, tmp, Path(image_dir), image_names, opts)
+
+
+def match_chunks(chunks: list[Path], database: Path, opts: FeatureOptions, threads: int) -> dict:
+    """The scene's database from its chunk databases (in chunk order), matched; written atomically."""
+    with atomic_file(Path(database)) as tmp:
+        return _in_child(Path(database), _merge_and_match, [Path(c) for c in chunks], tmp, opts, threads)
+
+
 def build_database(image_dir: Path, image_names: list[str], database: Path,
                    opts: FeatureOptions, threads: int) -> dict:
     """Extract SIFT features and match them; write ``database`` atomically.
 
-    With ``single_camera`` all images share one camera (COLMAP drops an image of another
-    size); without, COLMAP starts a new camera wherever the image size (or EXIF focal
-    length) changes from the previous image, so every size has its own intrinsics.
-
-    Matching is done once per scene and shared by every run of it. Extraction runs on one
-    thread and two-view verification is seeded: measured here, multi-threaded CPU extraction
-    gave different keypoints for the same images and unseeded RANSAC different inlier counts
-    (3592-3616 on the tiny test scene), so two runs of one config gave different tables.
-    Matching itself keeps ``threads`` (seeded, it gave identical databases).
-
-    COLMAP aborts the process when a database write fails (a full disk), so the work runs in
-    a child process: its death becomes one line naming the database, and the partial
-    database is removed.
+    The images are split into ``threads`` chunks, extracted by as many worker processes at
+    once (each on one thread) beside ``database``, then merged and matched: the same
+    database as the workflow's chunk jobs give, for any chunking and thread count.
     """
-    with (atomic_file(Path(database)) as tmp,
-          ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool):
-        try:
-            return pool.submit(_extract_and_match, tmp, image_dir, image_names, opts, threads).result()
-        except BrokenProcessPool:
-            raise failed_write(Path(database), tmp.parent, "COLMAP aborted writing the database") from None
+    database = Path(database)
+    with atomic_file(database) as tmp:  # the chunks are its temporary siblings, removed with it
+        chunks = [tmp.with_name(f"{tmp.name}-chunk-{i:04d}.db") for i in range(threads)]
+        parts = [chunk_names(list(image_names), i, threads) for i in range(threads)]
+        with ProcessPoolExecutor(max_workers=threads, mp_context=_FORK) as pool, _write_failures(database):
+            list(pool.map(_extract, chunks, [Path(image_dir)] * threads, parts, [opts] * threads))
+        return _in_child(database, _merge_and_match, chunks, tmp, opts, threads)
 
 
-def _extract_and_match(database: Path, image_dir: Path, image_names: list[str], opts: FeatureOptions,
-                       threads: int) -> dict:
+class _DatabaseNotWritten(Exception):
+    """A database could not be created or written in a child process."""
+
+
+@contextlib.contextmanager
+def _writing():
+    """Database writes: pycolmap raises RuntimeError where SQLite cannot create or write the
+    file (a full disk, where COLMAP itself does not abort) and sqlite3 its own error, neither
+    with an errno."""
+    try:
+        yield
+    except (RuntimeError, sqlite3.Error):
+        raise _DatabaseNotWritten from None
+
+
+@contextlib.contextmanager
+def _write_failures(output: Path):
+    """COLMAP aborts the process when a database write fails (a full disk), so the work runs in
+    child processes: a child's death, or a database it could not write, is one line naming
+    ``output``."""
+    try:
+        yield
+    except (BrokenProcessPool, _DatabaseNotWritten):
+        raise failed_write(output, output.parent, "COLMAP aborted writing the database") from None
+
+
+def _in_child(output: Path, work, *args):
+    """``work(*args)`` in a child process (see _write_failures)."""
+    with ProcessPoolExecutor(max_workers=1, mp_context=_FORK) as pool, _write_failures(output):
+        return pool.submit(work, *args).result()
+
+
+def _extract(database: Path, image_dir: Path, image_names: list[str], opts: FeatureOptions) -> None:
     started = time.perf_counter()
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = opts.camera_model
@@ -74,10 +134,132 @@ def _extract_and_match(database: Path, image_dir: Path, image_names: list[str], 
     extraction.num_threads = 1
     extraction.use_gpu = False
     extraction.sift.max_num_features = opts.max_num_features
-    pycolmap.extract_features(database, image_dir, image_names=image_names,
-                              camera_mode=CAMERA_MODE[opts.single_camera], reader_options=reader,
-                              extraction_options=extraction, device=pycolmap.Device.cpu)
-    extracted = time.perf_counter()
+    with _writing():
+        pycolmap.Database.open(str(database)).close()  # so that an empty chunk has COLMAP's tables too
+        if image_names:  # (no names would mean every image of the folder)
+            pycolmap.extract_features(database, image_dir, image_names=image_names,
+                                      camera_mode=CAMERA_MODE[opts.single_camera], reader_options=reader,
+                                      extraction_options=extraction, device=pycolmap.Device.cpu)
+    keys = {} if opts.single_camera else _camera_keys(database, image_dir)
+    connection = sqlite3.connect(database)
+    with _writing(), connection:
+        connection.execute(f"CREATE TABLE {CHUNK_TABLE} (seconds REAL NOT NULL, camera_keys TEXT NOT NULL)")
+        connection.execute(f"INSERT INTO {CHUNK_TABLE} VALUES (?, ?)", (time.perf_counter() - started, json.dumps(keys)))
+    connection.close()
+
+
+def _camera_keys(database: Path, image_dir: Path) -> dict[str, str | None]:
+    """Camera id -> the EXIF key (make, model, focal length, size) COLMAP's automatic mode
+    gave it a camera by, read from its first image; None for an image without one."""
+    with pycolmap.Database.open(str(database)) as db:
+        first = {}
+        for image in sorted(db.read_all_images(), key=lambda im: im.image_id):
+            first.setdefault(image.camera_id, image.name)
+    return {str(camera): pycolmap.Bitmap.read(str(image_dir / name), False).exif_camera_model()
+            for camera, name in first.items()}
+
+
+def merge_chunks(chunks: list[Path], database: Path, single_camera: bool) -> float:
+    """Write the chunks' cameras, rigs, frames, images, pose priors, keypoints and descriptors
+    into the empty ``database`` as one extraction of all their images in order would have:
+    image ids in chunk order; one camera for all (single_camera) or, as COLMAP's automatic
+    mode, one per EXIF key across chunks (an image without one has its own); a rig per camera.
+    Returns the chunks' extraction seconds in all."""
+    seconds = 0.0
+    cameras_by_key: dict[str, int] = {}
+    with _writing():
+        merged = pycolmap.Database.open(str(database))
+    with merged:
+        for chunk in chunks:
+            chunk_seconds, keys = _chunk_record(chunk)
+            seconds += chunk_seconds
+            with pycolmap.Database.open(str(chunk)) as db:
+                cameras = {camera.camera_id: camera for camera in db.read_all_cameras()}
+                priors = {prior.corr_data_id.id: prior for prior in db.read_all_pose_priors()}
+                camera_ids: dict[int, int] = {}  # chunk camera id -> merged camera id
+                for image in sorted(db.read_all_images(), key=lambda im: im.image_id):
+                    keypoints, descriptors = db.read_keypoints(image.image_id), db.read_descriptors(image.image_id)
+                    with _writing():
+                        if image.camera_id not in camera_ids:
+                            camera_ids[image.camera_id] = _merged_camera(
+                                merged, cameras[image.camera_id], keys.get(str(image.camera_id)), single_camera,
+                                cameras_by_key, image.name)
+                        _write_image(merged, image.name, camera_ids[image.camera_id], priors.get(image.image_id),
+                                     keypoints, descriptors)
+    return seconds
+
+
+def _write_image(merged: pycolmap.Database, name: str, camera_id: int, prior: pycolmap.PosePrior | None,
+                 keypoints, descriptors: pycolmap.FeatureDescriptors) -> None:
+    """The next image of ``merged`` with its frame (in its camera's rig), pose prior and features."""
+    image = pycolmap.Image(name=name, camera_id=camera_id, image_id=merged.num_images() + 1)
+    merged.write_image(image, use_image_id=True)
+    frame = pycolmap.Frame()
+    frame.frame_id = image.image_id
+    frame.rig_id = camera_id  # rigs are made one per camera, in step
+    frame.add_data_id(image.data_id)
+    merged.write_frame(frame, use_frame_id=True)
+    if prior is not None:
+        prior.corr_data_id = image.data_id
+        merged.write_pose_prior(prior)
+    merged.write_keypoints(image.image_id, keypoints)
+    merged.write_descriptors(image.image_id, descriptors)
+
+
+def _chunk_record(chunk: Path) -> tuple[float, dict[str, str | None]]:
+    """A chunk's extraction seconds and camera keys (its CHUNK_TABLE row)."""
+    connection = sqlite3.connect(chunk)
+    seconds, keys = connection.execute(f"SELECT seconds, camera_keys FROM {CHUNK_TABLE}").fetchone()
+    connection.close()
+    return seconds, json.loads(keys)
+
+
+def _merged_camera(merged: pycolmap.Database, camera: pycolmap.Camera, key: str | None, single_camera: bool,
+                   cameras_by_key: dict[str, int], image_name: str) -> int:
+    """The merged database's camera for a chunk's camera, written with its rig when new."""
+    if single_camera and merged.num_cameras():
+        shared = merged.read_camera(1)
+        if (shared.width, shared.height) != (camera.width, camera.height):
+            raise InputError(f"{image_name}: {camera.width}x{camera.height}, the scene's one camera is "
+                             f"{shared.width}x{shared.height}; rerun ingest, or set single_camera: false")
+        return 1
+    if key is not None and key in cameras_by_key:
+        return cameras_by_key[key]
+    camera.camera_id = merged.num_cameras() + 1
+    merged.write_camera(camera, use_camera_id=True)
+    rig = pycolmap.Rig()
+    rig.rig_id = camera.camera_id
+    rig.add_ref_sensor(camera.sensor_id)
+    merged.write_rig(rig, use_rig_id=True)
+    if key is not None:
+        cameras_by_key[key] = camera.camera_id
+    return camera.camera_id
+
+
+def _merge_and_match(chunks: list[Path], database: Path, opts: FeatureOptions, threads: int) -> dict:
+    started = time.perf_counter()
+    extraction_seconds = merge_chunks(chunks, database, opts.single_camera)
+    merged = time.perf_counter()
+    with _writing():
+        _match(database, opts, threads)
+    with pycolmap.Database.open(str(database)) as db:
+        return {
+            "images": int(db.num_images()),
+            "keypoints": int(db.num_keypoints()),
+            "matched_pairs": int(db.num_matched_image_pairs()),
+            "verified_pairs": int(db.num_verified_image_pairs()),
+            "inlier_matches": int(db.num_inlier_matches()),
+            "extraction_chunks": len(chunks),
+            "extraction_seconds": round(extraction_seconds, 3),
+            "merge_seconds": round(merged - started, 3),
+            "matching_seconds": round(time.perf_counter() - merged, 3),
+        }
+
+
+def _match(database: Path, opts: FeatureOptions, threads: int) -> None:
+    """Exhaustive or sequential matching with seeded two-view verification: measured here,
+    unseeded RANSAC gave different inlier counts (3592-3616 on the tiny test scene); seeded,
+    ``threads`` matching threads give identical databases."""
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = threads
     matching.use_gpu = False
@@ -92,23 +274,10 @@ def _extract_and_match(database: Path, image_dir: Path, image_names: list[str], 
     else:
         pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
                                   device=pycolmap.Device.cpu)
-    with pycolmap.Database.open(str(database)) as db:
-        return {
-            "images": int(db.num_images()),
-            "keypoints": int(db.num_keypoints()),
-            "matched_pairs": int(db.num_matched_image_pairs()),
-            "verified_pairs": int(db.num_verified_image_pairs()),
-            "inlier_matches": int(db.num_inlier_matches()),
-            "extraction_seconds": round(extracted - started, 3),
-            "matching_seconds": round(time.perf_counter() - extracted, 3),
-        }
 
 
-def features_stage(scene: str, scene_cfg: dict, image_dir: Path, manifest: Path, database: Path,
-                   summary_path: Path, synthetic_dir: Path | None, threads: int) -> dict:
-    """The features stage: the scene's matched database and a JSON summary of it."""
-    from semval.io import read_manifest
-
+def scene_options(scene_cfg: dict) -> FeatureOptions:
+    """A scene's feature options; a synthetic scene's camera is known from its render settings."""
     opts = FeatureOptions.from_scene(scene_cfg)
     if "synthetic" in scene_cfg and not opts.camera_params:
         from semval.synthetic.render import camera_prior
@@ -116,8 +285,32 @@ def features_stage(scene: str, scene_cfg: dict, image_dir: Path, manifest: Path,
 
         synthetic = SyntheticOptions.from_config(scene_cfg["synthetic"])
         opts = replace(opts, camera_params=camera_prior(synthetic, opts.camera_model))
-    names = read_manifest(manifest)["name"].tolist()
-    summary = build_database(image_dir, names, database, opts, threads)
+    return opts
+
+
+def extract_stage(scene_cfg: dict, image_dir: Path, manifest: Path, chunk: int, chunks: int, output: Path) -> None:
+    """One ``extract_features`` job: chunk ``chunk`` of ``chunks`` of the manifest's images."""
+    names = chunk_names(read_manifest(manifest)["name"].tolist(), chunk, chunks)
+    extract_chunk(image_dir, names, output, scene_options(scene_cfg))
+    logger.info("chunk %d of %d: %d images", chunk, chunks, len(names))
+
+
+def features_stage(scene: str, scene_cfg: dict, database: Path, summary_path: Path, threads: int,
+                   chunks: list[Path] | None = None, image_dir: Path | None = None,
+                   manifest: Path | None = None) -> dict:
+    """The features stage: the scene's matched database and a JSON summary of it.
+
+    The workflow extracts in ``extract_features`` jobs and passes their databases as
+    ``chunks``; without them (the stage run by hand) the manifest's images in ``image_dir``
+    are extracted here first, in ``threads`` chunks at once.
+    """
+    if not chunks and (image_dir is None or manifest is None):
+        raise InputError("the features stage needs the chunk databases, or the images and their manifest")
+    opts = scene_options(scene_cfg)
+    if chunks:
+        summary = match_chunks(chunks, database, opts, threads)
+    else:
+        summary = build_database(image_dir, read_manifest(manifest)["name"].tolist(), database, opts, threads)
     summary["scene"] = scene
     write_text(Path(summary_path), json.dumps(summary, indent=2))
     logger.info("%s: %s", scene, summary)

@@ -171,6 +171,19 @@ def segment_chunk_dirs(wildcards):
     return [table.removesuffix(".parquet") for table in segment_chunks(wildcards)]
 
 
+def planned_feature_chunks(scene):
+    """The scene's number of extract_features jobs, planned from its image count before ingest."""
+    from semval.sfm.features import chunk_count
+
+    return chunk_count(images_of(scene), config["features"]["chunk_size"])
+
+
+def feature_chunks(wildcards):
+    """Every extraction chunk's database, in chunk order (the order of the merge)."""
+    return [f"results/{wildcards.scene}/features/chunk-{i:04d}.db"
+            for i in range(planned_feature_chunks(wildcards.scene))]
+
+
 def block_json(name):
     """A config block as JSON for a stage's --options (defaults filled by the schema)."""
     return json.dumps(config[name], sort_keys=True)

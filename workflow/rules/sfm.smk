@@ -47,17 +47,42 @@ rule ingest:
         " --images {output.images} --manifest {output.manifest} {params.synthetic}"
 
 
-rule features:
+rule extract_features:
     input:
         images=rules.ingest.output.images,
         manifest=rules.ingest.output.manifest,
-        synthetic=synthetic_dir,
+    output:
+        # merged into database.db by the features job, then removed
+        database=temp("results/{scene}/features/chunk-{chunk}.db"),
+    wildcard_constraints:
+        chunk=r"\d{4}",
+    params:
+        scene_config=scene_json,
+        chunk=lambda wc: int(wc.chunk),
+        chunks=lambda wc: planned_feature_chunks(wc.scene),
+    log:
+        "results/{scene}/logs/extract_features-{chunk}.log",
+    benchmark:
+        "results/{scene}/benchmarks/extract_features-{chunk}.tsv"
+    threads: 1
+    resources:
+        mem_mb=lambda wc, attempt: 2000 * attempt,
+        runtime=lambda wc, attempt: int((5 + 0.25 * config["features"]["chunk_size"]) * attempt),
+    conda:
+        CONDA_ENV
+    shell:
+        "semval --log {log} extract-features --scene-config {params.scene_config:q} --images {input.images}"
+        " --manifest {input.manifest} --chunk {params.chunk} --chunks {params.chunks} --output {output.database}"
+
+
+rule features:
+    input:
+        chunks=feature_chunks,
     output:
         database="results/{scene}/database.db",
         summary="results/{scene}/features.json",
     params:
         scene_config=scene_json,
-        synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
     log:
         "results/{scene}/logs/features.log",
     benchmark:
@@ -70,8 +95,7 @@ rule features:
         CONDA_ENV
     shell:
         "semval --log {log} features --scene {wildcards.scene:q} --scene-config {params.scene_config:q}"
-        " --images {input.images} --manifest {input.manifest} --database {output.database}"
-        " --summary {output.summary} --threads {threads} {params.synthetic}"
+        " --chunks {input.chunks} --database {output.database} --summary {output.summary} --threads {threads}"
 
 
 rule reconstruct:

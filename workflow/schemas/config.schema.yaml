@@ -298,13 +298,35 @@ properties:
         minimum: 0
         maximum: 1
         default: 0.01
+  features:
+    description: >
+      feature extraction in `extract_features` jobs of one thread each (in parallel across
+      --cores, or as separate SLURM jobs), merged into the scene's database in image order:
+      the database is identical for any chunk size and thread count
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      chunk_size:
+        description: >
+          images per `extract_features` job: ceil(images / chunk_size) jobs of nearly equal
+          size, planned from the image count known before ingest
+        type: integer
+        minimum: 1
+        default: 25
   threads:
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object
     additionalProperties: false
     default: {}
     properties:
-      features: {type: integer, minimum: 1, default: 4}
+      features:
+        description: >
+          matching threads of the `features` job (extraction runs in `extract_features` jobs of
+          one thread each; see features.chunk_size)
+        type: integer
+        minimum: 1
+        default: 4
       mapping:
         description: >
           threads of one mapping run; 1 keeps seeded runs bit-identical (COLMAP's
