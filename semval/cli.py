@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", required=True)
     p.add_argument("--scene-config", default="{}", help="the scene's block as JSON")
     p.add_argument("--chunks", type=Path, nargs="+", default=None,
-                   help="the extract-features databases, in chunk order; without them the images are extracted "
+                   help="the extract-features databases (in any order); without them the images are extracted "
                         "here, in --threads chunks at once")
     p.add_argument("--images", type=Path, default=None, help="(without --chunks) the images")
     p.add_argument("--manifest", type=Path, default=None, help="(without --chunks) the image list")

@@ -80,12 +80,14 @@ def test_database_is_identical_for_any_chunking_and_thread_count(tiny_scene, tmp
     opts = FeatureOptions.from_scene({"max_image_size": 320, "camera_params": camera_prior(synthetic, "SIMPLE_RADIAL")})
     images = tiny_scene / "images"
 
+    shuffled = names[5:] + names[:5][::-1]  # chunks of a manifest in any order
+
     one = _chunked(images, names, tmp_path / "one.db", opts, chunks=1, threads=1)
-    five = _chunked(images, names, tmp_path / "five.db", opts, chunks=5, threads=2)
-    workers = build_database(images, names, tmp_path / "workers.db", opts, threads=2)
+    five = _chunked(images, shuffled, tmp_path / "five.db", opts, chunks=5, threads=2)
+    workers = build_database(images, shuffled, tmp_path / "workers.db", opts, threads=2)
     reference = _tables(tmp_path / "one.db")
     assert reference["two_view_geometries"] and len(reference["images"]) == len(names)
-    assert [row[1] for row in reference["images"]] == names, "image ids follow the manifest"
+    assert [row[1] for row in reference["images"]] == sorted(names), "image ids by name, as COLMAP numbers them"
     assert len(reference["cameras"]) == 1
     assert _tables(tmp_path / "five.db") == reference
     assert _tables(tmp_path / "workers.db") == reference
@@ -136,10 +138,10 @@ def test_automatic_cameras_are_merged_as_colmap_makes_them(tiny_scene, tmp_path)
     colmap = _tables(tmp_path / "colmap.db")
     assert len(colmap["cameras"]) == 2 + len([k for k in range(len(names)) if k % 4 in (0, 3)])
     assert len(colmap["pose_priors"]) == 2
-    for chunks in (1, 4):
+    for chunks, order in ((1, names), (4, names[::-1])):
         paths = [tmp_path / f"{chunks}-{i}.db" for i in range(chunks)]
         for i, path in enumerate(paths):
-            extract_chunk(images, chunk_names(names, i, chunks), path, opts)
+            extract_chunk(images, chunk_names(order, i, chunks), path, opts)
         merge_chunks(paths, tmp_path / f"merged-{chunks}.db", opts.single_camera)
         assert _tables(tmp_path / f"merged-{chunks}.db") == colmap, chunks
 

@@ -63,14 +63,14 @@ def extract_chunk(image_dir: Path, image_names: list[str], database: Path, opts:
     threads finish them (measured here: frame_0004 got id 4, frame_0003 id 5), so image ids,
     and the pairs and models keyed by them, change from run to run. On one thread an image's
     features do not depend on the other images of its chunk, so chunks extracted in parallel
-    and merged in order (``match_chunks``) give the database one extraction of all would.
+    and merged (``match_chunks``) give the database one extraction of all would.
     """
     with atomic_file(Path(database)) as tmp:
         _in_child(Path(database), _extract, tmp, Path(image_dir), image_names, opts)
 
 
 def match_chunks(chunks: list[Path], database: Path, opts: FeatureOptions, threads: int) -> dict:
-    """The scene's database from its chunk databases (in chunk order), matched; written atomically."""
+    """The scene's database from its chunk databases, matched; written atomically."""
     with atomic_file(Path(database)) as tmp:
         return _in_child(Path(database), _merge_and_match, [Path(c) for c in chunks], tmp, opts, threads)
 
@@ -161,32 +161,31 @@ def _camera_keys(database: Path, image_dir: Path) -> dict[str, str | None]:
 
 def merge_chunks(chunks: list[Path], database: Path, single_camera: bool) -> float:
     """Write the chunks' cameras, rigs, frames, images, pose priors, keypoints and descriptors
-    into the empty ``database`` as one extraction of all their images in order would have:
-    image ids in chunk order; one camera for all (single_camera) or, as COLMAP's automatic
-    mode, one per EXIF key across chunks (an image without one has its own); a rig per camera.
-    Returns the chunks' extraction seconds in all."""
-    seconds = 0.0
+    into the empty ``database`` as one extraction of all their images would have: image ids
+    by image name (COLMAP sorts the names it is given); one camera for all (single_camera) or,
+    as COLMAP's automatic mode, one per EXIF key across chunks (an image without one has its
+    own); a rig per camera. Returns the chunks' extraction seconds in all."""
     cameras_by_key: dict[str, int] = {}
-    with _writing():
-        merged = pycolmap.Database.open(str(database))
-    with merged:
-        for chunk in chunks:
-            chunk_seconds, keys = _chunk_record(chunk)
-            seconds += chunk_seconds
-            with pycolmap.Database.open(str(chunk)) as db:
-                cameras = {camera.camera_id: camera for camera in db.read_all_cameras()}
-                priors = {prior.corr_data_id.id: prior for prior in db.read_all_pose_priors()}
-                camera_ids: dict[int, int] = {}  # chunk camera id -> merged camera id
-                for image in sorted(db.read_all_images(), key=lambda im: im.image_id):
-                    keypoints, descriptors = db.read_keypoints(image.image_id), db.read_descriptors(image.image_id)
-                    with _writing():
-                        if image.camera_id not in camera_ids:
-                            camera_ids[image.camera_id] = _merged_camera(
-                                merged, cameras[image.camera_id], keys.get(str(image.camera_id)), single_camera,
-                                cameras_by_key, image.name)
-                        _write_image(merged, image.name, camera_ids[image.camera_id], priors.get(image.image_id),
-                                     keypoints, descriptors)
-    return seconds
+    camera_ids: dict[tuple[int, int], int] = {}  # (chunk, its camera id) -> merged camera id
+    with contextlib.ExitStack() as stack:
+        records = [_chunk_record(chunk) for chunk in chunks]
+        dbs = [stack.enter_context(pycolmap.Database.open(str(chunk))) for chunk in chunks]
+        cameras = [{camera.camera_id: camera for camera in db.read_all_cameras()} for db in dbs]
+        priors = [{prior.corr_data_id.id: prior for prior in db.read_all_pose_priors()} for db in dbs]
+        images = sorted(((image.name, k, image) for k, db in enumerate(dbs) for image in db.read_all_images()),
+                        key=lambda entry: entry[0])
+        with _writing():
+            merged = stack.enter_context(pycolmap.Database.open(str(database)))
+        for name, k, image in images:
+            keypoints, descriptors = dbs[k].read_keypoints(image.image_id), dbs[k].read_descriptors(image.image_id)
+            with _writing():
+                if (k, image.camera_id) not in camera_ids:
+                    camera_ids[k, image.camera_id] = _merged_camera(
+                        merged, cameras[k][image.camera_id], records[k][1].get(str(image.camera_id)), single_camera,
+                        cameras_by_key, name)
+                _write_image(merged, name, camera_ids[k, image.camera_id], priors[k].get(image.image_id),
+                             keypoints, descriptors)
+    return sum(seconds for seconds, _ in records)
 
 
 def _write_image(merged: pycolmap.Database, name: str, camera_id: int, prior: pycolmap.PosePrior | None,

@@ -179,7 +179,7 @@ def planned_feature_chunks(scene):
 
 
 def feature_chunks(wildcards):
-    """Every extraction chunk's database, in chunk order (the order of the merge)."""
+    """Every extraction chunk's database (the merge orders the images by name)."""
     return [f"results/{wildcards.scene}/features/chunk-{i:04d}.db"
             for i in range(planned_feature_chunks(wildcards.scene))]
 
