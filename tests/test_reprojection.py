@@ -1,15 +1,22 @@
-"""Semantic reprojection check on a hand-built scene: a facade, ring of cameras, one bad pose."""
+"""Semantic reprojection check on hand-built scenes (a facade, a street, one bad pose) and on a
+demo-like run of the synthetic square: which points each image is asked about changes no result."""
 
 from __future__ import annotations
 
+import dataclasses
+import json
+
 import numpy as np
+import open3d as o3d
+import pandas as pd
 import pycolmap
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, group_partition
+from semval.validation import stage
 from semval.validation.observations import build_observations
-from semval.validation.occlusion import OccluderScene
-from semval.validation.reprojection import ReprojectionOptions, reprojection_check, robust_z
-from semval.validation.surfaces import rectangle
+from semval.validation.occlusion import CameraCentres, OccluderScene, median_distance
+from semval.validation.reprojection import PointNeighbourhoods, ReprojectionOptions, reprojection_check, robust_z
+from semval.validation.surfaces import majority_points, rectangle
 from semval.validation.validators import LabelEvidence
 
 BUILDING, SKY, PERSON = CITYSCAPES_ID["building"], CITYSCAPES_ID["sky"], CITYSCAPES_ID["person"]
@@ -143,3 +150,143 @@ def test_labels_compare_by_group_and_class_edges_are_no_evidence():
     near_edges = reprojection_check(obs, rec, relabelled, None, TOLERANCE, OPTIONS, num_classes=19,
                                     evidence=LabelEvidence(partition, 0.05))
     assert 0 < near_edges.images.loc[BAD, "conflicts"] < by_group.images.loc[BAD, "conflicts"]
+
+
+# --------------------------------------------------------------------------- which points an image is asked about
+
+
+def street(num_images: int = 40, spacing: float = 2.0, bad: int = 20, landmark=None):
+    """A 90 m facade filmed by cameras walking along it; each image observes a third of the
+    facade points it sees (the rest it is asked about), image ``bad`` is registered 2.5 m too high.
+    A ``landmark`` point is last, observed by images 19 and 20 only."""
+    x = np.arange(-4.75, 5 + spacing * num_images, 0.5)
+    gx, gy = np.meshgrid(x, np.linspace(-1.8, 1.8, 8))
+    points = np.column_stack([gx.ravel(), gy.ravel(), np.full(gx.size, 10.0)])
+    if landmark is not None:
+        points = np.vstack([points, landmark])
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=W, height=H,
+                                                    params=[F, F, W / 2, H / 2], camera_id=1))
+    maps, tracks = {}, [pycolmap.Track() for _ in points]
+    for i in range(num_images):
+        centre = np.array([spacing * i, 0.0, 0.0])
+        u, v = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+        on_facade = (np.abs(centre[1] + (v - H / 2) / F * 10) <= 2) & (centre[0] + (u - W / 2) / F * 10 >= x[0] - 0.25)
+        maps[f"im{i}.png"] = np.where(on_facade & (centre[0] + (u - W / 2) / F * 10 <= x[-1] + 0.25),
+                                      BUILDING, SKY).astype(np.uint8)
+        kp = (points - centre)[:, :2] / (points - centre)[:, 2:] * F + [W / 2, H / 2]
+        observes = (kp[:, 0] >= 0) & (kp[:, 0] < W) & (np.arange(len(points)) % 3 == i % 3)
+        if landmark is not None:
+            observes[-1] = i in (19, 20)
+        for k in np.flatnonzero(observes):
+            tracks[k].add_element(i + 1, int(k))
+        model_centre = centre + ([0.0, -2.5, 0.0] if i == bad else 0.0)
+        image = pycolmap.Image(name=f"im{i}.png", keypoints=kp, camera_id=1, image_id=i + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(pycolmap.Rotation3d(), -model_centre))
+    for xyz, track in zip(points, tracks):
+        if track.length() >= 2:
+            rec.add_point3D(xyz, track, np.zeros(3, np.uint8))
+    return rec, maps
+
+
+def every_point(options: ReprojectionOptions) -> ReprojectionOptions:
+    """The check as it was before it chose points per image: every point into every image."""
+    return dataclasses.replace(options, neighbourhood_fraction=np.inf)
+
+
+def test_along_a_street_each_image_is_asked_about_its_surroundings_with_the_same_answer():
+    rec, maps = street()
+    obs = build_observations(rec, maps, CITYSCAPES_CLASSES).frame
+    near = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=19)
+    everywhere = reprojection_check(obs, rec, maps, None, TOLERANCE, every_point(OPTIONS), num_classes=19)
+    pd.testing.assert_frame_equal(near.points, everywhere.points)
+    pd.testing.assert_frame_equal(near.images, everywhere.images)
+    assert near.images.set_index("image_name")["outlier"].idxmax() == "im20.png"
+    assert near.images["outlier"].sum() == 1
+    assert (near.points["expected"] > near.points["observations"]).mean() > 0.5  # asked beyond their tracks
+    # ...while each image was asked about its part of the street only
+    points = majority_points(obs)
+    cell = OPTIONS.neighbourhood_fraction * median_distance(obs, CameraCentres.from_reconstruction(rec))
+    neighbourhoods = PointNeighbourhoods(obs, list(rec.reg_image_ids()), points.xyz, cell)
+    asked = sum(len(neighbourhoods(k)) for k in range(rec.num_reg_images()))
+    assert asked < 0.6 * rec.num_reg_images() * len(points.xyz)
+
+
+def test_a_point_far_from_all_an_image_observes_is_not_asked_about():
+    """What the neighbourhood rule gives up: a distant landmark in every frame, observed by two."""
+    rec, maps = street(bad=-1, landmark=[40.0, -20.0, 60.0])  # high above the facade's middle, 50 m behind
+    obs = build_observations(rec, maps, CITYSCAPES_CLASSES).frame
+    landmark_id = int(obs["point3D_id"].max())
+    near = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=19).points.set_index("point3D_id")
+    everywhere = reprojection_check(obs, rec, maps, None, TOLERANCE, every_point(OPTIONS),
+                                    num_classes=19).points.set_index("point3D_id")
+    assert near.loc[landmark_id, "label_id"] == SKY
+    assert near.loc[landmark_id, "expected"] == 2  # only the images that observe it
+    assert everywhere.loc[landmark_id, "expected"] == 40  # in frame, on sky, in every image
+    pd.testing.assert_frame_equal(near.drop(index=landmark_id), everywhere.drop(index=landmark_id))
+
+
+def test_on_a_demo_like_run_the_stage_check_equals_every_point_into_every_image(tiny_scene, tmp_path, monkeypatch):
+    """The synthetic square's GT cameras and mesh, points cast from random pixels, each observed
+    by a random share of the images that see it, one image registered tilted by 20 degrees; the
+    validate stage as the workflow runs it, with the check also run on every point."""
+    rng = np.random.default_rng(0)
+    gt = pycolmap.Reconstruction(str(tiny_scene / "gt_sparse"))
+    mesh = o3d.t.geometry.RaycastingScene()
+    mesh.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(o3d.io.read_triangle_mesh(str(tiny_scene / "mesh.ply"))))
+    images = [gt.image(i) for i in sorted(gt.reg_image_ids())]
+    camera = gt.camera(images[0].camera_id)
+
+    def first_hit(origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        rays = np.hstack([np.broadcast_to(origins, targets.shape), targets - origins]).astype(np.float32)
+        return mesh.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()  # in units of the segment
+
+    xyz = []
+    for image in images:
+        pixels = rng.random((400, 2)) * [camera.width, camera.height]
+        far = image.cam_from_world().inverse() * np.column_stack([camera.cam_from_img(pixels) * 100, np.full(400, 100)])
+        t = first_hit(image.projection_center(), far)
+        xyz.append((image.projection_center() + t[:, None] * (far - image.projection_center()))[np.isfinite(t)])
+    xyz = np.vstack(xyz)
+    keypoints, observed = [], []
+    for image in images:
+        uv = camera.img_from_cam(image.cam_from_world() * xyz)
+        visible = ((uv >= 0) & (uv < [camera.width, camera.height])).all(axis=1)
+        visible &= first_hit(image.projection_center(), xyz) > 0.999
+        keypoints.append(uv)
+        observed.append(visible & (rng.random(len(xyz)) < 0.3))
+    rec = pycolmap.Reconstruction()
+    rec.add_camera_with_trivial_rig(camera)
+    tilt = pycolmap.Rigid3d(pycolmap.Rotation3d(np.array([np.sin(np.radians(10)), 0.0, 0.0, np.cos(np.radians(10))])),
+                            np.zeros(3))
+    for k, image in enumerate(images):
+        pose = tilt * image.cam_from_world() if k == 6 else image.cam_from_world()
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=image.name, keypoints=keypoints[k], camera_id=camera.camera_id,
+                                                        image_id=image.image_id), pose)
+    observed = np.array(observed)
+    for p in np.flatnonzero(observed.sum(axis=0) >= 2):
+        track = pycolmap.Track()
+        for k in np.flatnonzero(observed[:, p]):
+            track.add_element(images[k].image_id, int(p))
+        rec.add_point3D(xyz[p], track, np.zeros(3, np.uint8))
+    model = tmp_path / "run" / "sparse"
+    model.mkdir(parents=True)
+    rec.write_binary(str(model))
+    (tmp_path / "run" / "reconstruction.json").write_text(json.dumps({"mapper": "incremental", "seed": 0,
+                                                                       "status": "ok", "reason": ""}))
+    checks = []
+
+    def both(*args, **kwargs):
+        checks.append((reprojection_check(*args, **kwargs),
+                       reprojection_check(*args[:5], every_point(args[5]), **kwargs)))
+        return checks[-1][0]
+
+    monkeypatch.setattr(stage, "reprojection_check", both)
+    stage.validate_run("square", "incremental-seed0", model, tmp_path / "run" / "reconstruction.json",
+                       tiny_scene / "labels", {"masks": str(tiny_scene / "labels"), "classes": "cityscapes"},
+                       stage.ValidationOutputs.in_folder(tmp_path / "run"), stage.ValidationOptions.from_config())
+    (near, everywhere), = checks
+    pd.testing.assert_frame_equal(near.points, everywhere.points)
+    pd.testing.assert_frame_equal(near.images, everywhere.images)
+    assert near.points["expected"].sum() > 1.5 * near.points["observations"].sum()  # asked beyond their tracks
+    assert near.images["outlier"].tolist() == [k == 6 for k in range(len(images))]

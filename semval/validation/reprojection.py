@@ -5,8 +5,9 @@ Semantic consistency only compares the images that observed a point. A doppelgan
 tracks, but the point, projected into the images whose poses say they look at it, lands
 on the wrong class there (a facade point on sky, on the other side's road...). So:
 
-* Every 3D point with a majority label is projected into **every** registered image with
-  pycolmap's camera model (``Camera.img_from_cam``: distortion included). It counts for an
+* A 3D point with a majority label is projected into every registered image it lies near
+  what that image observes (below), with pycolmap's camera model (``Camera.img_from_cam``:
+  distortion included), not only into the images that observed it. It counts for an
   image when it is in front of the camera, inside the frame, not occluded by the opaque
   surfaces (:class:`semval.validation.occlusion.OccluderScene`, the same rule as the occlusion check)
   and the pixel's label is usable (a known class, not in ``ignore_ids``: e.g. people and
@@ -20,9 +21,20 @@ on the wrong class there (a facade point on sky, on the other side's road...). S
   **outlier** (suspected mis-registration) when its score's robust z-score (median and
   MAD over the run's images, MAD floored at ``min_spread``) exceeds ``image_z``.
 
+**Which points an image is asked about.** Projecting every point into every image costs
+images x points, quadratic in the length of a walk. What an image sees lies near the
+surfaces it observes, so a point is projected into an image only when it lies in the grid
+cells next to those of the image's observed points, cells of ``neighbourhood_fraction``
+median camera-to-point distances: every point within that distance of an observed point
+(per axis) is projected, some up to twice as far (on the demo's runs every point an image
+could see lay within 0.8 of one it observes). The cost then grows with what each image
+sees, not with the length of the walk. What the rule can miss: a point in view and unoccluded but farther than that from
+everything the image observes (a distant landmark it has no feature on); an image that
+observes no point is asked about none. ``neighbourhood_fraction=inf`` projects every point
+into every image.
+
 Work is chunked over images (projection per image, then one ray cast per chunk of images);
-there is no loop over points or observations. The cost is images x points projections, so
-for very large models pass fewer ``images`` (e.g. a sample) or accept minutes.
+there is no loop over points or observations.
 """
 
 from __future__ import annotations
@@ -36,7 +48,7 @@ import pycolmap
 
 from semval.classes import UNLABELLED_ID
 from semval.validation.observations import group_boundary_distance
-from semval.validation.occlusion import OccluderScene
+from semval.validation.occlusion import CameraCentres, OccluderScene, median_distance
 from semval.validation.points import point_codes, reliable_votes
 from semval.validation.surfaces import majority_points
 from semval.validation.validators import LabelEvidence
@@ -55,6 +67,7 @@ class ReprojectionOptions:
     min_image_points: int = 20  # images expected to see fewer points are not judged
     max_skips: int = 2  # own-surface hits skipped per ray, as in the occlusion check
     chunk_rays: int = 2_000_000  # rays per cast
+    neighbourhood_fraction: float = 1.0  # cell edge, in median camera-to-point distances, of what an image is asked about
 
 
 @dataclass
@@ -76,6 +89,55 @@ class ReprojectionResult:
 
 def _label_map(labels: PixelMaps, name: str) -> np.ndarray:
     return labels[name] if isinstance(labels, Mapping) else labels(name)
+
+
+CELL_BITS = 21  # bits per axis of a packed cell key (three fit an int64)
+NEIGHBOUR_OFFSETS = np.array([(dx << (2 * CELL_BITS)) + (dy << CELL_BITS) + dz
+                              for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], dtype=np.int64)
+
+
+def _cell_keys(xyz: np.ndarray, origin: np.ndarray, cell: float) -> np.ndarray:
+    """One int64 per position: its grid cell, packed, with room for the -1/+1 neighbours.
+
+    Far outliers are clipped into the border cells, which only adds them to more neighbourhoods."""
+    coords = np.clip(np.floor((xyz - origin) / cell), 0, 2 ** CELL_BITS - 3).astype(np.int64) + 1
+    return (coords[:, 0] << (2 * CELL_BITS)) | (coords[:, 1] << CELL_BITS) | coords[:, 2]
+
+
+class PointNeighbourhoods:
+    """Per image row: the indices into ``xyz`` of the points in the grid cells next to (or in)
+    the cells of the points the image observes (``obs``, every row), so an image is asked only
+    about what lies near its view. Built with sorts and searches, no loop over images."""
+
+    def __init__(self, obs: pd.DataFrame, image_ids: Sequence[int], xyz: np.ndarray, cell: float):
+        observed = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
+        origin = observed.min(axis=0) if len(observed) else np.zeros(3)
+        point_key = _cell_keys(xyz, origin, cell)
+        self.order = np.argsort(point_key, kind="stable")  # points grouped by cell
+        cell_key, self.cell_start, self.cell_size = np.unique(point_key[self.order], return_index=True,
+                                                              return_counts=True)
+        image_row = pd.Index(np.asarray(image_ids, dtype=np.int64)).get_indexer(
+            obs["image_id"].to_numpy().astype(np.int64))
+        known = image_row >= 0
+        seen = pd.DataFrame({"row": image_row[known],
+                             "key": _cell_keys(observed[known], origin, cell)}).drop_duplicates()
+        near = seen["key"].to_numpy()[:, None] + NEIGHBOUR_OFFSETS
+        cells = np.searchsorted(cell_key, near)
+        occupied = cells < len(cell_key)
+        occupied[occupied] = cell_key[cells[occupied]] == near[occupied]
+        rows = np.broadcast_to(seen["row"].to_numpy()[:, None], near.shape)
+        pairs = pd.DataFrame({"row": rows[occupied], "cell": cells[occupied]}).drop_duplicates()
+        pairs = pairs.sort_values("row", kind="stable")
+        self.cells = pairs["cell"].to_numpy()
+        pair_rows = pairs["row"].to_numpy()
+        self.row_start = np.searchsorted(pair_rows, np.arange(len(image_ids)), side="left")
+        self.row_end = np.searchsorted(pair_rows, np.arange(len(image_ids)), side="right")
+
+    def __call__(self, row: int) -> np.ndarray:
+        cells = self.cells[self.row_start[row]:self.row_end[row]]
+        sizes = self.cell_size[cells]
+        within = np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        return self.order[np.repeat(self.cell_start[cells], sizes) + within]
 
 
 def robust_z(scores: np.ndarray, min_spread: float) -> np.ndarray:
@@ -107,7 +169,8 @@ def reprojection_check(
     ``scene`` holds the opaque occluders (None: no occlusion test) and ``tolerance`` (model
     units) is the occlusion check's, so both agree on what an image can see; pixel labels >=
     ``num_classes`` or in ``ignore_ids`` are not evidence either way. ``images`` restricts the
-    images projected into (default: all registered).
+    images projected into (default: all registered). Each image is asked only about the
+    points near what it observes (:class:`PointNeighbourhoods`, ``options.neighbourhood_fraction``).
     """
     partition = evidence.partition if evidence is not None else None
     min_boundary = evidence.min_boundary_distance if evidence is not None else 0.0
@@ -121,6 +184,9 @@ def reprojection_check(
     usable_label = np.ones(256, dtype=bool)
     usable_label[num_classes:] = False
     usable_label[[i for i in ignore_ids if 0 <= i < 256]] = False
+    scale = median_distance(obs, CameraCentres.from_reconstruction(rec))
+    cell = options.neighbourhood_fraction * scale if scale > 0 else np.inf
+    neighbourhood = PointNeighbourhoods(obs, image_ids, xyz, cell)
 
     point_expected = np.zeros(num_points, np.int64)
     point_conflicts = np.zeros(num_points, np.int64)
@@ -147,10 +213,10 @@ def reprojection_check(
         pending, pending_rays = [], 0
 
     for k, image_id in enumerate(image_ids):
+        candidates = neighbourhood(k)
         image = rec.image(image_id)
         camera = rec.camera(image.camera_id)
-        pose = image.cam_from_world().matrix()
-        cam_xyz = xyz @ pose[:, :3].T + pose[:, 3]
+        cam_xyz = image.cam_from_world() * xyz[candidates]
         front = np.flatnonzero(cam_xyz[:, 2] > 1e-9)
         if len(front) == 0:
             continue
@@ -158,7 +224,7 @@ def reprojection_check(
         inside = np.isfinite(uv).all(axis=1)
         inside[inside] = ((uv[inside, 0] >= 0) & (uv[inside, 0] < camera.width)
                           & (uv[inside, 1] >= 0) & (uv[inside, 1] < camera.height))
-        idx, uv = front[inside], uv[inside]
+        idx, uv = candidates[front[inside]], uv[inside]
         if len(idx) == 0:
             continue
         label_map = _label_map(labels, image.name)
