@@ -212,3 +212,16 @@ def test_the_gt_frame_view_is_level_with_the_gt_cameras_whatever_the_runs_tilt()
     scene = fg.top_down_scene(obs, rec, table, alignment)
     np.testing.assert_allclose(scene.up, [0.0, 0.6, 0.8])
     assert scene.in_gt_frame
+
+
+def test_gated_runs_sit_beside_the_ungated_run_of_the_same_mapper_and_seed():
+    from semval.report.html import gating_comparison
+
+    runs = ["incremental-seed0", "incremental-seed0-repaired", "incremental-seed0-semantic",
+            "incremental-seed0-semantic-repaired"]
+    frame = pd.DataFrame({"run": runs, "stage": "raw", "gating": ["none", "none", "semantic", "semantic"],
+                          "registered_images": [10, 11, 12, 13], "points": [100, 110, 120, 130]})
+    table = gating_comparison(frame).set_index("run (ungated / gated)")
+    assert table.loc["incremental-seed0", "registered"] == "10 / 12"
+    assert table.loc["incremental-seed0-repaired", "points"] == "110 / 130"
+    assert len(table) == 2

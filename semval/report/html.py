@@ -36,13 +36,17 @@ SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "va
 # Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
 GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "gt_fraction_within",
                      "gt_erroneous_fraction")
+GATING_TITLES = {"registered_images": "registered", "points": "points", "gt_median_centre_error":
+                 "GT median centre error (m)", "gt_fraction_within": "GT within (fraction)",
+                 "gt_erroneous_fraction": "GT-erroneous points (fraction)"}
 # The stages whose removals the funnel shows, with what each one is.
 FUNNEL_STAGES = {"consistent": "semantic consistency", "static": "motion removal",
                  "unoccluded": "occlusion", "reprojection": "reprojection check (flags only)"}
 SAMPLE_IMAGES = 4
 STYLE = ("body{font-family:sans-serif;margin:1em 2em;max-width:96em;font-size:14px}"
          "h1{font-size:1.5em;margin:.2em 0}h2{font-size:1.3em;margin:.8em 0 .3em}h3{font-size:1.1em}"
-         "table{border-collapse:collapse;margin-bottom:1em}td,th{border-bottom:1px dashed #999;"
+         "table{border-collapse:collapse;margin-bottom:1em;display:block;max-width:100%;overflow-x:auto}"
+         "td,th{border-bottom:1px dashed #999;"
          "padding:.2em .6em;text-align:right}th{background:#f2f2f2}"
          "th:first-child,td:first-child{text-align:left}caption{font-weight:bold;padding:.3em;text-align:left}"
          "img{max-width:100%;border:1px solid #ddd;margin:.4em 0}.note{color:#555}"
@@ -519,13 +523,18 @@ def _percent_or_dash(value) -> str:
 
 
 def gating_comparison(statistics: pd.DataFrame) -> pd.DataFrame:
-    """Per mapper and seed: the raw figures of the ungated and the gated run side by side."""
-    raw = statistics[statistics.stage == "raw"]
+    """Per run of the ungated database (and its repaired run), its raw figures beside those of
+    the same mapper and seed on the gated database, each cell "ungated / gated"."""
+    raw = statistics[statistics.stage == "raw"].set_index("run")
     cols = [c for c in GATING_COMPARISON if c in raw.columns]
-    table = raw.pivot_table(index=["mapper", "seed"], columns="gating", values=cols, aggfunc="first")
-    table.columns = [f"{value} ({gating})" for value, gating in table.columns]
-    ordered = [f"{c} ({g})" for c in cols for g in ("none", "semantic") if f"{c} ({g})" in table.columns]
-    return table[ordered].reset_index()
+    rows = []
+    for run in run_order(raw.index[raw.gating == "none"]):
+        base, repaired = run.removesuffix("-repaired"), run.endswith("-repaired")
+        gated = f"{base}-semantic" + ("-repaired" if repaired else "")
+        rows.append({"run (ungated / gated)": run, **{
+            f"{GATING_TITLES[c]}": f"{_format(raw.at[run, c])} / "
+                                   f"{_format(raw.at[gated, c]) if gated in raw.index else '-'}" for c in cols}})
+    return pd.DataFrame(rows)
 
 
 def gating_html(scene: str, pairs: pd.DataFrame, stats: pd.DataFrame | None,
