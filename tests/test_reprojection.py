@@ -25,7 +25,7 @@ W, H, F = 200, 150, 100.0
 FACADE = rectangle([-3, -2, 10], [6, 0, 0], [0, 4, 0], BUILDING)
 NUM_IMAGES = 8
 BAD = 5  # image index whose model pose is wrong
-OPTIONS = ReprojectionOptions(point_threshold=0.5, image_z=3.5, min_image_points=5)
+OPTIONS = ReprojectionOptions(point_threshold=0.5, image_z=3.5, neighbourhood_fraction=1.0, min_image_points=5)
 TOLERANCE = 0.05
 
 

@@ -58,16 +58,16 @@ PixelMaps = Mapping[str, np.ndarray] | Callable[[str], np.ndarray]
 
 @dataclass(frozen=True)
 class ReprojectionOptions:
-    """The config's two thresholds, then the check's fixed constants (not settings)."""
+    """The config's thresholds, then the check's fixed constants (not settings)."""
 
     point_threshold: float  # flag points whose conflict ratio exceeds this
     image_z: float  # robust z-score of an outlier image
+    neighbourhood_fraction: float  # cell edge, in median camera-to-point distances, of what an image is asked about
     min_views: int = 2  # points expected in fewer images are not judged
     min_spread: float = 0.05  # floor of the scaled MAD of image scores (clean runs have MAD ~ 0)
     min_image_points: int = 20  # images expected to see fewer points are not judged
     max_skips: int = 2  # own-surface hits skipped per ray, as in the occlusion check
     chunk_rays: int = 2_000_000  # rays per cast
-    neighbourhood_fraction: float = 1.0  # cell edge, in median camera-to-point distances, of what an image is asked about
 
 
 @dataclass

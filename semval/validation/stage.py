@@ -57,6 +57,7 @@ class ValidationOptions:
     occlusion_min_support: float | None
     surface_cell_fraction: float
     label_boundary_fraction: float
+    reprojection_neighbourhood_fraction: float
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> ValidationOptions:
@@ -74,7 +75,8 @@ class ValidationOptions:
         return PlaneOptions(cell_fraction=self.surface_cell_fraction)
 
     def reprojection(self) -> ReprojectionOptions:
-        return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z)
+        return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z,
+                                   neighbourhood_fraction=self.reprojection_neighbourhood_fraction)
 
 
 @dataclass(frozen=True)

@@ -136,6 +136,18 @@ properties:
         minimum: 0
         maximum: 1
         default: 0.5
+      reprojection_neighbourhood_fraction:
+        description: >
+          the reprojection check asks an image only about the points near what it observes:
+          those in the grid cells (of this many median camera-to-point distances) next to the
+          cells of its own observed points, so its cost grows with what each image sees, not
+          with images x points. On the demo's 8 runs every point an image could see lay
+          within 0.79 median distances of one it observes, and 1.0 gives the same tables as
+          projecting every point into every image; a larger value asks about points farther
+          off (a distant landmark no feature of the image is on), at more cost
+        type: number
+        exclusiveMinimum: 0
+        default: 1.0
       outlier_z:
         description: >
           an image is an outlier (suspected mis-registration) when the robust z-score of its
