@@ -144,7 +144,7 @@ def test_report_renders_every_section(tmp_path, monkeypatch):
     assert "this scene has no ground truth" not in page
     # the long statistics tables are in statistics.html, not on the front page
     assert "Reconstruction Statistics for Raw Sparse Models" not in page and "statistics.html" in page
-    assert "validated</code>) = consistency, motion removal and occlusion" in page
+    assert "validated</code>) = consistency, motion removal and occlusion applied in sequence" in page
     assert "labels imported from masks" in page and "id='provenance'" in page
     # Every section has content except gating, which these inputs do not run.
     assert page.count("class='note'") == 1 and "no gated runs" in page

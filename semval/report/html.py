@@ -260,7 +260,8 @@ def _name_ranges(names: list[str], everything: list[str]) -> str:
 
 def funnel_table(files: SceneFiles) -> pd.DataFrame:
     """Per run: raw points and observations, what each validator removes from the raw model on
-    its own, what the validated model (all three) keeps, and what the reprojection check flags."""
+    its own, what the validated model (the three in sequence) keeps, and what the reprojection
+    check flags."""
     rows = []
     for run in files.runs:
         raw = files.row(run, "raw")
@@ -307,8 +308,8 @@ def validator_sentences(config: dict, scene: str, results: Path) -> list[str]:
         f"see it; it is flagged when more than {get('reprojection_point_threshold')} of its projections land on "
         f"another class group, and an image is an outlier at robust z above {get('outlier_z')}. It flags, and "
         f"is not part of <code>validated</code>.",
-        "<b>Validated</b> (<code>validated</code>) = consistency, motion removal and occlusion together, each "
-        "applied to the raw model.",
+        "<b>Validated</b> (<code>validated</code>) = consistency, motion removal and occlusion applied in sequence; "
+        "the funnel's other columns are each validator applied alone to the raw model.",
     ]
 
 
