@@ -221,17 +221,19 @@ def _kill_during(workdir: Path, config: Path, marker: Path, grace: float) -> str
 
 @pytest.mark.slow
 def test_killed_run_resumes_to_identical_results_without_recomputing(finished, tmp_path):
-    """SIGKILL in the middle of the features stage, rerun: the same tables as the uninterrupted
+    """SIGKILL in the middle of feature extraction, rerun: the same tables as the uninterrupted
     run (which also proves two runs of one config are identical) and no finished job redone."""
     reference, _, _ = finished
     workdir = tmp_path / "killed"
     workdir.mkdir()
     config = _write_config(workdir, {"tiny": SCENE})
-    first = _kill_during(workdir, config, workdir / "results" / "tiny" / "logs" / "features.log", 1.0)
+    logs = workdir / "results" / "tiny" / "logs"
+    first = _kill_during(workdir, config, logs / "extract_features-0000.log", 1.0)
     finished_before = {line.split("(Rule: ")[1].rstrip(")") for line in first.splitlines()
                        if line.startswith("Finished jobid") and "(Rule: " in line}
-    assert "features" not in finished_before and "ingest" in finished_before
-    # A killed job leaves no valid-looking output: the database is written under a temp name.
+    assert not {"extract_features", "features"} & finished_before and "ingest" in finished_before
+    # A killed job leaves no valid-looking output: the databases are written under a temp name.
+    assert not (workdir / "results" / "tiny" / "features" / "chunk-0000.db").exists()
     assert not (workdir / "results" / "tiny" / "database.db").exists()
     assert not (workdir / "results" / "tiny" / "features.json").exists()
     # Snakemake's lock outlives a SIGKILL; `--unlock` is the documented way to clear it.

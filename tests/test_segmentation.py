@@ -344,8 +344,10 @@ def test_schema_defaults_match_the_dataclass_and_examples_validate():
     assert {p.stem for p in examples} >= {"camvid", "sceaux", "strecha-herzjesu", "strecha-fountain"}
     for path in examples:
         for scene in yaml.safe_load(path.read_text())["scenes"].values():
-            jsonschema.validate(scene["segmentation"], schema)
-            SegmentationConfig.from_mapping(scene["segmentation"])
+            # a synthetic scene without a block imports its own GT labels
+            block = scene.get("segmentation", {})
+            jsonschema.validate(block, schema)
+            SegmentationConfig.from_mapping(block)
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate({"strategy": "tile", "colour": True}, schema)
     jsonschema.validate({"masks": "m", "mapping": {7: 0, 8: 1}}, schema)
