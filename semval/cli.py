@@ -74,7 +74,8 @@ def cmd_class_fractions(args) -> None:
 
 
 def cmd_validate(args) -> None:
-    from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run
+    from semval.validation.outputs import ValidationOutputs
+    from semval.validation.stage import ValidationOptions, validate_run
 
     outputs = ValidationOutputs(**{name: getattr(args, name) for name in ValidationOutputs.names()})
     validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
@@ -252,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", type=Path, required=True)
     p.add_argument("--segmentation", default="{}")
     p.add_argument("--options", default="{}", help=f"`validation:`, {block}")
-    from semval.validation.stage import ValidationOutputs
+    from semval.validation.outputs import ValidationOutputs
 
     for name in ValidationOutputs.names():
         p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=Path, required=True)

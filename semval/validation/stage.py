@@ -9,7 +9,7 @@ The semantic reprojection check is reported as a ``reprojection`` row (flags, no
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -36,13 +36,12 @@ from semval.validation.occlusion import (
     median_distance,
     write_flagged_ply,
 )
+from semval.validation.outputs import VALIDATED_STAGES, ValidationOutputs
 from semval.validation.ply import write_labelled_ply
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check
 from semval.validation.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
 from semval.validation.validators import LabelEvidence, group_label_ids
 from semval.validation.writer import stage_masks, validation_steps, write_stage_models
-
-VALIDATED_STAGES = ("consistent", "static", "unoccluded", "validated")
 
 
 @dataclass(frozen=True)
@@ -77,45 +76,6 @@ class ValidationOptions:
     def reprojection(self) -> ReprojectionOptions:
         return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z,
                                    neighbourhood_fraction=self.reprojection_neighbourhood_fraction)
-
-
-@dataclass(frozen=True)
-class ValidationOutputs:
-    """Every file and folder the validate stage writes (the rule's outputs, given by the rule)."""
-
-    observations: Path
-    csv: Path
-    consistent: Path
-    static: Path
-    unoccluded: Path
-    validated: Path
-    surfaces: Path
-    ply_occluded: Path
-    reprojection_images: Path
-    reprojection_points: Path
-    rows: Path
-    ply_raw: Path
-    ply_validated: Path
-
-    @classmethod
-    def names(cls) -> list[str]:
-        return [field.name for field in fields(cls)]
-
-    @classmethod
-    def in_folder(cls, run_dir: Path) -> ValidationOutputs:
-        """The workflow's layout under ``results/{scene}/runs/{run}/``."""
-        run_dir = Path(run_dir)
-        return cls(
-            observations=run_dir / "observations.parquet", csv=run_dir / "labelled_points.csv",
-            **{stage: run_dir / stage for stage in VALIDATED_STAGES},
-            surfaces=run_dir / "surfaces.ply", ply_occluded=run_dir / "points_occluded.ply",
-            reprojection_images=run_dir / "reprojection_images.parquet",
-            reprojection_points=run_dir / "reprojection_points.parquet",
-            rows=run_dir / "validation.parquet", ply_raw=run_dir / "points_raw.ply",
-            ply_validated=run_dir / "points_validated.ply")
-
-    def model(self, stage: str) -> Path:
-        return getattr(self, stage)
 
 
 def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,
