@@ -5,3 +5,6 @@
 # of the submit host. Locally run `snakemake --cores all` (or `make demo`).
 printshellcmds: true
 show-failed-logs: true
+# After a hard kill a job may have written its outputs before Snakemake recorded it finished;
+# rerunning such incomplete jobs is what "run the same command again" must do.
+rerun-incomplete: true
