@@ -41,6 +41,18 @@ def test_verdict_scores_even_split_scores_best_tied_reference():
     assert gt_scores(img)["precision"] == 1.0  # the two groups are of one size: a tie
 
 
+def test_an_even_fold_whose_other_half_is_two_groups_is_scored_as_a_tie():
+    """18 images in one group, the other 18 in two groups of 9 that GT places right: the verdict
+    blames the 18 of its reference's complement; in an even split that is as right."""
+    group = [1] * 18 + [0] * 9 + [2] * 9
+    img = pd.DataFrame({"registered": True, "group": group, "misregistered": [g != 1 for g in group],
+                        "gt_misregistered": [g == 1 for g in group]})
+    scores = gt_scores(img)
+    assert scores["precision"] == 1.0 and scores["recall"] == 1.0
+    uneven = img.assign(misregistered=[g == 2 for g in group])
+    assert gt_scores(uneven)["precision"] == 0.0
+
+
 def _mapped_scene(root, synthetic: dict, max_image_size: int, mapper: str = "incremental"):
     """Render a square, match it and map one seeded run: (scene folder, database, model folder)."""
     import pycolmap  # noqa: F401  (semval is imported first, above)

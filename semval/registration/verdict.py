@@ -509,10 +509,18 @@ def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> t
 
 
 def gt_scores(img: pd.DataFrame) -> dict:
-    """:func:`verdict_scores` with the tie rule: the groups of the largest group's size (the
-    reference is one of them) are all candidate references."""
+    """:func:`verdict_scores` with the tie rules: the groups of the largest group's size (the
+    reference is one of them) are all candidate references; and when the suspected images are
+    exactly half of the registered ones (a fold of two equal halves, one of them perhaps cut
+    into two groups), calling the other half is as right."""
     sizes = img[img["registered"]].groupby("group").size()
-    return verdict_scores(img, sorted(sizes[sizes == sizes.max()].index) if len(sizes) else None)
+    best = verdict_scores(img, sorted(sizes[sizes == sizes.max()].index) if len(sizes) else None)
+    registered = img["registered"]
+    if 2 * int((registered & img["misregistered"]).sum()) == int(registered.sum()):
+        other = verdict_scores(img.assign(misregistered=registered & ~img["misregistered"]))
+        if other["fp"] + other["fn"] < best["fp"] + best["fn"]:
+            best = other
+    return best
 
 
 def verdict_scores(img: pd.DataFrame, tied: list[int] | None = None) -> dict:
