@@ -120,6 +120,8 @@ class SceneFiles:
         self.ranking = _read(self.dir / "comparison" / "ranking.parquet")
         self.verdicts = {run: t for run in self.runs
                          if (t := _read(self.run_dir(run) / "registration.parquet")) is not None}
+        self.alignments = {run: json.loads(path.read_text()).get("gt_alignment") for run in self.runs
+                           if (path := self.run_dir(run) / "registration.json").exists()}
 
     def run_dir(self, run: str) -> Path:
         return self.dir / "runs" / run
@@ -129,8 +131,7 @@ class SceneFiles:
         return rows.iloc[0] if len(rows) else None
 
     def alignment(self, run: str) -> dict | None:
-        path = self.run_dir(run) / "registration.json"
-        return json.loads(path.read_text()).get("gt_alignment") if path.exists() else None
+        return self.alignments.get(run)
 
 
 def _value(row: pd.Series | None, column: str):
@@ -141,7 +142,7 @@ def _value(row: pd.Series | None, column: str):
 
 
 def _percent(value) -> str:
-    return "-" if value is None else f"{format_number(100 * float(value))}%"
+    return "-" if value is None or pd.isna(value) else f"{format_number(100 * float(value))}%"
 
 
 def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
@@ -511,16 +512,13 @@ def ranking_table(ranking: pd.DataFrame) -> pd.DataFrame:
         "suspected mis-registered images": ranking.suspected_misregistered_images.map(_format),
         "score": ranking.score.map(lambda v: f"{v:.3f}"),
         "registered": [f"{_format(a)} of {_format(b)}" for a, b in zip(ranking.registered_images, ranking.scene_images)],
-        "consistency violations": ranking.violation_fraction.map(_percent_or_dash),
-        "occlusion flags": ranking.occluded_fraction.map(_percent_or_dash),
-        "any validator": ranking.flagged_fraction.map(_percent_or_dash),
+        "consistency violations": ranking.violation_fraction.map(_percent),
+        "occlusion flags": ranking.occluded_fraction.map(_percent),
+        "any validator": ranking.flagged_fraction.map(_percent),
         "GT cameras off": ranking.gt_images_off.map(_format),
         "GT-best": ranking.gt_best.map(lambda b: "GT-best" if b else ""),
     })
 
-
-def _percent_or_dash(value) -> str:
-    return "-" if value is None or pd.isna(value) else _percent(value)
 
 
 def gating_comparison(statistics: pd.DataFrame) -> pd.DataFrame:
