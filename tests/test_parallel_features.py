@@ -18,13 +18,13 @@ from PIL import Image
 from test_model_writes import disk  # noqa: F401  (the 32 MiB tmpfs fixture)
 
 from semval.sfm.features import (
-    CAMERA_MODE,
     CHUNK_TABLE,
     FeatureOptions,
     build_database,
     chunk_count,
     chunk_names,
     extract_chunk,
+    extraction_options,
     match_chunks,
     merge_chunks,
 )
@@ -55,23 +55,16 @@ def _chunked(image_dir, names, database, opts, chunks, threads):
 
 def _colmap_extraction(image_dir, names, database, opts):
     """COLMAP's own single-threaded extraction of all images, as the stage did before chunks."""
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = opts.camera_model
-    reader.camera_params = opts.camera_params
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.max_image_size = opts.max_image_size
-    extraction.num_threads = 1
-    extraction.sift.max_num_features = opts.max_num_features
-    pycolmap.extract_features(database, image_dir, image_names=names, camera_mode=CAMERA_MODE[opts.single_camera],
-                              reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
+    pycolmap.extract_features(database, image_dir, image_names=names, **extraction_options(opts))
 
 
-def test_chunk_plan_covers_every_image_once_in_order():
+def test_chunk_plan_deals_every_image_once_and_evenly():
     names = [f"{i:03d}.jpg" for i in range(41)]
     assert chunk_count(41, 20) == 3 and chunk_count(40, 20) == 2 and chunk_count(0, 20) == 1
     parts = [chunk_names(names, i, 3) for i in range(3)]
-    assert sum(parts, []) == names and [len(p) for p in parts] == [13, 14, 14]
-    assert [chunk_names(names[:2], i, 3) for i in range(3)] == [[], [names[0]], [names[1]]]
+    assert sorted(sum(parts, [])) == names and [len(p) for p in parts] == [14, 14, 13]
+    assert parts[1][:3] == ["001.jpg", "004.jpg", "007.jpg"]  # each chunk spans the whole set
+    assert [chunk_names(names[:2], i, 3) for i in range(3)] == [[names[0]], [names[1]], []]
 
 
 def test_database_is_identical_for_any_chunking_and_thread_count(tiny_scene, tmp_path):

@@ -51,9 +51,14 @@ def chunk_count(image_count: int, chunk_size: int) -> int:
 
 
 def chunk_names(names: list[str], chunk: int, chunks: int) -> list[str]:
-    """Chunk ``chunk`` of ``chunks`` consecutive, nearly equal parts of ``names``: the chunks
-    are planned from the image count known before ingest, and any count fits them."""
-    return names[chunk * len(names) // chunks:(chunk + 1) * len(names) // chunks]
+    """Chunk ``chunk`` of ``chunks``: every ``chunks``-th name from the ``chunk``-th on.
+
+    Dealt round-robin rather than cut into consecutive runs, so that every chunk gets a like
+    share of each part of the scene: the parts of a photo set (or of a walk) differ in
+    features per image, and the slowest chunk sets the stage's wall time. The chunks are
+    planned from the image count known before ingest, and any count fits them.
+    """
+    return names[chunk::chunks]
 
 
 def extract_chunk(image_dir: Path, image_names: list[str], database: Path, opts: FeatureOptions) -> None:
@@ -124,8 +129,8 @@ def _in_child(output: Path, work, *args):
         return pool.submit(work, *args).result()
 
 
-def _extract(database: Path, image_dir: Path, image_names: list[str], opts: FeatureOptions) -> None:
-    started = time.perf_counter()
+def extraction_options(opts: FeatureOptions) -> dict:
+    """``pycolmap.extract_features``'s keyword options for ``opts``: on the CPU, one thread."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = opts.camera_model
     reader.camera_params = opts.camera_params
@@ -134,12 +139,16 @@ def _extract(database: Path, image_dir: Path, image_names: list[str], opts: Feat
     extraction.num_threads = 1
     extraction.use_gpu = False
     extraction.sift.max_num_features = opts.max_num_features
+    return {"camera_mode": CAMERA_MODE[opts.single_camera], "reader_options": reader,
+            "extraction_options": extraction, "device": pycolmap.Device.cpu}
+
+
+def _extract(database: Path, image_dir: Path, image_names: list[str], opts: FeatureOptions) -> None:
+    started = time.perf_counter()
     with _writing():
         pycolmap.Database.open(str(database)).close()  # so that an empty chunk has COLMAP's tables too
         if image_names:  # (no names would mean every image of the folder)
-            pycolmap.extract_features(database, image_dir, image_names=image_names,
-                                      camera_mode=CAMERA_MODE[opts.single_camera], reader_options=reader,
-                                      extraction_options=extraction, device=pycolmap.Device.cpu)
+            pycolmap.extract_features(database, image_dir, image_names=image_names, **extraction_options(opts))
     keys = {} if opts.single_camera else _camera_keys(database, image_dir)
     connection = sqlite3.connect(database)
     with _writing(), connection:

@@ -322,7 +322,8 @@ properties:
       chunk_size:
         description: >
           images per `extract_features` job: ceil(images / chunk_size) jobs of nearly equal
-          size, planned from the image count known before ingest
+          size (images dealt to them round-robin by name), planned from the image count known
+          before ingest
         type: integer
         minimum: 1
         default: 25
