@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 import open3d as o3d  # noqa: E402
 import pandas as pd  # noqa: E402
 import pycolmap  # noqa: E402
+from synthetic_model import model_from_observations  # noqa: E402
 
 import semval.validation.stage as stage  # noqa: E402
 from semval.classes import CITYSCAPES_ID, UNLABELLED_ID  # noqa: E402
@@ -225,39 +226,11 @@ def build_walk(num_images: int, num_points: int, args, rng: np.random.Generator)
     obs_image = images[keep[obs_point], order[keep][in_track[keep]]]
     obs_xy, _ = project(rotations[obs_image], centres[obs_image], xyz[keep[obs_point]])
     obs_xy = np.clip(obs_xy + rng.normal(0, 0.3, obs_xy.shape), 0.0, [WIDTH - 1e-3, HEIGHT - 1e-3])
-    return make_model(rotations, centres, xyz[keep], obs_point, obs_image, obs_xy, rng), scene, triangle_label, \
-        rotations, centres
-
-
-def make_model(rotations, centres, xyz, obs_point, obs_image, obs_xy, rng) -> pycolmap.Reconstruction:
-    """A pycolmap model of the walk: one camera, the images, the points and their tracks, plus
-    as many keypoints without a 3D point as with one."""
-    num_images = len(centres)
-    by_image = np.argsort(obs_image, kind="stable")
-    per_image = np.bincount(obs_image, minlength=num_images)
-    image_start = np.cumsum(per_image) - per_image
-    point2D_idx = np.empty(len(obs_point), dtype=np.int64)
-    point2D_idx[by_image] = np.arange(len(obs_point)) - np.repeat(image_start, per_image)
-    rec = pycolmap.Reconstruction()
-    rec.add_camera_with_trivial_rig(pycolmap.Camera(model="PINHOLE", width=WIDTH, height=HEIGHT,
-                                                    params=[FOCAL, FOCAL, WIDTH / 2, HEIGHT / 2], camera_id=1))
-    for i in range(num_images):
-        rows = by_image[image_start[i]:image_start[i] + per_image[i]]
-        extra = rng.random((per_image[i], 2)) * (WIDTH, HEIGHT)
-        image = pycolmap.Image(name=f"frame_{i:05d}.jpg", keypoints=np.vstack([obs_xy[rows], extra]),
-                               camera_id=1, image_id=i + 1)
-        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(rotations[i]), -rotations[i] @ centres[i])
-        rec.add_image_with_trivial_frame(image, pose)
-    order = np.argsort(obs_point, kind="stable")
-    bounds = np.searchsorted(obs_point[order], np.arange(len(xyz) + 1))
-    image_ids, indices = (obs_image[order] + 1).tolist(), point2D_idx[order].tolist()
-    grey = np.full(3, 128, dtype=np.uint8)
-    for p in range(len(xyz)):
-        track = pycolmap.Track()
-        for k in range(bounds[p], bounds[p + 1]):
-            track.add_element(image_ids[k], indices[k])
-        rec.add_point3D(xyz[p], track, grey)
-    return rec
+    camera = pycolmap.Camera(model="PINHOLE", width=WIDTH, height=HEIGHT,
+                             params=[FOCAL, FOCAL, WIDTH / 2, HEIGHT / 2], camera_id=1)
+    poses = [pycolmap.Rigid3d(pycolmap.Rotation3d(r), -r @ c) for r, c in zip(rotations, centres)]
+    model = model_from_observations(camera, poses, xyz[keep], obs_point, obs_image, obs_xy, 1.0, rng)
+    return model, scene, triangle_label, rotations, centres
 
 
 # --------------------------------------------------------------------------- timing

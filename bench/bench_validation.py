@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import pycolmap  # noqa: E402
+from synthetic_model import model_from_observations  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
 from semval.io import write_table  # noqa: E402
@@ -120,33 +121,10 @@ def build_model(
     image_map = np.arange(num_images) % len(cells)
     xy = keypoints_on_labels(cells, image_map[obs_image], obs_label, rng)
 
-    by_image = np.argsort(obs_image, kind="stable")
-    per_image = np.bincount(obs_image, minlength=num_images)
-    image_start = np.cumsum(per_image) - per_image
-    point2D_idx = np.empty(len(obs_point), dtype=np.int64)
-    point2D_idx[by_image] = np.arange(len(obs_point)) - np.repeat(image_start, per_image)
-
-    rec = pycolmap.Reconstruction()
-    rec.add_camera_with_trivial_rig(
-        pycolmap.Camera.create_from_model_name(1, "SIMPLE_RADIAL", 500.0, WIDTH, HEIGHT))
-    for i in range(num_images):
-        rows = by_image[image_start[i]:image_start[i] + per_image[i]]
-        extra = rng.random((int(per_image[i] * untriangulated_ratio), 2)) * (WIDTH, HEIGHT)
-        image = pycolmap.Image(name=f"frame_{i:05d}.jpg", keypoints=np.vstack([xy[rows], extra]),
-                               camera_id=1, image_id=i + 1)
-        pose = pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([0.05 * i, 0.0, 0.0]))
-        rec.add_image_with_trivial_frame(image, pose)
-    track_start = np.cumsum(lengths) - lengths
-    image_ids = (obs_image + 1).tolist()
-    indices = point2D_idx.tolist()
+    camera = pycolmap.Camera.create_from_model_name(1, "SIMPLE_RADIAL", 500.0, WIDTH, HEIGHT)
+    poses = [pycolmap.Rigid3d(pycolmap.Rotation3d(), np.array([0.05 * i, 0.0, 0.0])) for i in range(num_images)]
     positions = rng.normal(size=(num_points, 3)) * (20.0, 5.0, 20.0)
-    grey = np.full(3, 128, dtype=np.uint8)
-    for p in range(num_points):
-        track = pycolmap.Track()
-        for k in range(track_start[p], track_start[p] + lengths[p]):
-            track.add_element(image_ids[k], indices[k])
-        rec.add_point3D(positions[p], track, grey)
-    return rec
+    return model_from_observations(camera, poses, positions, obs_point, obs_image, xy, untriangulated_ratio, rng)
 
 
 class Timer:
