@@ -281,3 +281,56 @@ def test_the_verdict_table_holds_each_camera_in_the_run_and_gt_frames(tmp_path):
     write_verdict(judge(database, rec, RegistrationOptions.from_config()), *files)
     assert json.loads(files[2].read_text())["gt_alignment"] is None
     assert read_verdict(*files).gt_alignment is None
+
+
+def test_the_folded_group_gets_the_fold_back_as_its_correction(tmp_path):
+    """The hand fold's folded frames were turned 180 degrees about the square's vertical axis:
+    their group's correction (into the reference frame) is that turn."""
+    from semval.registration.verdict import RegistrationOptions, judge
+
+    folded = set(range(4, 10))
+    verdict = judge(*_hand_fold(tmp_path, folded), RegistrationOptions.from_config())
+    (other,) = [d for g, d in verdict.groups.items() if g != verdict.reference]
+    assert {int(n[6:10]) for n in other["images"]} == folded
+    turn = np.eye(4)
+    turn[:3, :3] = np.diag([-1.0, -1.0, 1.0])
+    np.testing.assert_allclose(other["correction"], turn, atol=1e-3)
+
+
+def test_scale_and_translation_under_a_fixed_rotation_ignore_outliers():
+    from semval.registration.verdict import _fit_scale_translation
+
+    rng = np.random.default_rng(1)
+    src = rng.uniform(-5, 5, (60, 3))
+    rotation = _rot_z(170)
+    tgt = 1.05 * src @ rotation.T + [2.0, -1.0, 0.5] + rng.normal(0, 0.005, (60, 3))
+    tgt[:15] += rng.uniform(-5, 5, (15, 3))  # a quarter of the correspondences wrong
+    T = _fit_scale_translation(src, tgt, rotation, thr=0.05, min_inliers=8)
+    np.testing.assert_allclose(T[:3, :3], 1.05 * rotation, atol=2e-3)
+    np.testing.assert_allclose(T[:3, 3], [2.0, -1.0, 0.5], atol=2e-2)
+    assert _fit_scale_translation(src[:5], tgt[:5], rotation, thr=0.05, min_inliers=8) is None
+
+
+def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_turned_one(tmp_path):
+    """The support that picks a junction's correction among the candidates: under the fold's
+    true correction the matches of the pairs straddling a junction reproject; under it turned
+    a further 2 degrees about the vertical through the junction's last unfolded frame (a turn
+    the epipolar test cannot see on this sideways walk) they do not."""
+    from semval.registration.verdict import RegistrationOptions, _poses, _window_support, read_pairs
+
+    folded = set(range(4, 10))
+    database, rec = _hand_fold(tmp_path, folded)
+    names, _, keypoints, matches = read_pairs(database)
+    poses = _poses(rec)
+    seg_of = {f"frame_{i:04d}.jpg": int(i in folded) for i in range(16)}
+    window = [(4, 5), (4, 6), (3, 5)]  # image ids (frame + 1): frames 2, 3 unfolded, 4, 5 folded
+    true = np.eye(4)
+    true[:3, :3] = np.diag([-1.0, -1.0, 1.0])
+    junction = poses["frame_0003.jpg"]["centre"]
+    turned = np.eye(4)
+    turned[:3, :3] = _rot_z(2)
+    turned[:3, 3] = junction - _rot_z(2) @ junction
+    opts = RegistrationOptions.from_config()
+    support = [_window_support(T, rec, poses, matches, keypoints, names, window, seg_of, 0, opts)
+               for T in (true, turned @ true)]
+    assert support[0] > 0.99 and support[1] < 0.2

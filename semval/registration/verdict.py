@@ -19,9 +19,10 @@ sequence is the backbone: consecutive registered frames are cut where their pair
 contradicted, giving segments. A cut link is a junction across which the two-view geometry
 says the frames are neighbours while the model says not; the 3D points the two frames'
 matched keypoints observe give a similarity transform between the segments (the correction),
-refined over every pair between them. Transforms are chained along the sequence; segments
-whose chained transforms agree (camera centres within ``group_tolerance`` of the camera
-extent, rotation within ``group_rotation_deg``) are one group. Without capture order every
+refined over every pair between them; or the frames placed by PnP give its rotation, whichever
+lets more of the straddling pairs' matches reproject. Transforms are chained along the
+sequence; segments whose chained transforms agree (camera centres within ``group_tolerance``
+of the camera extent, rotation within ``group_rotation_deg``) are one group. Without capture order every
 registered image is one group (the geometric cue is still reported per image).
 
 The reference group is the largest (ties: lower semantic conflict, then first in sequence);
@@ -262,7 +263,9 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
     reg = sorted((n for n in poses), key=lambda n: n)
     contradicted = {(r.image_name1, r.image_name2) for r in table.itertuples() if r.contradicted}
     key = lambda a, b: (a, b) if by_name[a] < by_name[b] else (b, a)  # noqa: E731
-    verified = {(r.image_name1, r.image_name2) for r in table.itertuples() if r.inliers >= opts.min_inliers}
+    # a list in database order: a set's order follows the hash seed, and the order of the pairs
+    # is the order of a junction's correspondences, which moves its seeded RANSAC
+    verified = [(r.image_name1, r.image_name2) for r in table.itertuples() if r.inliers >= opts.min_inliers]
     centres = np.stack([poses[n]["centre"] for n in reg]) if reg else np.zeros((0, 3))
     extent = robust_extent(centres)
     pts = np.array([p.xyz for p in rec.points3D.values()]) if rec is not None and rec.num_points3D() else np.zeros((0, 3))
@@ -305,7 +308,7 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
                       and abs(pos[x] - pos[y]) <= opts.sequence_window]
             between = [(by_name[x], by_name[y]) for x, y in verified
                        if {seg_of.get(x), seg_of.get(y)} == {r, t}]
-            T = _segment_correction(rec, poses, matches, names, window, between, seg_of, r,
+            T = _segment_correction(rec, poses, matches, keypoints, names, window, between, seg_of, r,
                                     extent_points, opts)
             if T is not None:
                 T_t = chained[r] @ T
@@ -405,41 +408,119 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
     return Verdict(img, table, groups, reference, ordered, round(time.perf_counter() - started, 3), alignment)
 
 
-def _segment_correction(rec, poses, matches, names, window, between, seg_of, s, extent_points, opts):
-    """Correction mapping another segment into segment s's frame from the ``window`` pairs
-    (straddling the cut), refined over all verified pairs ``between`` the two segments."""
-    def oriented(pairs):
-        # correspondences are returned as (point in pair's 2nd image's group -> 1st image's group);
-        # orient each pair so that its first image is in segment s.
-        out_ref, out_grp = [], []
-        for i, j in pairs:
-            if seg_of.get(names[i]) == s:
-                src, tgt = _correspondences(rec, poses, matches, names, [(i, j)])
-            else:
-                tgt, src = _correspondences(rec, poses, matches, names, [(i, j)])
-            out_ref.append(tgt)
-            out_grp.append(src)
-        if not out_ref:
-            return np.zeros((0, 3)), np.zeros((0, 3))
-        return np.concatenate(out_grp), np.concatenate(out_ref)
+def _segment_correction(rec, poses, matches, keypoints, names, window, between, seg_of, s, extent_points, opts):
+    """Correction mapping another segment into segment s's frame: of the candidates, the one
+    under which most of the ``window`` pairs' (straddling the cut) matches reproject.
 
-    src, tgt = oriented([(min(i, j), max(i, j)) for i, j in window])
+    Two estimates fail in different places, so both are made and the image evidence decides:
+    a similarity fitted to the window's 3D-3D correspondences (refined over all verified pairs
+    ``between`` the segments) leaves its rotation loose when those points are clustered (most
+    of them inliers, the rotation degrees off); the rotation of the window frames placed by
+    PnP against segment s's points is fixed by the image rays, with scale and translation then
+    fitted to the same correspondences, but rests on a few frames' points. A rotation error
+    moves the segment's far cameras by its angle times their distance, which decides whether
+    two segments of one frame are seen as one group.
+    """
     thr = opts.sim3_tolerance * extent_points
+    src, tgt = _oriented_correspondences(rec, poses, matches, names, window, seg_of, s)
+    candidates = []
     al = align_to(src, tgt, thr) if len(src) >= opts.min_correspondences else None
-    if al is None or al.inliers < opts.min_correspondences:
-        # The mapper kept no 3D point on the group side of the straddling matches (global
-        # mapping drops inconsistent tracks): place the group's straddling frames by PnP
-        # against the reference segment's points instead.
-        return _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts)
-    T = _sim3_matrix(al)
-    src2, tgt2 = oriented([(min(i, j), max(i, j)) for i, j in between])
-    if len(src2) >= opts.min_correspondences:
-        keep = np.linalg.norm(_apply(T, src2) - tgt2, axis=1) < 2 * thr
-        if keep.sum() >= max(opts.min_correspondences, al.inliers):
-            al2 = align_to(src2[keep], tgt2[keep], thr)
-            if al2 is not None and al2.inliers >= al.inliers:
-                T = _sim3_matrix(al2)
+    if al is not None and al.inliers >= opts.min_correspondences:
+        T = _sim3_matrix(al)
+        src2, tgt2 = _oriented_correspondences(rec, poses, matches, names, between, seg_of, s)
+        if len(src2) >= opts.min_correspondences:
+            keep = np.linalg.norm(_apply(T, src2) - tgt2, axis=1) < 2 * thr
+            if keep.sum() >= max(opts.min_correspondences, al.inliers):
+                al2 = align_to(src2[keep], tgt2[keep], thr)
+                if al2 is not None and al2.inliers >= al.inliers:
+                    T = _sim3_matrix(al2)
+        candidates.append(T)
+    # The mapper may keep no 3D point on the group side of the straddling matches (global
+    # mapping drops inconsistent tracks): then PnP's own scale and translation are all there is.
+    pnp = _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts)
+    if pnp is not None:
+        candidates.append(pnp)
+        rotation = pnp[:3, :3] / np.cbrt(np.linalg.det(pnp[:3, :3]))
+        fitted = _fit_scale_translation(src, tgt, rotation, thr, opts.min_correspondences)
+        if fitted is not None:
+            candidates.append(fitted)
+    if len(candidates) < 2:
+        return candidates[0] if candidates else None
+    support = [_window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s, opts) for T in candidates]
+    return candidates[int(np.argmax(support))]
+
+
+def _oriented_correspondences(rec, poses, matches, names, pairs, seg_of, s) -> tuple[np.ndarray, np.ndarray]:
+    """3D-3D correspondences over ``pairs``: (point in the other segment, point in segment s)."""
+    group, ref = [], []
+    for i, j in ((min(i, j), max(i, j)) for i, j in pairs):
+        src, tgt = _correspondences(rec, poses, matches, names, [(i, j)])
+        if seg_of.get(names[i]) != s:
+            src, tgt = tgt, src
+        group.append(src)
+        ref.append(tgt)
+    if not group:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    return np.concatenate(group), np.concatenate(ref)
+
+
+def _fit_scale_translation(src, tgt, rotation, thr, min_inliers, iterations=10) -> np.ndarray | None:
+    """``tgt ~ scale * rotation @ src + translation`` for a fixed rotation: least squares over
+    the correspondences within 2 ``thr``, from medians (spread ratio, then offset), until they
+    settle."""
+    if len(src) < min_inliers:
+        return None
+    rotated = src @ rotation.T
+    spread = np.median(np.linalg.norm(rotated - np.median(rotated, axis=0), axis=1))
+    scale = float(np.median(np.linalg.norm(tgt - np.median(tgt, axis=0), axis=1)) / max(spread, 1e-12))
+    translation, keep = np.median(tgt - scale * rotated, axis=0), None
+    for _ in range(iterations):
+        inliers = np.linalg.norm(scale * rotated + translation - tgt, axis=1) < 2 * thr
+        if inliers.sum() < min_inliers:
+            return None
+        if keep is not None and (inliers == keep).all():
+            break
+        keep = inliers
+        a, b = rotated[keep] - rotated[keep].mean(axis=0), tgt[keep] - tgt[keep].mean(axis=0)
+        scale = float((a * b).sum() / max((a * a).sum(), 1e-12))
+        translation = tgt[keep].mean(axis=0) - scale * rotated[keep].mean(axis=0)
+    T = np.eye(4)
+    T[:3, :3] = scale * rotation
+    T[:3, 3] = translation
     return T
+
+
+def _window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s, opts) -> float:
+    """Share of the ``window`` pairs' matches that reproject once the other segment is moved by
+    ``T``: each side's 3D point of a match, projected into the other side's frame, within
+    ``epipolar_px`` of that frame's keypoint. A transfer test, not an epipolar one: a turn about
+    the vertical moves points along the horizontal epipolar lines of a sideways step, unseen by
+    the epipolar test, but not onto their keypoints."""
+    scale = np.cbrt(np.linalg.det(T[:3, :3]))
+    rotation = T[:3, :3] / scale
+    hits = total = 0
+    for i, j in ((min(i, j), max(i, j)) for i, j in window):
+        ref, grp = (i, j) if seg_of.get(names[i]) == s else (j, i)
+        a, b = poses[names[ref]], poses[names[grp]]
+        m = matches[(i, j)]
+        m_ref, m_grp = (m[:, 0], m[:, 1]) if ref == i else (m[:, 1], m[:, 0])
+        R_b = b["R"] @ rotation.T
+        t_b = -R_b @ (scale * rotation @ b["centre"] + T[:3, 3])
+        for ids, kp, R, t, camera, moved in ((a["p3d"][m_ref], keypoints[grp][m_grp], R_b, t_b, b["camera"], False),
+                                             (b["p3d"][m_grp], keypoints[ref][m_ref], a["R"], a["t"], a["camera"], True)):
+            seen = ids >= 0
+            if not seen.any():
+                continue
+            xyz = np.array([rec.points3D[int(p)].xyz for p in ids[seen]])
+            if moved:
+                xyz = _apply(T, xyz)
+            cam = xyz @ R.T + t
+            front = cam[:, 2] > 1e-9
+            error = np.full(len(cam), np.inf)
+            error[front] = np.linalg.norm(np.asarray(camera.img_from_cam(cam[front])) - kp[seen][front], axis=1)
+            hits += int((error < opts.epipolar_px).sum())
+            total += len(error)
+    return hits / total if total else 0.0
 
 
 def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.ndarray | None:
