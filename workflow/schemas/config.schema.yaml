@@ -336,10 +336,12 @@ properties:
       features:
         description: >
           matching threads of the `features` job (extraction runs in `extract_features` jobs of
-          one thread each; see features.chunk_size)
+          one thread each; see features.chunk_size). 1 keeps the matches identical from run to
+          run: on 2 threads COLMAP's CPU matcher now and then finds other matches for the
+          same features (README, Reproducibility); 2 matched sequential pairs 1.28x faster
         type: integer
         minimum: 1
-        default: 4
+        default: 1
       mapping:
         description: >
           threads of one mapping run; 1 keeps seeded runs bit-identical (COLMAP's
