@@ -334,3 +334,42 @@ def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_tu
     support = [_window_support(T, rec, poses, matches, keypoints, names, window, seg_of, 0, opts)
                for T in (true, turned @ true)]
     assert support[0] > 0.99 and support[1] < 0.2
+
+
+def test_the_repair_pairs_a_walks_passes_of_one_place_and_nothing_already_matched(tmp_path):
+    """A ring walked twice, matched in capture order only (each frame with its next two): the
+    pairs the repair adds are the two passes of each place, never a pair the database has."""
+    from dataclasses import replace
+
+    import pycolmap
+
+    from semval.registration.repair import loop_pairs
+    from semval.registration.verdict import RegistrationOptions
+
+    n = 12
+    rng = np.random.default_rng(0)
+    poses = {}
+    for k in range(2 * n):
+        R, c = _ring_pose(k % n, n)
+        poses[f"frame_{k:04d}.jpg"] = {"R": R, "centre": c + rng.normal(0, 0.05, 3)}
+    database = tmp_path / "database.db"
+    with pycolmap.Database.open(str(database)) as db:
+        camera_id = db.write_camera(pycolmap.Camera.create_from_model_name(1, "PINHOLE", F_PX, W_PX, H_PX))
+        for name in poses:
+            image_id = db.write_image(pycolmap.Image(name=name, camera_id=camera_id))
+            db.write_keypoints(image_id, np.c_[rng.uniform(0, W_PX, (50, 2)), np.ones((50, 1)),
+                                               np.zeros((50, 2)), np.ones((50, 1))].astype(np.float32))
+        matched = {(i, j) for i in range(2 * n) for j in (i + 1, i + 2) if j < 2 * n}
+        for i, j in sorted(matched):
+            geometry = pycolmap.TwoViewGeometry()
+            geometry.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+            geometry.inlier_matches = np.repeat(np.arange(40, dtype=np.uint32)[:, None], 2, axis=1)
+            db.write_matches(i + 1, j + 1, geometry.inlier_matches)
+            db.write_two_view_geometry(i + 1, j + 1, geometry)
+    opts = RegistrationOptions.from_config()
+    pairs = {(int(a[6:10]), int(b[6:10])) for a, b in loop_pairs(database, poses, opts)}
+    assert {(k, k + n) for k in range(n)} <= pairs  # every place's two passes
+    assert not pairs & matched and all(j - i >= n - 2 for i, j in pairs)  # only between passes
+    nearest = {(int(a[6:10]), int(b[6:10])) for a, b in loop_pairs(database, poses, replace(opts, loop_pairs_per_image=1))}
+    assert nearest == {(k, k + n) for k in range(n)}
+    assert loop_pairs(database, poses, replace(opts, loop_pairs_per_image=0)) == []

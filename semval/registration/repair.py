@@ -14,6 +14,7 @@ the repaired run is a copy of the raw model and says so), so a correct model can
 from __future__ import annotations
 
 import shutil
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -33,6 +34,7 @@ from semval.registration.verdict import (
     read_pairs,
     read_verdict,
 )
+from semval.sfm.features import match_listed_pairs
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
 
 REPAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inliers", "agree_raw",
@@ -96,16 +98,68 @@ def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
     return pd.DataFrame(rows, columns=cols)
 
 
-def edit_database(database: Path, out: Path, removed: pd.DataFrame) -> int:
+def loop_pairs(database: Path, poses: dict[str, dict], opts: RegistrationOptions) -> list[tuple[str, str]]:
+    """Image pairs never matched that the corrected model places as the verified pairs of
+    ``database`` are placed: centres at most the ``loop_pair_quantile`` of their baselines
+    apart, viewing directions at most that quantile of their angles; per image its
+    ``loop_pairs_per_image`` nearest.
+
+    Sequential matching pairs frames by capture order only, so a walk that passes a place
+    again has no pair between its passes but the doppelganger ones; once those are deleted
+    its passes are a chain that drifts apart. The corrected model says which frames see the
+    same place: these pairs, matched, let the re-mapping close the loops.
+    """
+    if opts.loop_pairs_per_image < 1 or len(poses) < 2:
+        return []
+    names = sorted(n for n in poses if not any(c.isspace() for c in n))  # COLMAP's pair list is space-separated
+    index = {n: k for k, n in enumerate(names)}
+    centres = np.stack([poses[n]["centre"] for n in names])
+    views = np.stack([poses[n]["R"][2] for n in names])
+    with pycolmap.Database.open(str(database)) as db:
+        ids = {image.name: image.image_id for image in db.read_all_images()}
+        by_id = {i: n for n, i in ids.items()}
+        pair_ids, geometries = db.read_two_view_geometries()
+        placed = [(index[a], index[b]) for a, b in
+                  ((by_id[i], by_id[j]) for i, j in (pycolmap.pair_id_to_image_pair(int(p)) for p, g in
+                                                      zip(pair_ids, geometries) if len(g.inlier_matches) >= opts.min_inliers))
+                  if a in index and b in index]
+        if not placed:
+            return []
+        a, b = np.array(placed).T
+        max_baseline = np.quantile(np.linalg.norm(centres[a] - centres[b], axis=1), opts.loop_pair_quantile)
+        min_cosine = np.quantile(np.einsum("ij,ij->i", views[a], views[b]), 1 - opts.loop_pair_quantile)
+        pairs = set()
+        for k, name in enumerate(names):
+            distance = np.linalg.norm(centres - centres[k], axis=1)
+            near = np.flatnonzero((distance <= max_baseline) & (views @ views[k] >= min_cosine))
+            taken = 0
+            for j in near[np.argsort(distance[near], kind="stable")]:
+                if taken == opts.loop_pairs_per_image:
+                    break
+                if j == k or db.exists_matches(ids[name], ids[names[j]]):
+                    continue
+                pairs.add((min(name, names[j]), max(name, names[j])))
+                taken += 1
+    return sorted(pairs)
+
+
+def edit_database(database: Path, out: Path, removed: pd.DataFrame, added: Callable[[Path], list[tuple[str, str]]],
+                  threads: int) -> tuple[int, int]:
     """Write a copy of ``database`` to ``out`` (atomically) without the ``removed`` pairs'
-    matches and two-view geometries; returns the verified pairs left."""
+    matches and two-view geometries and with the pairs ``added(copy)`` lists matched (listed
+    before the removal, so that no removed pair comes back as never matched); returns the
+    verified pairs left and the pairs matched."""
     with atomic_file(Path(out)) as tmp:
         shutil.copyfile(database, tmp)
+        pairs = added(tmp)
         with pycolmap.Database.open(str(tmp)) as db:
             for i, j in removed[["image_id1", "image_id2"]].itertuples(index=False):
                 db.delete_two_view_geometry(int(i), int(j))
                 db.delete_matches(int(i), int(j))
-            return int(db.num_verified_image_pairs())
+        if pairs:
+            match_listed_pairs(tmp, pairs, threads, Path(out))
+        with pycolmap.Database.open(str(tmp)) as db:
+            return int(db.num_verified_image_pairs()), len(pairs)
 
 
 def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
@@ -126,10 +180,13 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
                 shutil.copy2(source, tmp / source.name)
         result = replace(base, repair="nothing to repair (one consistent image group): raw model copied")
     else:
-        left = edit_database(database, output_database, removed)
+        poses = corrected_poses(rec, verdict)
+        left, matched = edit_database(database, output_database, removed,
+                                      lambda copy: loop_pairs(copy, poses, options), threads)
         result = reconstruct(output_database, image_dir, output_model, base.mapper, base.seed, threads, mapping)
-        result.repair = (f"{len(removed)} verified pairs the verdict blames removed ({left} left), "
-                         f"re-mapped with the {base.mapper} mapper and seed {base.seed}")
+        result.repair = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected "
+                         f"model places together matched ({left} verified pairs in all), re-mapped with the "
+                         f"{base.mapper} mapper and seed {base.seed}")
     write_run_result(result, output_result)
     logger.info("%s: %s; %s %s", Path(output_model).parent.name, result.repair, result.status, result.reason)
     return result

@@ -67,6 +67,8 @@ class RegistrationOptions:
     min_correspondences: int  # 3D-3D correspondences needed to estimate a correction
     sim3_tolerance: float  # RANSAC threshold of a correction, fraction of the point extent
     image_contradicted: float  # a segment without a correction stands apart above this contradicted share
+    loop_pairs_per_image: int  # the repair matches up to this many never-matched images per image ...
+    loop_pair_quantile: float  # ... placed within this quantile of the verified pairs' baseline and angle
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> RegistrationOptions:

@@ -6,6 +6,7 @@ import contextlib
 import json
 import multiprocessing
 import sqlite3
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -268,11 +269,7 @@ def _match(database: Path, opts: FeatureOptions, threads: int) -> None:
     """Exhaustive or sequential matching with seeded two-view verification: measured here,
     unseeded RANSAC gave different inlier counts (3592-3616 on the tiny test scene); seeded,
     ``threads`` matching threads give identical databases."""
-    matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = threads
-    matching.use_gpu = False
-    verification = pycolmap.TwoViewGeometryOptions()
-    verification.ransac.random_seed = 0
+    matching, verification = _matching_options(threads)
     if opts.matching == "sequential":
         pairing = pycolmap.SequentialPairingOptions()
         pairing.overlap = opts.overlap
@@ -282,6 +279,34 @@ def _match(database: Path, opts: FeatureOptions, threads: int) -> None:
     else:
         pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
                                   device=pycolmap.Device.cpu)
+
+
+def _matching_options(threads: int) -> tuple[pycolmap.FeatureMatchingOptions, pycolmap.TwoViewGeometryOptions]:
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = threads
+    matching.use_gpu = False
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = 0
+    return matching, verification
+
+
+def match_listed_pairs(database: Path, pairs: list[tuple[str, str]], threads: int, output: Path) -> None:
+    """Match and verify the image ``pairs`` (by name) into ``database`` in place, as the
+    features stage matches (seeded verification), in a child process (see _write_failures;
+    a failure names ``output``, the file ``database`` is the temporary of)."""
+    _in_child(Path(output), _match_listed, Path(database), list(pairs), threads)
+
+
+def _match_listed(database: Path, pairs: list[tuple[str, str]], threads: int) -> None:
+    matching, verification = _matching_options(threads)
+    with tempfile.TemporaryDirectory(prefix=".pairs-", dir=database.parent) as scratch:
+        listing = Path(scratch) / "pairs.txt"
+        listing.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+        pairing = pycolmap.ImportedPairingOptions()
+        pairing.match_list_path = str(listing)
+        with _writing():
+            pycolmap.match_image_pairs(database, matching_options=matching, pairing_options=pairing,
+                                       verification_options=verification, device=pycolmap.Device.cpu)
 
 
 def scene_options(scene_cfg: dict) -> FeatureOptions:

@@ -271,6 +271,22 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.5
+      loop_pairs_per_image:
+        description: >
+          the repair also matches, per image, up to this many never-matched images that the
+          corrected model places as its verified pairs are placed (a walk's passes of one
+          place, which sequential matching never pairs); 0 matches none
+        type: integer
+        minimum: 0
+        default: 10
+      loop_pair_quantile:
+        description: >
+          ... where "placed as its verified pairs are" means a baseline and a viewing angle
+          within this quantile of the verified pairs' own under the corrected model
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.9
   evaluation:
     description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
     type: object
