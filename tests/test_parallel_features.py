@@ -182,3 +182,28 @@ def test_a_full_disk_in_a_chunk_job_or_the_merge_is_one_line_and_leaves_nothing(
     (disk / "filler").unlink()
     assert subprocess.run(merge, capture_output=True, text=True, timeout=600).returncode == 0
     assert _tables(disk / "database.db")["images"] == _tables(tmp_path / "chunk.db")["images"]
+
+
+def test_listed_pairs_are_matched_and_verified_into_the_database_in_place(tiny_scene, tmp_path):
+    """The repair's loop pairs go through match_listed_pairs: a pair sequential matching with
+    overlap 1 never tried is matched and verified into the database, the rest left as it was."""
+    from semval.sfm.features import match_listed_pairs
+
+    names = image_names(SyntheticOptions.from_config(TINY_SYNTHETIC))
+    opts = FeatureOptions.from_scene({"max_image_size": 320, "matching": "sequential", "overlap": 1,
+                                      "camera_params": camera_prior(SyntheticOptions.from_config(TINY_SYNTHETIC),
+                                                                    "SIMPLE_RADIAL")})
+    database = tmp_path / "database.db"
+    build_database(tiny_scene / "images", names, database, opts, threads=1)
+    before = _tables(database)
+    with pycolmap.Database.open(str(database)) as db:
+        ids = {image.name: image.image_id for image in db.read_all_images()}
+        assert not db.exists_matches(ids[names[0]], ids[names[2]])
+    match_listed_pairs(database, [(names[0], names[2])], threads=1, output=database)
+    with pycolmap.Database.open(str(database)) as db:
+        assert db.exists_matches(ids[names[0]], ids[names[2]])
+        assert len(db.read_two_view_geometry(ids[names[0]], ids[names[2]]).inlier_matches) > 30
+    after = _tables(database)
+    assert {k: v for k, v in after.items() if k not in ("matches", "two_view_geometries")} == \
+        {k: v for k, v in before.items() if k not in ("matches", "two_view_geometries")}
+    assert set(before["matches"]) < set(after["matches"]) and len(after["matches"]) == len(before["matches"]) + 1
