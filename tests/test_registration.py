@@ -366,10 +366,13 @@ def test_the_repair_pairs_a_walks_passes_of_one_place_and_nothing_already_matche
             geometry.inlier_matches = np.repeat(np.arange(40, dtype=np.uint32)[:, None], 2, axis=1)
             db.write_matches(i + 1, j + 1, geometry.inlier_matches)
             db.write_two_view_geometry(i + 1, j + 1, geometry)
+    verified = pd.DataFrame([(f"frame_{i:04d}.jpg", f"frame_{j:04d}.jpg", 40) for i, j in sorted(matched)],
+                            columns=["image_name1", "image_name2", "inliers"])
     opts = RegistrationOptions.from_config()
-    pairs = {(int(a[6:10]), int(b[6:10])) for a, b in loop_pairs(database, poses, opts)}
+    pairs = {(int(a[6:10]), int(b[6:10])) for a, b in loop_pairs(database, poses, verified, opts)}
     assert {(k, k + n) for k in range(n)} <= pairs  # every place's two passes
     assert not pairs & matched and all(j - i >= n - 2 for i, j in pairs)  # only between passes
-    nearest = {(int(a[6:10]), int(b[6:10])) for a, b in loop_pairs(database, poses, replace(opts, loop_pairs_per_image=1))}
+    nearest = {(int(a[6:10]), int(b[6:10]))
+               for a, b in loop_pairs(database, poses, verified, replace(opts, loop_pairs_per_image=1))}
     assert nearest == {(k, k + n) for k in range(n)}
-    assert loop_pairs(database, poses, replace(opts, loop_pairs_per_image=0)) == []
+    assert loop_pairs(database, poses, verified, replace(opts, loop_pairs_per_image=0)) == []

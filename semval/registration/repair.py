@@ -98,11 +98,13 @@ def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
     return pd.DataFrame(rows, columns=cols)
 
 
-def loop_pairs(database: Path, poses: dict[str, dict], opts: RegistrationOptions) -> list[tuple[str, str]]:
-    """Image pairs never matched that the corrected model places as the verified pairs of
-    ``database`` are placed: centres at most the ``loop_pair_quantile`` of their baselines
-    apart, viewing directions at most that quantile of their angles; per image its
-    ``loop_pairs_per_image`` nearest.
+def loop_pairs(database: Path, poses: dict[str, dict], verified: pd.DataFrame,
+               opts: RegistrationOptions) -> list[tuple[str, str]]:
+    """Image pairs never matched in ``database`` that the corrected model places as its
+    ``verified`` pairs (the verdict's pair table: image_name1, image_name2, inliers) are
+    placed: centres at most the ``loop_pair_quantile`` of their baselines apart, viewing
+    directions at most that quantile of their angles; per image its ``loop_pairs_per_image``
+    nearest.
 
     Sequential matching pairs frames by capture order only, so a walk that passes a place
     again has no pair between its passes but the doppelganger ones; once those are deleted
@@ -115,19 +117,15 @@ def loop_pairs(database: Path, poses: dict[str, dict], opts: RegistrationOptions
     index = {n: k for k, n in enumerate(names)}
     centres = np.stack([poses[n]["centre"] for n in names])
     views = np.stack([poses[n]["R"][2] for n in names])
+    strong = verified[(verified["inliers"] >= opts.min_inliers) & verified["image_name1"].isin(index)
+                      & verified["image_name2"].isin(index)]
+    if strong.empty:
+        return []
+    a, b = strong["image_name1"].map(index).to_numpy(), strong["image_name2"].map(index).to_numpy()
+    max_baseline = np.quantile(np.linalg.norm(centres[a] - centres[b], axis=1), opts.loop_pair_quantile)
+    min_cosine = np.quantile(np.einsum("ij,ij->i", views[a], views[b]), 1 - opts.loop_pair_quantile)
     with pycolmap.Database.open(str(database)) as db:
         ids = {image.name: image.image_id for image in db.read_all_images()}
-        by_id = {i: n for n, i in ids.items()}
-        pair_ids, geometries = db.read_two_view_geometries()
-        placed = [(index[a], index[b]) for a, b in
-                  ((by_id[i], by_id[j]) for i, j in (pycolmap.pair_id_to_image_pair(int(p)) for p, g in
-                                                      zip(pair_ids, geometries) if len(g.inlier_matches) >= opts.min_inliers))
-                  if a in index and b in index]
-        if not placed:
-            return []
-        a, b = np.array(placed).T
-        max_baseline = np.quantile(np.linalg.norm(centres[a] - centres[b], axis=1), opts.loop_pair_quantile)
-        min_cosine = np.quantile(np.einsum("ij,ij->i", views[a], views[b]), 1 - opts.loop_pair_quantile)
         pairs = set()
         for k, name in enumerate(names):
             distance = np.linalg.norm(centres - centres[k], axis=1)
@@ -182,7 +180,7 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     else:
         poses = corrected_poses(rec, verdict)
         left, matched = edit_database(database, output_database, removed,
-                                      lambda copy: loop_pairs(copy, poses, options), threads)
+                                      lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
         result = reconstruct(output_database, image_dir, output_model, base.mapper, base.seed, threads, mapping)
         result.repair = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected "
                          f"model places together matched ({left} verified pairs in all), re-mapped with the "
