@@ -189,10 +189,10 @@ def test_listed_pairs_are_matched_and_verified_into_the_database_in_place(tiny_s
     overlap 1 never tried is matched and verified into the database, the rest left as it was."""
     from semval.sfm.features import match_listed_pairs
 
-    names = image_names(SyntheticOptions.from_config(TINY_SYNTHETIC))
+    synthetic = SyntheticOptions.from_config(TINY_SYNTHETIC)
+    names = image_names(synthetic)
     opts = FeatureOptions.from_scene({"max_image_size": 320, "matching": "sequential", "overlap": 1,
-                                      "camera_params": camera_prior(SyntheticOptions.from_config(TINY_SYNTHETIC),
-                                                                    "SIMPLE_RADIAL")})
+                                      "camera_params": camera_prior(synthetic, "SIMPLE_RADIAL")})
     database = tmp_path / "database.db"
     build_database(tiny_scene / "images", names, database, opts, threads=1)
     before = _tables(database)

@@ -22,8 +22,8 @@ matched keypoints observe give a similarity transform between the segments (the 
 refined over every pair between them; or the frames placed by PnP give its rotation, whichever
 lets more of the straddling pairs' matches reproject. Transforms are chained along the
 sequence; segments whose chained transforms agree (camera centres within ``group_tolerance``
-of the camera extent, rotation within ``group_rotation_deg``) are one group. Without capture order every
-registered image is one group (the geometric cue is still reported per image).
+of the camera extent, rotation within ``group_rotation_deg``) are one group. Without capture
+order every registered image is one group (the geometric cue is still reported per image).
 
 The reference group is the largest (ties: lower semantic conflict, then first in sequence);
 images of other groups are ``misregistered``, their verdict ``ambiguous`` when the reference

@@ -267,8 +267,9 @@ def _merge_and_match(chunks: list[Path], database: Path, opts: FeatureOptions, t
 
 def _match(database: Path, opts: FeatureOptions, threads: int) -> None:
     """Exhaustive or sequential matching with seeded two-view verification: measured here,
-    unseeded RANSAC gave different inlier counts (3592-3616 on the tiny test scene); seeded,
-    ``threads`` matching threads give identical databases."""
+    unseeded RANSAC gave different inlier counts (3592-3616 on the tiny test scene). Seeded, one
+    matching thread gives identical databases; more threads now and then find other matches
+    for the same features (README, Reproducibility)."""
     matching, verification = _matching_options(threads)
     if opts.matching == "sequential":
         pairing = pycolmap.SequentialPairingOptions()
