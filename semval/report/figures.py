@@ -21,8 +21,6 @@
 from __future__ import annotations
 
 import io
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +35,7 @@ from matplotlib.colors import LogNorm  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for  # noqa: E402
 from semval.evaluation.cameras import Alignment  # noqa: E402
+from semval.sfm.database import verified_pair_counts  # noqa: E402
 from semval.validation.points import effective_drop, first_rows, flagged_points, label_votes, point_codes  # noqa: E402
 
 MAX_PLOTTED_POINTS = 60_000
@@ -322,24 +321,11 @@ def top_down_figure(scene: TopDownScene, title: str = "", label_names: dict[int,
 
 def match_matrix(database: Path) -> tuple[list[str], np.ndarray]:
     """Image names (sorted) and the inlier-match count of every verified pair (symmetric)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        copy = Path(tmp) / "database.db"
-        shutil.copyfile(database, copy)
-        db = pycolmap.Database.open(str(copy))
-        try:
-            images = {im.image_id: im.name for im in db.read_all_images()}
-            pair_ids, geometries = db.read_two_view_geometries()
-        finally:
-            db.close()
-    names = sorted(images.values())
+    names, pairs = verified_pair_counts(database)
     index = {name: i for i, name in enumerate(names)}
     matrix = np.zeros((len(names), len(names)), dtype=np.int64)
-    for pair_id, geometry in zip(pair_ids, geometries):
-        a, b = pycolmap.pair_id_to_image_pair(pair_id)
-        if a not in images or b not in images:
-            continue
-        i, j = index[images[a]], index[images[b]]
-        matrix[i, j] = matrix[j, i] = len(geometry.inlier_matches)
+    i, j = pairs["image_name1"].map(index).to_numpy(), pairs["image_name2"].map(index).to_numpy()
+    matrix[i, j] = matrix[j, i] = pairs["inliers"].to_numpy()
     return names, matrix
 
 

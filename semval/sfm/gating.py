@@ -45,6 +45,7 @@ from semval.config import options_from_config
 from semval.io import InputError, atomic_file, write_table
 from semval.semantics import SegmentationConfig
 from semval.semantics.outputs import label_loader
+from semval.sfm.database import verified_pair_counts
 
 MODES = ("exact", "group")
 REASONS = ("unlabelled", "label_mismatch", "dynamic", "pair_below_minimum")
@@ -397,20 +398,8 @@ def match_matrices(pairs: pd.DataFrame, image_names: Sequence[str] | None = None
 
 def database_match_matrix(database: Path) -> pd.DataFrame:
     """Images x images inlier counts read from a database (read from a private copy)."""
-    import tempfile
-
-    with tempfile.TemporaryDirectory(prefix=".matrix-") as scratch:
-        copy = Path(scratch) / "database.db"
-        shutil.copyfile(database, copy)
-        db = pycolmap.Database.open(str(copy))
-        names = {int(im.image_id): im.name for im in db.read_all_images()}
-        pair_ids, counts = db.read_two_view_geometry_num_inliers()
-        db.close()
-    ids = [pycolmap.pair_id_to_image_pair(p) for p in pair_ids]
-    pairs = pd.DataFrame({"image_name1": [names[a] for a, _ in ids],
-                          "image_name2": [names[b] for _, b in ids],
-                          "inliers_after": np.asarray(counts, dtype=np.int64)})
-    return match_matrix(pairs, "inliers_after", sorted(names.values()))
+    names, pairs = verified_pair_counts(database)
+    return match_matrix(pairs.rename(columns={"inliers": "inliers_after"}), "inliers_after", names)
 
 
 # --- command line ------------------------------------------------------------------------------
