@@ -19,12 +19,13 @@ from semval.synthetic.render import (
 from semval.synthetic.scene import SyntheticOptions, build_scene
 
 # sha1 of the default scene's rendered RGB and label arrays, and of its 36 poses, before the
-# walk generator: the demo's images must not change.
+# walk generator: the demo's images must not change (the poses to 10 decimals, taken on an AMD EPYC
+# whose last float bits differ from the machine of the first digest; its images are identical).
 DEFAULT_FRAME_DIGESTS = {
     0: ("f18f93f72a0b157e33ed37e44b2cf324f645b13f", "03486d4153223040400a9ad4ba28d6ebf77adae6"),
     35: ("5cf420f35be2c0796cb66ab175b95095b5a23043", "78901b1f0b72a6ad8b18a872020a3b9d8b1783d3"),
 }
-DEFAULT_POSES_DIGEST = "3ab76792dbf5f19b444bdd75e4d2fdb945fe7a9d"
+DEFAULT_POSES_DIGEST = "eaa9c2686367a1c1cff695e08850cdee55fd88d5"
 WALK = {"num_images": 300, "path_degrees": 3.6 * 300, "people_turn_back": True}
 
 
@@ -112,7 +113,10 @@ def test_camera_prior_matches_model_parameter_order():
 
 
 def _poses_digest(poses) -> str:
-    return hashlib.sha1(np.array([np.concatenate([rot.ravel(), centre]) for rot, centre in poses]).tobytes()).hexdigest()
+    """sha1 of the poses to 10 decimals: the last bits of a float differ between CPUs (the
+    vector kernels numpy picks), the images rendered from the poses do not."""
+    values = np.array([np.concatenate([rot.ravel(), centre]) for rot, centre in poses])
+    return hashlib.sha1(np.round(values, 10).tobytes()).hexdigest()
 
 
 def test_default_scene_renders_as_before_the_walk_generator():
