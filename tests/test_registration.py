@@ -4,12 +4,20 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from semval.registration.verdict import epipolar_agreement, gt_scores, robust_extent, verdict_scores
+from semval.registration.pairs import Pose, epipolar_agreement, normalised
+from semval.registration.verdict import gt_scores, robust_extent, verdict_scores
 
 
 def _rot_z(deg):
     a = np.radians(deg)
     return np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+
+
+def _pose(R, t):
+    import pycolmap
+
+    camera = pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId.SIMPLE_PINHOLE, 500.0, 640, 480)
+    return Pose(1, np.asarray(R, float), np.asarray(t, float), camera, np.zeros(0, np.int64))
 
 
 def test_epipolar_agreement_true_pose_and_flipped_pose():
@@ -20,10 +28,10 @@ def test_epipolar_agreement_true_pose_and_flipped_pose():
     xi = X[:, :2] / X[:, 2:]
     Xj = X @ Rj.T + tj
     xj = Xj[:, :2] / Xj[:, 2:]
-    assert epipolar_agreement(xi, xj, Ri, ti, Rj, tj, 500.0, 4.0) > 0.99
+    assert epipolar_agreement(xi, xj, _pose(Ri, ti), _pose(Rj, tj), 4.0) > 0.99
     # the same matches under a pose rotated 180 degrees about the vertical (a fold) disagree
     Rf = np.array([[-1, 0, 0], [0, 1, 0], [0, 0, -1]]) @ Rj
-    assert epipolar_agreement(xi, xj, Ri, ti, Rf, np.array([0.0, 0.0, 8.0]), 500.0, 4.0) < 0.2
+    assert epipolar_agreement(xi, xj, _pose(Ri, ti), _pose(Rf, [0.0, 0.0, 8.0]), 4.0) < 0.2
 
 
 def test_robust_extent_ignores_a_camera_thrown_far_away():
@@ -77,18 +85,22 @@ def _judge_and_repair(scene, database, run, tmp):
     import pycolmap
 
     from semval.evaluation.cameras import camera_errors
+    from semval.registration.order import CaptureOrder, capture_order_stage
     from semval.registration.repair import repair_stage
-    from semval.registration.verdict import RegistrationOptions, judge, write_verdict
+    from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
     from semval.sfm.mapping import MappingOptions, load_model
 
     options = RegistrationOptions.from_config()
     gt = pycolmap.Reconstruction(str(scene / "gt_sparse"))
     rec = load_model(run / "sparse")
-    verdict = judge(database, rec, options, gt=gt, threshold_fraction=0.05)
+    order = tmp / "capture_order.json"
+    capture_order_stage("scene", "synthetic", "exhaustive", "auto", database, scene / "images", order,
+                        order_options(options))
+    verdict = judge(database, rec, options, gt=gt, threshold_fraction=0.05, order=CaptureOrder.read(order))
     files = [tmp / "registration.parquet", tmp / "pairs.parquet", tmp / "registration.json"]
     write_verdict(verdict, *files)
     repaired = tmp / "repaired"
-    result = repair_stage(database, scene / "images", run / "sparse", run / "reconstruction.json", *files,
+    result = repair_stage(database, scene / "images", run / "sparse", run / "reconstruction.json", *files, order,
                           repaired / "sparse", repaired / "reconstruction.json", repaired / "repair.parquet",
                           repaired / "database.db", 1, options, MappingOptions.from_config())
     within = {name: camera_errors(load_model(path), gt, 0.05)[1]["fraction_within"]
@@ -105,10 +117,11 @@ def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_pat
         tmp_path, {"num_images": 36, "duplicate_facades": "pair", "distinguishing_objects": 0, "seed": 5}, 640)
     verdict, result, within, removed = _judge_and_repair(scene, database, run, tmp_path)
     assert within["raw"] < 0.75, "the raw run was expected to fold"
-    assert verdict.ordered and len(verdict.groups) >= 2
+    assert verdict.ordered and verdict.order == "names" and len(verdict.groups) >= 2
     scores = gt_scores(verdict.images)
     assert scores["precision"] == 1.0 and scores["recall"] == 1.0 and scores["gt_misregistered"] > 10
     assert len(removed) > 0 and "removed" in result.repair and result.status == "ok"
+    assert result.repair_decision == "kept"
     assert within["repaired"] >= 0.95
 
 
@@ -316,17 +329,18 @@ def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_tu
     true correction the matches of the pairs straddling a junction reproject; under it turned
     a further 2 degrees about the vertical through the junction's last unfolded frame (a turn
     the epipolar test cannot see on this sideways walk) they do not."""
-    from semval.registration.verdict import RegistrationOptions, _poses, _window_support, read_pairs
+    from semval.registration.pairs import model_poses, read_pairs
+    from semval.registration.verdict import RegistrationOptions, _window_support
 
     folded = set(range(4, 10))
     database, rec = _hand_fold(tmp_path, folded)
     names, _, keypoints, matches = read_pairs(database)
-    poses = _poses(rec)
+    poses = model_poses(rec)
     seg_of = {f"frame_{i:04d}.jpg": int(i in folded) for i in range(16)}
     window = [(4, 5), (4, 6), (3, 5)]  # image ids (frame + 1): frames 2, 3 unfolded, 4, 5 folded
     true = np.eye(4)
     true[:3, :3] = np.diag([-1.0, -1.0, 1.0])
-    junction = poses["frame_0003.jpg"]["centre"]
+    junction = poses["frame_0003.jpg"].centre
     turned = np.eye(4)
     turned[:3, :3] = _rot_z(2)
     turned[:3, 3] = junction - _rot_z(2) @ junction
@@ -351,7 +365,8 @@ def test_the_repair_pairs_a_walks_passes_of_one_place_and_nothing_already_matche
     poses = {}
     for k in range(2 * n):
         R, c = _ring_pose(k % n, n)
-        poses[f"frame_{k:04d}.jpg"] = {"R": R, "centre": c + rng.normal(0, 0.05, 3)}
+        centre = c + rng.normal(0, 0.05, 3)
+        poses[f"frame_{k:04d}.jpg"] = Pose(k + 1, R, -R @ centre, None, np.zeros(0, np.int64))
     database = tmp_path / "database.db"
     with pycolmap.Database.open(str(database)) as db:
         camera_id = db.write_camera(pycolmap.Camera.create_from_model_name(1, "PINHOLE", F_PX, W_PX, H_PX))
@@ -376,3 +391,38 @@ def test_the_repair_pairs_a_walks_passes_of_one_place_and_nothing_already_matche
                for a, b in loop_pairs(database, poses, verified, replace(opts, loop_pairs_per_image=1))}
     assert nearest == {(k, k + n) for k in range(n)}
     assert loop_pairs(database, poses, verified, replace(opts, loop_pairs_per_image=0)) == []
+
+
+def test_a_repaired_run_is_kept_only_when_the_verdict_trusts_more_of_it():
+    from semval.registration.repair import RunEvidence, repair_verdict
+
+    folded = RunEvidence(registered=36, suspected=17, contradicted_inliers=4000)
+    assert repair_verdict(folded, RunEvidence(36, 0, 120)) == ""
+    # fewer images registered than the raw run trusted, or still as folded: rejected
+    assert "trusts 15 images" in repair_verdict(folded, RunEvidence(15, 0, 0))
+    assert "trusts 19 images" in repair_verdict(folded, RunEvidence(36, 17, 0))
+    # more images trusted, yet more of the kept pairs contradicted: rejected
+    assert "contradicts 5000 inliers" in repair_verdict(folded, RunEvidence(36, 0, 5000))
+
+
+def test_a_slide_along_a_sideways_walk_passes_the_epipolar_test_and_fails_transfer():
+    """Cameras that walk sideways past a wall: the model puts the second camera 1.5 m further
+    along the walk than it was. Its epipolar lines do not move (the baseline keeps its
+    direction), so the Sampson test passes; the first camera's points, projected into it, land
+    75 px off their keypoints, so the transfer test fails."""
+    from semval.registration.pairs import transfer_agreement
+
+    rng = np.random.default_rng(0)
+    X = np.c_[rng.uniform(-3, 4, 150), rng.uniform(-2, 2, 150), np.full(150, 10.0)]
+    a, b = _pose(np.eye(3), [0.0, 0.0, 0.0]), _pose(np.eye(3), [-0.5, 0.0, 0.0])
+    slid = _pose(np.eye(3), [-2.0, 0.0, 0.0])
+    kp_a, kp_b = a.project(X), b.project(X)
+    a = Pose(a.image_id, a.R, a.t, a.camera, np.arange(150))  # keypoint k of a observes point k
+    b, slid = (Pose(p.image_id, p.R, p.t, p.camera, np.full(150, -1)) for p in (b, slid))  # b observes none
+    match = np.repeat(np.arange(150)[:, None], 2, axis=1)
+    points = (np.arange(150), X)
+    norm_a, norm_b = normalised(a.camera, kp_a), normalised(b.camera, kp_b)
+    assert epipolar_agreement(norm_a, norm_b, a, b, 4.0) > 0.99
+    assert epipolar_agreement(norm_a, norm_b, a, slid, 4.0) > 0.99
+    assert transfer_agreement(match, kp_a, kp_b, a, b, points, 4.0) == (1.0, 150)
+    assert transfer_agreement(match, kp_a, kp_b, a, slid, points, 4.0) == (0.0, 150)

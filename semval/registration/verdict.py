@@ -1,20 +1,11 @@
 """Registration verdict without ground truth: which images of a run are mis-registered (folded)?
 
-Evidence lives in the match graph. Every verified pair of the database (its two-view inlier
-matches) is checked against the run's model:
+Evidence lives in the match graph: every verified pair is tested against the run's model
+(:mod:`semval.registration.pairs`: epipolar agreement, transfer of its 3D points, shared and
+conflicting points); a strong pair that fails a test is **contradicted**.
 
-* **epipolar agreement** ``agree``: the fraction of the pair's inlier matches whose Sampson
-  error under the model's relative pose (intrinsics included, via ``Camera.cam_from_img``) is
-  below ``epipolar_px`` (COLMAP's own two-view verification threshold, 4 px). The matches
-  were verified with that tolerance against their own two-view geometry, so a pair the model
-  places correctly keeps nearly all of them; a pair the model contradicts keeps few.
-* **shared points** ``shared``: the fraction of inlier matches both of whose keypoints observe
-  the same 3D point; ``conflicting``: both triangulated, to different points (missing /
-  conflicting correspondences).
-
-A pair with at least ``min_inliers`` inliers and ``agree < min_agree`` is **contradicted**.
-
-Groups. When the image names are in capture order (most consecutive pairs verified), the
+Groups. When the scene has a capture order (:mod:`semval.registration.order`: a video,
+sequential matching, EXIF times or names that are markedly the strongest neighbours), the
 sequence is the backbone: consecutive registered frames are cut where their pair is
 contradicted, giving segments. A cut link is a junction across which the two-view geometry
 says the frames are neighbours while the model says not; the 3D points the two frames'
@@ -23,7 +14,7 @@ refined over every pair between them; or the frames placed by PnP give its rotat
 lets more of the straddling pairs' matches reproject. Transforms are chained along the
 sequence; segments whose chained transforms agree (camera centres within ``group_tolerance``
 of the camera extent, rotation within ``group_rotation_deg``) are one group. Without capture
-order every registered image is one group (the geometric cue is still reported per image).
+order every registered image is one group (the per-image cues are still reported).
 
 The reference group is the largest (ties: lower semantic conflict, then first in sequence);
 images of other groups are ``misregistered``, their verdict ``ambiguous`` when the reference
@@ -36,10 +27,8 @@ the corrected model contradicts.
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +40,8 @@ from semval import logger
 from semval.config import options_from_config
 from semval.evaluation.cameras import XYZ, Alignment, align_to, camera_errors
 from semval.io import write_table, write_text
+from semval.registration.order import CaptureOrder, OrderOptions, decide_order
+from semval.registration.pairs import Pose, model_poses, pair_table, point_array, read_pairs
 
 
 @dataclass(frozen=True)
@@ -69,6 +60,9 @@ class RegistrationOptions:
     image_contradicted: float  # a segment without a correction stands apart above this contradicted share
     loop_pairs_per_image: int  # the repair matches up to this many never-matched images per image ...
     loop_pair_quantile: float  # ... placed within this quantile of the verified pairs' baseline and angle
+    order_partners: int  # capture order by names: each image's this many strongest partners ...
+    order_permutations: int  # ... against this many random name orders ...
+    order_significance: float  # ... significant at this p
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> RegistrationOptions:
@@ -84,38 +78,7 @@ class Verdict:
     ordered: bool = False
     seconds: float = 0.0
     gt_alignment: Alignment | None = None  # gt_from_run of the gt_* columns (None: no GT, or it failed)
-
-
-# --------------------------------------------------------------------------- database
-
-
-def read_pairs(database: Path) -> tuple[dict[int, str], pd.DataFrame, dict[int, np.ndarray], dict]:
-    """Image names by id, the verified pairs (id1, id2, inliers) with their inlier matches, keypoints.
-
-    COLMAP writes to any database it opens, so a private copy is read: the run's database (the
-    scene's, shared by every run) keeps its content and timestamp.
-    """
-    with tempfile.TemporaryDirectory(prefix=".registration-", dir=Path(database).parent) as scratch:
-        private = Path(scratch) / "database.db"
-        shutil.copyfile(database, private)
-        return _read_pairs(private)
-
-
-def _read_pairs(database: Path) -> tuple[dict[int, str], pd.DataFrame, dict[int, np.ndarray], dict]:
-    with pycolmap.Database.open(str(database)) as db:
-        names = {int(im.image_id): im.name for im in db.read_all_images()}
-        pair_ids, geometries = db.read_two_view_geometries()
-        rows, matches = [], {}
-        for pid, tvg in zip(pair_ids, geometries):
-            m = np.asarray(tvg.inlier_matches)
-            if len(m) == 0:
-                continue
-            i, j = pycolmap.pair_id_to_image_pair(int(pid))
-            rows.append((int(i), int(j), len(m), int(tvg.config)))
-            matches[(int(i), int(j))] = m
-        keypoints = {i: np.asarray(db.read_keypoints(i))[:, :2] for i in names}
-    pairs = pd.DataFrame(rows, columns=["image_id1", "image_id2", "inliers", "config"])
-    return names, pairs, keypoints, matches
+    order: str = "none"  # the capture order's evidence (semval.registration.order.ORDER_EVIDENCE)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -128,90 +91,12 @@ def robust_extent(xyz: np.ndarray) -> float:
     return float(np.linalg.norm(np.percentile(xyz, 95, axis=0) - np.percentile(xyz, 5, axis=0)))
 
 
-def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-
-
-def _poses(rec: pycolmap.Reconstruction) -> dict[str, dict]:
-    """Per registered image name: id, R (cam_from_world), t, centre, camera, point3D ids per keypoint."""
-    out = {}
-    for image_id in rec.reg_image_ids():
-        im = rec.image(image_id)
-        pose = im.cam_from_world()
-        p3d = np.fromiter((p.point3D_id if p.has_point3D() else -1 for p in im.points2D), np.int64,
-                          count=len(im.points2D))
-        out[im.name] = {"image_id": int(image_id), "R": np.asarray(pose.rotation.matrix()), "t": np.asarray(pose.translation),
-                        "camera": rec.cameras[im.camera_id], "p3d": p3d}
-    for v in out.values():
-        v["centre"] = -v["R"].T @ v["t"]
-    return out
-
-
-def epipolar_agreement(xi: np.ndarray, xj: np.ndarray, Ri, ti, Rj, tj, focal: float,
-                       tol_px: float) -> float:
-    """Fraction of normalised correspondences (xi -> xj) within ``tol_px`` Sampson error."""
-    R = Rj @ Ri.T
-    t = tj - R @ ti
-    norm = np.linalg.norm(t)
-    hi = np.c_[xi, np.ones(len(xi))]
-    hj = np.c_[xj, np.ones(len(xj))]
-    if norm < 1e-9:  # coincident centres: rotation transfer error
-        p = hi @ R.T
-        err = np.linalg.norm(p[:, :2] / p[:, 2:3] - xj, axis=1) * focal
-        return float((err < tol_px).mean())
-    E = _skew(t / norm) @ R
-    Ex = hi @ E.T
-    Etx = hj @ E
-    num = np.einsum("ij,ij->i", hj, Ex) ** 2
-    den = Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2 + Etx[:, 1] ** 2
-    err = np.sqrt(num / np.maximum(den, 1e-18)) * focal
-    return float((err < tol_px).mean())
-
-
-def _focal(camera: pycolmap.Camera) -> float:
-    return float(np.mean([camera.params[i] for i in camera.focal_length_idxs()]))
-
-
-def _normalised(camera, keypoints: np.ndarray) -> np.ndarray:
-    return np.asarray(camera.cam_from_img(np.ascontiguousarray(keypoints, dtype=np.float64)))
-
-
-def pair_table(names: dict[int, str], pairs: pd.DataFrame, keypoints, matches, poses: dict,
-               opts: RegistrationOptions) -> pd.DataFrame:
-    """Per verified pair with both images registered: agree, shared, conflicting, contradicted."""
-    rows = []
-    cache: dict[str, np.ndarray] = {}
-
-    def norm_kp(i):
-        n = names[i]
-        if n not in cache:
-            cache[n] = _normalised(poses[n]["camera"], keypoints[i])
-        return cache[n]
-
-    for i, j, inliers in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False):
-        ni, nj = names[i], names[j]
-        if ni not in poses or nj not in poses:
-            continue
-        m = matches[(i, j)]
-        a, b = poses[ni], poses[nj]
-        agree = epipolar_agreement(norm_kp(i)[m[:, 0]], norm_kp(j)[m[:, 1]], a["R"], a["t"], b["R"],
-                                   b["t"], _focal(a["camera"]), opts.epipolar_px)
-        pi, pj = a["p3d"][m[:, 0]], b["p3d"][m[:, 1]]
-        both = (pi >= 0) & (pj >= 0)
-        rows.append((i, j, ni, nj, int(inliers), agree, float((both & (pi == pj)).mean()),
-                     float((both & (pi != pj)).mean())))
-    table = pd.DataFrame(rows, columns=["image_id1", "image_id2", "image_name1", "image_name2",
-                                        "inliers", "agree", "shared", "conflicting"])
-    table["contradicted"] = (table["inliers"] >= opts.min_inliers) & (table["agree"] < opts.min_agree)
-    return table
-
-
 def _correspondences(rec: pycolmap.Reconstruction, poses: dict, matches, names, pairs_between):
     """3D-3D correspondences (point in image 1's model, point in image 2's) over the given pairs."""
     src, tgt = [], []
     for i, j in pairs_between:
         m = matches[(i, j)]
-        pi, pj = poses[names[i]]["p3d"][m[:, 0]], poses[names[j]]["p3d"][m[:, 1]]
+        pi, pj = poses[names[i]].point3D_ids[m[:, 0]], poses[names[j]].point3D_ids[m[:, 1]]
         ok = (pi >= 0) & (pj >= 0) & (pi != pj)
         for p, q in zip(pi[ok], pj[ok]):
             src.append(rec.points3D[int(q)].xyz)  # in j's group
@@ -239,63 +124,115 @@ def _rotation_deg(T: np.ndarray) -> float:
 # --------------------------------------------------------------------------- verdict
 
 
-def is_ordered(names: dict[int, str], pairs: pd.DataFrame, opts: RegistrationOptions) -> bool:
-    order = sorted(names, key=lambda i: names[i])
-    strong = {(min(i, j), max(i, j)) for i, j, n in pairs[["image_id1", "image_id2", "inliers"]]
-              .itertuples(index=False) if n >= opts.min_inliers}
-    links = [(min(a, b), max(a, b)) for a, b in zip(order, order[1:])]
-    return bool(links) and np.mean([l in strong for l in links]) >= opts.ordered_fraction
+@dataclass
+class Evidence:
+    """What the verdict of one run rests on: the database's pairs and the run's model."""
+
+    names: dict[int, str]
+    pairs: pd.DataFrame  # every verified pair: image_id1, image_id2, inliers
+    keypoints: dict[int, np.ndarray]
+    matches: dict[tuple[int, int], np.ndarray]
+    poses: dict[str, Pose]
+    points: tuple[np.ndarray, np.ndarray]
+    table: pd.DataFrame  # pair_table
+    rec: pycolmap.Reconstruction | None
+
+    @property
+    def by_name(self) -> dict[str, int]:
+        return {n: i for i, n in self.names.items()}
+
+    def verified(self, opts: RegistrationOptions) -> list[tuple[str, str]]:
+        """Strong pairs as name tuples, in database order: a set's order follows the hash seed,
+        and the order of the pairs is the order of a junction's correspondences, which moves
+        its seeded RANSAC."""
+        strong = self.table[self.table["inliers"] >= opts.min_inliers]
+        return list(zip(strong["image_name1"], strong["image_name2"]))
+
+
+def gather_evidence(database: Path, rec: pycolmap.Reconstruction | None, opts: RegistrationOptions) -> Evidence:
+    names, pairs, keypoints, matches = read_pairs(database)
+    poses = model_poses(rec) if rec is not None else {}
+    points = point_array(rec) if rec is not None else (np.zeros(0, np.int64), np.zeros((0, 3)))
+    return Evidence(names, pairs, keypoints, matches, poses, points,
+                    pair_table(names, pairs, keypoints, matches, poses, points, opts), rec)
+
+
+def default_order(ev: Evidence, opts: RegistrationOptions) -> CaptureOrder:
+    """The order a run judged outside the workflow gets: decided from its pairs by name
+    (the workflow's capture_order stage also knows the source and the EXIF times)."""
+    counts = pd.DataFrame({"image_name1": ev.pairs["image_id1"].map(ev.names),
+                           "image_name2": ev.pairs["image_id2"].map(ev.names), "inliers": ev.pairs["inliers"]})
+    return decide_order("images", "exhaustive", "auto", list(ev.names.values()), counts, {}, order_options(opts))
+
+
+def order_options(opts: RegistrationOptions) -> OrderOptions:
+    return OrderOptions(**{f.name: getattr(opts, f.name) for f in fields(OrderOptions)})
 
 
 def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: RegistrationOptions,
           semantic: pd.DataFrame | None = None, gt: pycolmap.Reconstruction | None = None,
-          observations: pd.DataFrame | None = None, threshold_fraction: float | None = None) -> Verdict:
+          observations: pd.DataFrame | None = None, threshold_fraction: float | None = None,
+          order: CaptureOrder | None = None) -> Verdict:
     """The registration verdict of one run.
 
-    Optional evidence reported per image (and, for ``semantic``, breaking ties of the largest
-    groups): ``semantic`` (reprojection_images table: image_name, conflict_score) and
-    ``observations`` (observation table: image_name, occluded) for the occlusion cue.
+    ``order``: the scene's capture order (None: decided from the pairs by name). Optional
+    evidence reported per image (and, for ``semantic``, breaking ties of the largest groups):
+    ``semantic`` (reprojection_images table: image_name, conflict_score) and ``observations``
+    (observation table: image_name, occluded) for the occlusion cue.
     """
     started = time.perf_counter()
-    names, pairs, keypoints, matches = read_pairs(database)
-    by_name = {n: i for i, n in names.items()}
-    poses = _poses(rec) if rec is not None else {}
-    table = pair_table(names, pairs, keypoints, matches, poses, opts)
-    ordered = is_ordered(names, pairs, opts)
-    reg = sorted((n for n in poses), key=lambda n: n)
-    contradicted = {(r.image_name1, r.image_name2) for r in table.itertuples() if r.contradicted}
-    key = lambda a, b: (a, b) if by_name[a] < by_name[b] else (b, a)  # noqa: E731
-    # a list in database order: a set's order follows the hash seed, and the order of the pairs
-    # is the order of a junction's correspondences, which moves its seeded RANSAC
-    verified = [(r.image_name1, r.image_name2) for r in table.itertuples() if r.inliers >= opts.min_inliers]
-    centres = np.stack([poses[n]["centre"] for n in reg]) if reg else np.zeros((0, 3))
-    extent = robust_extent(centres)
-    pts = np.array([p.xyz for p in rec.points3D.values()]) if rec is not None and rec.num_points3D() else np.zeros((0, 3))
-    extent_points = robust_extent(pts) if len(pts) else 1.0
-
-    # Segments along the capture order, cut at contradicted consecutive links.
-    segments: list[list[str]] = [[]]
-    cuts: list[tuple[str, str]] = []
-    link_far = {}
-    if ordered and reg:
-        steps = [np.linalg.norm(poses[a]["centre"] - poses[b]["centre"]) for a, b in zip(reg, reg[1:])]
-        step = np.median(steps) if steps else 0
-        for a, b in zip(reg, reg[1:]):
-            segments[-1].append(a)
-            link_far[b] = np.linalg.norm(poses[a]["centre"] - poses[b]["centre"]) / max(step, 1e-12)
-            if key(a, b) in contradicted:
-                cuts.append((a, b))
-                segments.append([])
-        segments[-1].append(reg[-1])
+    ev = gather_evidence(database, rec, opts)
+    order = order if order is not None else default_order(ev, opts)
+    rank = {n: k for k, n in enumerate(order.sequence)}
+    reg = sorted(ev.poses, key=lambda n: (rank.get(n, len(rank)), n))
+    if order.ordered and reg:
+        segments, link_far = sequence_segments(reg, ev, opts)
+        chained = chain_corrections(segments, reg, ev, opts)
+        groups = group_segments(segments, chained, ev, opts)
     else:
-        segments = [reg]
+        link_far = {}
+        groups = {0: {"images": list(reg), "correction": np.eye(4)}}
+    img = image_cues(ev, link_far, semantic, observations, opts)
+    img, reference = call_reference(img, groups)
+    alignment = None
+    if gt is not None and rec is not None:
+        img, alignment = add_ground_truth(img, rec, gt, threshold_fraction)
+    return Verdict(img, ev.table, groups, reference, order.ordered, round(time.perf_counter() - started, 3),
+                   alignment, order.order)
 
-    # Chain corrections (segment frame -> first segment's frame) along the sequence. Segment t
-    # is related to the nearest earlier segment r with a known correction through the verified
-    # pairs straddling the cut within ``sequence_window`` frames (the sequence prior: frames that
-    # close in capture order are true neighbours), so a lone unusable frame does not break it.
+
+def sequence_segments(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> tuple[list[list[str]], dict]:
+    """Registered frames in capture order cut where a consecutive pair is contradicted, and
+    each frame's step from the previous one in units of the median step (``sequence_score``)."""
+    by_name = ev.by_name
+    contradicted = {frozenset((r.image_name1, r.image_name2)) for r in ev.table.itertuples() if r.contradicted}
+    steps = [np.linalg.norm(ev.poses[a].centre - ev.poses[b].centre) for a, b in zip(reg, reg[1:])]
+    step = max(float(np.median(steps)) if steps else 0.0, 1e-12)
+    segments: list[list[str]] = [[reg[0]]]
+    link_far = {}
+    for (a, b), length in zip(zip(reg, reg[1:]), steps):
+        link_far[b] = length / step
+        if frozenset((a, b)) in contradicted and a in by_name and b in by_name:
+            segments.append([])
+        segments[-1].append(b)
+    return segments, link_far
+
+
+def chain_corrections(segments: list[list[str]], reg: list[str], ev: Evidence,
+                      opts: RegistrationOptions) -> list[np.ndarray | None]:
+    """Corrections (segment frame -> first segment's frame) chained along the sequence.
+
+    Segment t is related to the nearest earlier segment r with a known correction through
+    the verified pairs straddling the cut within ``sequence_window`` frames (the sequence
+    prior: frames that close in capture order are true neighbours), so a lone unusable frame
+    does not break it. A segment without any correction stands apart only when most of the
+    inlier mass of its verified pairs to other frames contradicts the model; otherwise the
+    cut is taken as a spurious contradiction.
+    """
+    by_name, verified = ev.by_name, ev.verified(opts)
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     pos = {n: k for k, n in enumerate(reg)}
+    extent_points = robust_extent(ev.points[1]) if len(ev.points[1]) else 1.0
     chained: list[np.ndarray | None] = [np.eye(4)]
     for t in range(1, len(segments)):
         T_t = None
@@ -305,38 +242,51 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
                 break
             if chained[r] is None:
                 continue
-            window = [(by_name[x], by_name[y]) for x, y in verified
-                      if {seg_of.get(x), seg_of.get(y)} == {r, t}
-                      and abs(pos[x] - pos[y]) <= opts.sequence_window]
-            between = [(by_name[x], by_name[y]) for x, y in verified
-                       if {seg_of.get(x), seg_of.get(y)} == {r, t}]
-            T = _segment_correction(rec, poses, matches, keypoints, names, window, between, seg_of, r,
-                                    extent_points, opts)
+            between = [(by_name[x], by_name[y]) for x, y in verified if {seg_of.get(x), seg_of.get(y)} == {r, t}]
+            window = [(i, j) for i, j in between if abs(pos[ev.names[i]] - pos[ev.names[j]]) <= opts.sequence_window]
+            T = _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of,
+                                    r, extent_points, opts)
             if T is not None:
                 T_t = chained[r] @ T
                 break
-        if T_t is None and t >= 1:
-            # No correction can be estimated across this cut: the segment stands apart only
-            # when most of the inlier mass of its verified pairs to other frames contradicts
-            # the model; otherwise the cut is taken as a spurious contradiction.
-            inside = set(segments[t])
-            cross = table[(table["inliers"] >= opts.min_inliers)
-                          & (table["image_name1"].isin(inside) != table["image_name2"].isin(inside))]
-            frac = float((cross["inliers"] * cross["contradicted"]).sum() / max(cross["inliers"].sum(), 1))
-            if frac < opts.image_contradicted:
-                T_t = chained[t - 1]
+        if T_t is None and _contradicted_share(ev.table, set(segments[t]), opts) < opts.image_contradicted:
+            T_t = chained[t - 1]
         chained.append(T_t)
+    return chained
 
-    # Cluster segments by chained correction: one group when the corrections agree (centres
-    # within group_tolerance x extent, rotation within group_rotation_deg), or (loop closure)
-    # when they agree in rotation and a verified pair between them is consistent with the
-    # model: chained translations drift over several junctions, rotations much less.
-    consistent_between = set()
-    for r in table.itertuples():
-        if r.inliers >= opts.min_inliers and not r.contradicted:
-            a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)
-            if a is not None and b is not None and a != b:
-                consistent_between.add((min(a, b), max(a, b)))
+
+def _contradicted_share(table: pd.DataFrame, inside: set[str], opts: RegistrationOptions) -> float:
+    """Share of the inlier mass of strong pairs between ``inside`` and the rest that is contradicted."""
+    cross = table[(table["inliers"] >= opts.min_inliers)
+                  & (table["image_name1"].isin(inside) != table["image_name2"].isin(inside))]
+    return float((cross["inliers"] * cross["contradicted"]).sum() / max(cross["inliers"].sum(), 1))
+
+
+def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], ev: Evidence,
+                   opts: RegistrationOptions) -> dict[int, dict]:
+    """Segments clustered by chained correction: one group when the corrections agree
+    (centres within group_tolerance x the camera extent, rotation within group_rotation_deg),
+    or (loop closure) when they agree in rotation and a verified pair between two segments
+    that are not sequence neighbours is consistent with the model: chained translations
+    drift over several junctions, rotations much less. Segments joined by a sequence
+    neighbour pair are related by their junction's own correction, which has no drift to
+    forgive: a pair consistent with the model there is the fold's doppelganger pair (a fold
+    satisfies those by definition), not a loop closure."""
+    seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
+    pos = {n: k for k, seg in enumerate([sum(segments, [])]) for k, n in enumerate(seg)}
+    extent = robust_extent(np.stack([ev.poses[n].centre for seg in segments for n in seg]))
+    consistent = set()
+    for r in ev.table.itertuples():
+        a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)
+        if r.inliers >= opts.min_inliers and a is not None and b is not None and a != b:
+            neighbours = abs(pos[r.image_name1] - pos[r.image_name2]) <= opts.sequence_window
+            if not r.contradicted and not neighbours:
+                consistent.add((min(a, b), max(a, b)))
+            elif neighbours:
+                consistent.discard((min(a, b), max(a, b)))
+    adjacent = {(min(seg_of[x], seg_of[y]), max(seg_of[x], seg_of[y])) for x, y in ev.verified(opts)
+                if x in seg_of and y in seg_of and abs(pos[x] - pos[y]) <= opts.sequence_window}
+    consistent -= adjacent
     parent = list(range(len(segments)))
 
     def find(x):
@@ -353,40 +303,49 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
             D = np.linalg.inv(Tr) @ Ts
             if _rotation_deg(D) >= opts.group_rotation_deg:
                 continue
-            cs = np.stack([poses[n]["centre"] for n in segments[s_]])
+            cs = np.stack([ev.poses[n].centre for n in segments[s_]])
             moved = np.linalg.norm(_apply(D, cs) - cs, axis=1).max()
-            if moved < opts.group_tolerance * max(extent, 1e-12) or (r_, s_) in consistent_between:
+            if moved < opts.group_tolerance * max(extent, 1e-12) or (r_, s_) in consistent:
                 parent[find(s_)] = find(r_)
-    roots = sorted({find(x) for x in range(len(segments))})
-    gid_of_root = {root: g for g, root in enumerate(roots)}
+    gid_of_root = {root: g for g, root in enumerate(sorted({find(x) for x in range(len(segments))}))}
     groups: dict[int, dict] = {}
     for s_, seg in enumerate(segments):
         root = find(s_)
-        g = groups.setdefault(gid_of_root[root], {"images": [], "correction": chained[root]})
-        g["images"].extend(seg)
+        groups.setdefault(gid_of_root[root], {"images": [], "correction": chained[root]})["images"].extend(seg)
+    return groups
 
-    # Per-image cues.
-    img = pd.DataFrame({"image_name": sorted(names.values())})
-    strong = table[table["inliers"] >= opts.min_inliers]
-    long = pd.concat([strong.rename(columns={"image_name1": "image_name"})[["image_name", "inliers", "contradicted"]],
-                      strong.rename(columns={"image_name2": "image_name"})[["image_name", "inliers", "contradicted"]]])
+
+def image_cues(ev: Evidence, link_far: dict, semantic: pd.DataFrame | None, observations: pd.DataFrame | None,
+               opts: RegistrationOptions) -> pd.DataFrame:
+    """One row per scene image: the per-image cues, registered, and the camera in the run's
+    frame (centre and optical axis)."""
+    img = pd.DataFrame({"image_name": sorted(ev.names.values())})
+    strong = ev.table[ev.table["inliers"] >= opts.min_inliers]
+    cols = ["image_name", "inliers", "contradicted"]
+    long = pd.concat([strong.rename(columns={"image_name1": "image_name"})[cols],
+                      strong.rename(columns={"image_name2": "image_name"})[cols]])
     long["w"] = long["inliers"] * long["contradicted"]
     per = long.groupby("image_name").agg(w=("w", "sum"), n=("inliers", "sum"))
     img["geometric_score"] = img["image_name"].map(per["w"] / per["n"]).astype(float)
     img["sequence_score"] = img["image_name"].map(lambda n: link_far.get(n, np.nan)).astype(float)
-    if semantic is not None and len(semantic):
-        img["semantic_score"] = img["image_name"].map(semantic.set_index("image_name")["conflict_score"]).astype(float)
-    else:
-        img["semantic_score"] = np.nan
-    if observations is not None and "occluded" in observations:
-        img["occlusion_score"] = img["image_name"].map(observations.groupby("image_name")["occluded"].mean()).astype(float)
-    else:
-        img["occlusion_score"] = np.nan
-    img["registered"] = img["image_name"].isin(poses)
+    img["semantic_score"] = (img["image_name"].map(semantic.set_index("image_name")["conflict_score"]).astype(float)
+                             if semantic is not None and len(semantic) else np.nan)
+    img["occlusion_score"] = (img["image_name"].map(observations.groupby("image_name")["occluded"].mean())
+                              .astype(float) if observations is not None and "occluded" in observations else np.nan)
+    img["registered"] = img["image_name"].isin(ev.poses)
+    centres, views = np.full((len(img), 3), np.nan), np.full((len(img), 3), np.nan)
+    for k, name in enumerate(img["image_name"]):
+        if name in ev.poses:
+            centres[k], views[k] = ev.poses[name].centre, ev.poses[name].view
+    return img.assign(**{f"centre_{axis}": centres[:, k] for k, axis in enumerate(XYZ)},
+                      **{f"view_{axis}": views[:, k] for k, axis in enumerate(XYZ)})
+
+
+def call_reference(img: pd.DataFrame, groups: dict[int, dict]) -> tuple[pd.DataFrame, int]:
+    """The reference group (largest; ties broken by lower semantic conflict, then sequence
+    position) and each image's group, misregistered and verdict."""
     gmap = {n: g for g, d in groups.items() for n in d["images"]}
     img["group"] = img["image_name"].map(gmap).fillna(-1).astype(int)
-
-    # Reference group: largest; ties broken by semantic conflict, then sequence position.
     sizes = {g: len(d["images"]) for g, d in groups.items()}
     sem = img.groupby("group")["semantic_score"].mean()
     ranked = sorted(groups, key=lambda g: (-sizes[g], np.nan_to_num(sem.get(g, np.nan), nan=0.0), g))
@@ -397,17 +356,9 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
                               np.where(img["misregistered"], "ambiguous" if tie else "misregistered", "ok"))
     for g, d in groups.items():
         d["size"] = sizes[g]
-    # The camera in the run's frame: centre and optical axis (third row of cam_from_world).
-    centres, views = np.full((len(img), 3), np.nan), np.full((len(img), 3), np.nan)
-    for k, name in enumerate(img["image_name"]):
-        if name in poses:
-            centres[k], views[k] = poses[name]["centre"], poses[name]["R"][2]
-    img = img.assign(**{f"centre_{axis}": centres[:, k] for k, axis in enumerate(XYZ)},
-                     **{f"view_{axis}": views[:, k] for k, axis in enumerate(XYZ)})
-    alignment = None
-    if gt is not None and rec is not None:
-        img, alignment = add_ground_truth(img, rec, gt, threshold_fraction)
-    return Verdict(img, table, groups, reference, ordered, round(time.perf_counter() - started, 3), alignment)
+    first = ["image_name", "geometric_score", "sequence_score", "semantic_score", "occlusion_score", "registered",
+             "group", "misregistered", "verdict"]
+    return img[first + [c for c in img.columns if c not in first]], reference
 
 
 def _segment_correction(rec, poses, matches, keypoints, names, window, between, seg_of, s, extent_points, opts):
@@ -506,10 +457,10 @@ def _window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s,
         a, b = poses[names[ref]], poses[names[grp]]
         m = matches[(i, j)]
         m_ref, m_grp = (m[:, 0], m[:, 1]) if ref == i else (m[:, 1], m[:, 0])
-        R_b = b["R"] @ rotation.T
-        t_b = -R_b @ (scale * rotation @ b["centre"] + T[:3, 3])
-        for ids, kp, R, t, camera, moved in ((a["p3d"][m_ref], keypoints[grp][m_grp], R_b, t_b, b["camera"], False),
-                                             (b["p3d"][m_grp], keypoints[ref][m_ref], a["R"], a["t"], a["camera"], True)):
+        R_b = b.R @ rotation.T
+        t_b = -R_b @ (scale * rotation @ b.centre + T[:3, 3])
+        for ids, kp, R, t, camera, moved in ((a.point3D_ids[m_ref], keypoints[grp][m_grp], R_b, t_b, b.camera, False),
+                                             (b.point3D_ids[m_grp], keypoints[ref][m_ref], a.R, a.t, a.camera, True)):
             seen = ids >= 0
             if not seen.any():
                 continue
@@ -534,7 +485,7 @@ def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.n
         ref, grp = (i, j) if seg_of.get(names[i]) == s else (j, i)
         m = matches[(i, j)]
         mr, mg = (m[:, 0], m[:, 1]) if ref == i else (m[:, 1], m[:, 0])
-        p3 = poses[names[ref]]["p3d"][mr]
+        p3 = poses[names[ref]].point3D_ids[mr]
         ok = p3 >= 0
         xy, ids = per_frame.setdefault(grp, ([], []))
         xy.append(mg[ok])
@@ -546,7 +497,7 @@ def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.n
         kp_idx, ids = kp_idx[first], ids[first]
         if len(ids) < max(opts.min_correspondences, 12):
             continue
-        im = rec.image(poses[names[grp]]["image_id"])
+        im = rec.image(poses[names[grp]].image_id)
         xy = np.array([im.points2D[int(k)].xy for k in kp_idx])
         xyz = np.array([rec.points3D[int(p)].xyz for p in ids])
         options = pycolmap.AbsolutePoseEstimationOptions()
@@ -557,7 +508,7 @@ def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.n
         pose = answer["cam_from_world"]
         R2 = np.asarray(pose.rotation.matrix())
         est.append((R2, -R2.T @ np.asarray(pose.translation)))
-        model.append((poses[names[grp]]["R"], poses[names[grp]]["centre"]))
+        model.append((poses[names[grp]].R, poses[names[grp]].centre))
     if not est:
         return None
     M = sum(R2.T @ R for (R2, _), (R, _) in zip(est, model))
@@ -636,7 +587,8 @@ def write_verdict(verdict: Verdict, table: Path, pairs: Path, groups: Path) -> N
     alignment failed), with which the report maps the run's points into the GT frame."""
     write_table(verdict.images, table)
     write_table(verdict.pairs, pairs)
-    record = {"reference": int(verdict.reference), "ordered": bool(verdict.ordered), "seconds": verdict.seconds,
+    record = {"reference": int(verdict.reference), "ordered": bool(verdict.ordered), "order": verdict.order,
+              "seconds": verdict.seconds,
               "gt_alignment": None if verdict.gt_alignment is None else verdict.gt_alignment.to_json(),
               "groups": {str(g): {"images": list(d["images"]), "size": int(d["size"]),
                                   "correction": None if d["correction"] is None else np.asarray(d["correction"]).tolist()}
@@ -651,12 +603,13 @@ def read_verdict(table: Path, pairs: Path, groups: Path) -> Verdict:
               for g, d in record["groups"].items()}
     alignment = record.get("gt_alignment")  # absent in files written before it was recorded
     return Verdict(pd.read_parquet(table), pd.read_parquet(pairs), parsed, record["reference"],
-                   record["ordered"], record["seconds"], None if alignment is None else Alignment.from_json(alignment))
+                   record["ordered"], record["seconds"], None if alignment is None else Alignment.from_json(alignment),
+                   record.get("order", "names" if record["ordered"] else "none"))
 
 
 def registration_stage(scene: str, run: str, database: Path, model_dir: Path, reprojection_images: Path,
-                       observations: Path, ground_truth: Path | None, table: Path, pairs: Path, groups: Path,
-                       options: RegistrationOptions, threshold_fraction: float) -> Verdict:
+                       observations: Path, ground_truth: Path | None, capture_order: Path, table: Path, pairs: Path,
+                       groups: Path, options: RegistrationOptions, threshold_fraction: float) -> Verdict:
     """The registration stage: the run's per-image verdict and the evidence behind it."""
     from semval.evaluation.ground_truth import load_ground_truth
     from semval.sfm.mapping import load_model
@@ -669,11 +622,11 @@ def registration_stage(scene: str, run: str, database: Path, model_dir: Path, re
     gt = load_ground_truth(Path(ground_truth)) if ground_truth else None
     verdict = judge(database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
                     gt=gt, observations=occluded if "occluded" in occluded else None,
-                    threshold_fraction=threshold_fraction)
+                    threshold_fraction=threshold_fraction, order=CaptureOrder.read(capture_order))
     write_verdict(verdict, table, pairs, groups)
     flagged = int(verdict.images["misregistered"].sum())
-    logger.info("%s/%s: %d group(s), %d of %d registered images suspected mis-registered%s (%.2f s)",
-                scene, run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
-                "" if verdict.ordered else "; images not in capture order: geometric groups not formed",
+    logger.info("%s/%s: %d group(s), %d of %d registered images suspected mis-registered; capture order: %s%s "
+                "(%.2f s)", scene, run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
+                verdict.order, "" if verdict.ordered else " (no sequence verdict: image groups not formed)",
                 verdict.seconds)
     return verdict
