@@ -103,12 +103,20 @@ def cmd_compare(args) -> None:
                   args.pairs, args.ranking, args.manifest, EvaluationOptions.from_config(_json(args.options)))
 
 
+def cmd_capture_order(args) -> None:
+    from semval.registration.order import capture_order_stage
+    from semval.registration.verdict import RegistrationOptions, order_options
+
+    capture_order_stage(args.scene, args.source, args.matching, args.order, args.database, args.images, args.output,
+                        order_options(RegistrationOptions.from_config(_json(args.options))))
+
+
 def cmd_registration(args) -> None:
     from semval.evaluation.options import EvaluationOptions
     from semval.registration.verdict import RegistrationOptions, registration_stage
 
     registration_stage(args.scene, args.run, args.database, args.model, args.reprojection, args.observations,
-                       args.ground_truth, args.table, args.pairs, args.groups,
+                       args.ground_truth, args.capture_order, args.table, args.pairs, args.groups,
                        RegistrationOptions.from_config(_json(args.options)),
                        EvaluationOptions.from_config(_json(args.evaluation)).threshold_fraction)
 
@@ -119,7 +127,7 @@ def cmd_repair(args) -> None:
     from semval.sfm.mapping import MappingOptions
 
     repair_stage(args.database, args.images, args.model, args.result, args.registration, args.pairs, args.groups,
-                 args.output, args.output_result, args.table, args.output_database, args.threads,
+                 args.capture_order, args.output, args.output_result, args.table, args.output_database, args.threads,
                  RegistrationOptions.from_config(_json(args.options)), MappingOptions.from_config(_json(args.mapping)))
 
 
@@ -284,6 +292,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
     p.add_argument("statistics", type=Path, nargs="*")
 
+    p = stage("capture-order", cmd_capture_order, "the scene's capture order and the evidence for it")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--source", required=True, choices=["images", "video", "synthetic"])
+    p.add_argument("--matching", required=True, choices=["exhaustive", "sequential"])
+    p.add_argument("--order", default="auto", help="the scene's `order:` (auto: decide from evidence)")
+    p.add_argument("--database", type=Path, required=True, help="the scene's matched database")
+    p.add_argument("--images", type=Path, required=True, help="the scene's ingested images (EXIF times)")
+    p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
+    p.add_argument("--output", type=Path, required=True, help="capture_order.json")
+
     p = stage("registration", cmd_registration, "the run's per-image registration verdict (folds)")
     p.add_argument("--scene", required=True)
     p.add_argument("--run", required=True)
@@ -292,6 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reprojection", type=Path, required=True, help="the run's reprojection_images.parquet")
     p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
     p.add_argument("--ground-truth", type=Path, default=None, help="GT model (adds the gt_* columns)")
+    p.add_argument("--capture-order", type=Path, required=True, help="the scene's capture_order.json")
     p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
     p.add_argument("--evaluation", default="{}", help=f"`evaluation:`, {block}")
     p.add_argument("--table", type=Path, required=True)
@@ -306,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--registration", type=Path, required=True)
     p.add_argument("--pairs", type=Path, required=True)
     p.add_argument("--groups", type=Path, required=True)
+    p.add_argument("--capture-order", type=Path, required=True, help="the scene's capture_order.json")
     p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
     p.add_argument("--output", type=Path, required=True)
     p.add_argument("--output-result", type=Path, required=True)

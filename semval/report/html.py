@@ -122,6 +122,8 @@ class SceneFiles:
                          if (t := _read(self.run_dir(run) / "registration.parquet")) is not None}
         self.alignments = {run: json.loads(path.read_text()).get("gt_alignment") for run in self.runs
                            if (path := self.run_dir(run) / "registration.json").exists()}
+        order = self.dir / "capture_order.json"
+        self.capture_order = json.loads(order.read_text()) if order.exists() else None
 
     def run_dir(self, run: str) -> Path:
         return self.dir / "runs" / run
@@ -172,6 +174,9 @@ def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[s
             state, css = f"{off} cameras off, not detected", "warn"
         else:
             state, css = "consistent", "good"
+        if str(_value(raw, "repair") or "").startswith("repair rejected"):
+            state = f"{state}; repair rejected: the re-mapped run was not better, the raw model kept"
+            css = "bad" if css == "bad" else "warn"
         row["verdict"] = state
         row["registered"] = f"{registered} of {images}"
         row["suspected mis-registered"] = (
@@ -221,6 +226,8 @@ def _lead(files: SceneFiles, panel: pd.DataFrame) -> list[str]:
              else f"No run of {len(panel)} is folded by the verdict."]
     if failed:
         parts.append(f"{len(failed)} failed ({', '.join(failed)}).")
+    if files.capture_order is not None:
+        parts.append(capture_order_sentence(files.capture_order))
     within = [c for c in panel.columns if c.startswith("GT cameras within")]
     if within:
         off = []
@@ -356,6 +363,23 @@ def segmentation_samples(scene_dir: Path, count: int = SAMPLE_IMAGES,
             labels = np.asarray(lab)[::step, ::step]
         samples.append((images[path.stem].name, picture, labels))
     return samples
+
+
+def capture_order_sentence(record: dict) -> str:
+    """Which evidence of capture order the verdict rested on (capture_order.json), in words."""
+    order, evidence = record["order"], record.get("evidence", {})
+    if record.get("forced"):
+        return f"Capture order: {order}, set by the scene's order key."
+    if order == "none":
+        return ("Capture order: none found (no video, no sequential matching, no EXIF times in name order, and "
+                "consecutive names are not markedly the strongest neighbours): a photo collection, so no "
+                "sequence verdict; a fold is not looked for.")
+    why = {"video": "frames of a video", "sequential": "sequential matching",
+           "exif": "EXIF capture times that never decrease in name order",
+           "names": (f"consecutive names are the strongest neighbours: {_format(evidence.get('neighbour_share'))} of "
+                     f"each image's strongest partners within a few names, against "
+                     f"{_format(evidence.get('shuffled_share_mean'))} for shuffled names")}[order]
+    return f"Capture order: {order} ({why})."
 
 
 def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,

@@ -230,8 +230,13 @@ def ground_truth_model(cam: PinholeCamera, poses, names: list[str]) -> pycolmap.
 
 
 def image_names(opts: SyntheticOptions) -> list[str]:
-    """frame_0000.jpg, ...; more digits from 10,000 frames, so names still sort in walk order."""
+    """Frame k's name: frame_0000.jpg, ... (more digits from 10,000 frames, so names still sort
+    in walk order); ``unordered``: photo_NNNN.jpg numbered by a seeded shuffle, a collection
+    whose names say nothing of the capture order."""
     digits = max(4, len(str(opts.num_images - 1)))
+    if opts.unordered:
+        shuffled = np.random.default_rng([opts.seed, 1]).permutation(opts.num_images)
+        return [f"photo_{int(k):0{digits}d}.jpg" for k in shuffled]
     return [f"frame_{i:0{digits}d}.jpg" for i in range(opts.num_images)]
 
 

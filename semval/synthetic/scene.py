@@ -40,6 +40,7 @@ class SyntheticOptions:
     parked_cars: int  # per side pair (placed 180-degree symmetric when duplicated)
     people: int
     people_turn_back: bool  # walkers reflect off the square's edges instead of leaving it
+    unordered: bool  # image names shuffled: a photo collection without capture order
     seed: int
     supersample: int
     texture_px_per_m: int

@@ -79,6 +79,7 @@ rule report:
         images=expand("results/{scene}/images", scene=SCENES),
         labels=expand("results/{scene}/labels", scene=SCENES),
         databases=expand("results/{scene}/database.db", scene=SCENES),
+        capture_orders=expand("results/{scene}/capture_order.json", scene=SCENES),
         gating=gated_files("gating.parquet"),
         gating_pairs=gated_files("gating_pairs.parquet"),
     output:

@@ -2,9 +2,38 @@
 # runs.repair, the repaired run {run}-repaired mapped without the pairs the verdict blames.
 
 
+rule capture_order:
+    input:
+        database=rules.features.output.database,
+        images=rules.ingest.output.images,
+    output:
+        order="results/{scene}/capture_order.json",
+    params:
+        # only what the decision reads, so that no other scene setting reruns it
+        source=lambda wc: next(key for key in ("video", "synthetic", "images") if key in scene_config(wc.scene)),
+        matching=lambda wc: scene_config(wc.scene)["matching"],
+        order=lambda wc: scene_config(wc.scene)["order"],
+        options=block_json("registration"),
+    log:
+        "results/{scene}/logs/capture_order.log",
+    benchmark:
+        "results/{scene}/benchmarks/capture_order.tsv"
+    threads: 1
+    resources:
+        mem_mb=scaled_mem(500, 2),
+        runtime=scaled_runtime(2, 0.005),
+    conda:
+        CONDA_ENV
+    shell:
+        "semval --log {log} capture-order --scene {wildcards.scene:q} --source {params.source}"
+        " --matching {params.matching} --order {params.order} --database {input.database} --images {input.images} --options {params.options:q}"
+        " --output {output.order}"
+
+
 rule registration:
     input:
         database=run_database,
+        capture_order=rules.capture_order.output.order,
         model="results/{scene}/runs/{run}/sparse",
         reprojection=rules.validate.output.reprojection_images,
         observations=rules.validate.output.observations,
@@ -31,7 +60,8 @@ rule registration:
     shell:
         "semval --log {log} registration --scene {wildcards.scene:q} --run {wildcards.run}"
         " --database {input.database} --model {input.model} --reprojection {input.reprojection}"
-        " --observations {input.observations} {params.ground_truth} --options {params.options:q}"
+        " --observations {input.observations} {params.ground_truth} --capture-order {input.capture_order}"
+        " --options {params.options:q}"
         " --evaluation {params.evaluation:q} --table {output.table} --pairs {output.pairs}"
         " --groups {output.groups}"
 
@@ -45,6 +75,7 @@ rule repair:
         registration="results/{scene}/runs/{base}/registration.parquet",
         pairs="results/{scene}/runs/{base}/registration_pairs.parquet",
         groups="results/{scene}/runs/{base}/registration.json",
+        capture_order=rules.capture_order.output.order,
     output:
         model=directory("results/{scene}/runs/{base}-repaired/sparse"),
         result="results/{scene}/runs/{base}-repaired/reconstruction.json",
@@ -68,6 +99,7 @@ rule repair:
     shell:
         "semval --log {log} repair --database {input.database} --images {input.images}"
         " --model {input.model} --result {input.result} --registration {input.registration}"
-        " --pairs {input.pairs} --groups {input.groups} --options {params.options:q}"
+        " --pairs {input.pairs} --groups {input.groups} --capture-order {input.capture_order}"
+        " --options {params.options:q}"
         " --output {output.model} --output-result {output.result} --table {output.table}"
         " --output-database {output.database} --threads {threads} --mapping {params.mapping:q}"

@@ -230,12 +230,36 @@ properties:
         default: 30
       ordered_fraction:
         description: >
-          image names are taken to be in capture order (a walk or video) when at least this
-          share of consecutive names are verified pairs; only then are image groups formed
+          a capture order (video, sequential matching, EXIF times or names; the scene's
+          `order:`) is used only when at least this share of consecutive names are strong
+          verified pairs: a sequence without links cannot carry the verdict
         type: number
         exclusiveMinimum: 0
         maximum: 1
         default: 0.8
+      order_partners:
+        description: >
+          capture order from the names: each image's this many strongest verified partners
+          (by inliers) are asked whether they lie within sequence_window names of it
+        type: integer
+        minimum: 1
+        default: 2
+      order_permutations:
+        description: >
+          ... and the share that do is compared with the same share under this many random
+          name orders of the same match graph (seeded, so the decision is reproducible)
+        type: integer
+        minimum: 10
+        default: 1000
+      order_significance:
+        description: >
+          ... and the names are in capture order when at most this share of the random orders
+          reach it (a permutation test's p). With exhaustive matching on a small set nearly
+          every pair is verified, so verified consecutive pairs alone say nothing about order
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.01
       sequence_window:
         description: frames at most this far apart in capture order are taken as true neighbours
         type: integer
@@ -407,6 +431,15 @@ $defs:
         enum: [exhaustive, sequential]
         default: exhaustive
       overlap: {type: integer, minimum: 1, default: 10, description: sequential matching neighbours}
+      order:
+        description: >
+          the capture order the fold verdict may rest on; auto decides from evidence (a video,
+          sequential matching, EXIF capture times that never decrease in name order, or
+          consecutive names that are markedly the strongest neighbours; else none), a value
+          forces it (none: a photo collection taken in no order)
+        type: string
+        enum: [auto, video, sequential, exif, names, none]
+        default: auto
       ground_truth:
         description: >
           a COLMAP model folder, or a folder of Strecha *.camera files, with the scene's image
@@ -450,6 +483,12 @@ $defs:
           true: the walking people turn back 0.5 m before the facades, so a long walk keeps
           meeting them; false: they walk straight on and leave the square within a few dozen
           frames (the demo's scene)
+        type: boolean
+        default: false
+      unordered:
+        description: >
+          true: the images are named photo_NNNN.jpg in a seeded shuffle of the walk, an
+          unordered photo collection (the fold verdict must not take the names as capture order)
         type: boolean
         default: false
       seed: {type: integer, minimum: 0, default: 0}

@@ -1,0 +1,190 @@
+"""Capture order from evidence: is the scene's name order the order the photos were taken in?
+
+The fold verdict along a sequence rests on one prior: frames taken a few apart are true
+neighbours. That prior is only as good as the evidence that the sequence is one, so the
+order is decided once per scene, from the first of these that holds:
+
+* ``video``: frames extracted from a video (numbered in time);
+* ``sequential``: the scene is matched sequentially (the user says the names are in order);
+* ``exif``: every image has an EXIF capture time (DateTimeOriginal, with SubSecTimeOriginal
+  where present), the times are not all equal, and they never decrease in name order;
+* ``names``: consecutive names are markedly stronger neighbours than the rest: the share of
+  images whose strongest verified partners lie within ``sequence_window`` names of them is
+  above what the same match graph gives under random name orders (a permutation test).
+  With exhaustive matching on a small set nearly every pair of names is a verified pair, so
+  verified consecutive pairs say nothing about order; their strength does;
+* ``none``: a collection without capture order.
+
+Any of them also needs ``ordered_fraction`` of consecutive names to be strong pairs: a
+sequence without links cannot carry the verdict. A scene's ``order:`` key forces the answer.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import asdict, dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from semval import logger
+from semval.io import InputError, write_text
+from semval.sfm.database import verified_pair_counts
+
+ORDER_EVIDENCE = ("video", "sequential", "exif", "names", "none")
+_DATETIME_ORIGINAL, _DATETIME_DIGITIZED, _SUBSEC_ORIGINAL, _EXIF_IFD = 0x9003, 0x9004, 0x9291, 0x8769
+
+
+@dataclass(frozen=True)
+class OrderOptions:
+    """The settings of the order decision: the ``registration:`` block's keys it reads."""
+
+    min_inliers: int
+    ordered_fraction: float
+    sequence_window: int
+    order_partners: int
+    order_permutations: int
+    order_significance: float
+
+
+@dataclass
+class CaptureOrder:
+    """The scene's capture order and the evidence for it (``capture_order.json``)."""
+
+    order: str  # one of ORDER_EVIDENCE
+    forced: bool = False  # set by the scene's ``order:`` key
+    sequence: list[str] = field(default_factory=list)  # image names in capture order ([] for none)
+    evidence: dict = field(default_factory=dict)  # the figures behind the decision
+
+    @property
+    def ordered(self) -> bool:
+        return self.order != "none"
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2)
+
+    @classmethod
+    def read(cls, path: Path) -> CaptureOrder:
+        return cls(**json.loads(Path(path).read_text()))
+
+
+def capture_times(image_dir: Path, names: list[str]) -> dict[str, float | None]:
+    """Each image's EXIF capture time in seconds (None: no time): DateTimeOriginal (else
+    DateTimeDigitized) with SubSecTimeOriginal. Only the EXIF block is read, not the pixels."""
+    from PIL import Image
+
+    times = {}
+    for name in names:
+        try:
+            with Image.open(Path(image_dir) / name) as image:
+                exif = image.getexif().get_ifd(_EXIF_IFD)
+        except (OSError, SyntaxError, ValueError):
+            times[name] = None
+            continue
+        stamp = exif.get(_DATETIME_ORIGINAL) or exif.get(_DATETIME_DIGITIZED)
+        times[name] = _seconds(stamp, exif.get(_SUBSEC_ORIGINAL))
+    return times
+
+
+def _seconds(stamp, subsec) -> float | None:
+    if not isinstance(stamp, str):
+        return None
+    try:
+        moment = datetime.strptime(stamp.strip().rstrip("\x00"), "%Y:%m:%d %H:%M:%S")
+    except ValueError:
+        return None
+    digits = re.sub(r"\D", "", str(subsec or ""))
+    return moment.timestamp() + (float(f"0.{digits}") if digits else 0.0)
+
+
+def exif_evidence(times: dict[str, float | None], names: list[str]) -> dict:
+    """Whether the EXIF times put the names in order: all present, not all equal, and never
+    decreasing in name order."""
+    values = [times.get(n) for n in names]
+    present = [v for v in values if v is not None]
+    steps = np.diff(present) if len(present) == len(values) else np.zeros(0)
+    return {"exif_times": len(present), "exif_distinct": len(set(present)),
+            "exif_monotonic": bool(len(present) == len(values) and len(set(present)) > 1 and (steps >= 0).all())}
+
+
+def strong_pairs(pairs: pd.DataFrame, names: list[str], min_inliers: int) -> pd.DataFrame:
+    """The verified pairs with at least ``min_inliers`` inliers, as name positions (a, b, inliers)."""
+    position = {n: k for k, n in enumerate(names)}
+    strong = pairs[(pairs["inliers"] >= min_inliers) & pairs["image_name1"].isin(position)
+                   & pairs["image_name2"].isin(position)]
+    a = strong["image_name1"].map(position).to_numpy()
+    b = strong["image_name2"].map(position).to_numpy()
+    return pd.DataFrame({"a": np.minimum(a, b), "b": np.maximum(a, b), "inliers": strong["inliers"].to_numpy()})
+
+
+def consecutive_share(strong: pd.DataFrame, count: int) -> float:
+    """Share of consecutive names that are strong pairs."""
+    if count < 2:
+        return 0.0
+    return float(((strong["b"] - strong["a"]) == 1).sum() / (count - 1))
+
+
+def neighbour_statistic(partners: list[np.ndarray], position: np.ndarray, window: int) -> float:
+    """Share of the images' strongest partners that lie within ``window`` of them, with the
+    names at ``position`` (position[k]: where image k stands in the name order)."""
+    near = total = 0
+    for k, strongest in enumerate(partners):
+        if len(strongest):
+            near += int((np.abs(position[strongest] - position[k]) <= window).sum())
+            total += len(strongest)
+    return near / total if total else 0.0
+
+
+def names_evidence(strong: pd.DataFrame, count: int, opts: OrderOptions) -> dict:
+    """The neighbour statistic of the name order against random name orders of the same
+    graph (seeded: the decision is reproducible): p = share of permutations as strong."""
+    both = pd.concat([strong.rename(columns={"a": "k", "b": "j"}), strong.rename(columns={"b": "k", "a": "j"})])
+    both = both.sort_values(["k", "inliers", "j"], ascending=[True, False, True], kind="stable")
+    top = both.groupby("k").head(opts.order_partners)
+    partners = [np.zeros(0, dtype=int)] * count
+    for k, group in top.groupby("k"):
+        partners[int(k)] = group["j"].to_numpy()
+    observed = neighbour_statistic(partners, np.arange(count), opts.sequence_window)
+    rng = np.random.default_rng(0)
+    shuffled = np.array([neighbour_statistic(partners, rng.permutation(count), opts.sequence_window)
+                         for _ in range(opts.order_permutations)])
+    p = (1 + int((shuffled >= observed).sum())) / (1 + len(shuffled))
+    return {"neighbour_share": round(observed, 4), "shuffled_share_mean": round(float(shuffled.mean()), 4),
+            "shuffled_share_p99": round(float(np.quantile(shuffled, 0.99)), 4), "names_p": round(p, 5),
+            "names_ordered": bool(p <= opts.order_significance)}
+
+
+def decide_order(source: str, matching: str, forced: str, names: list[str], pairs: pd.DataFrame,
+                 times: dict[str, float | None], opts: OrderOptions) -> CaptureOrder:
+    """The scene's capture order (module docstring): ``source`` video | images | synthetic,
+    ``matching`` exhaustive | sequential, ``forced`` the scene's ``order:`` (auto: decide)."""
+    names = sorted(names)
+    strong = strong_pairs(pairs, names, opts.min_inliers)
+    evidence = {"images": len(names), "consecutive_strong_share": round(consecutive_share(strong, len(names)), 4),
+                **exif_evidence(times, names)}
+    if forced != "auto":
+        return CaptureOrder(forced, True, [] if forced == "none" else names, evidence)
+    evidence.update(names_evidence(strong, len(names), opts))
+    linked = evidence["consecutive_strong_share"] >= opts.ordered_fraction
+    claims = [("video", source == "video"), ("sequential", matching == "sequential"),
+              ("exif", evidence["exif_monotonic"]), ("names", evidence["names_ordered"])]
+    order = next((name for name, holds in claims if holds), "none") if linked else "none"
+    return CaptureOrder(order, False, [] if order == "none" else names, evidence)
+
+
+def capture_order_stage(scene: str, source: str, matching: str, forced: str, database: Path, image_dir: Path,
+                        output: Path, opts: OrderOptions) -> CaptureOrder:
+    """The capture_order stage: ``capture_order.json`` of one scene from its database and
+    images; ``source`` images | video | synthetic, ``forced`` the scene's ``order:``."""
+    if forced not in ("auto", *ORDER_EVIDENCE):
+        raise InputError(f"order '{forced}': use auto or one of {', '.join(ORDER_EVIDENCE)}")
+    names, pairs = verified_pair_counts(database)
+    times = capture_times(image_dir, names) if source == "images" else {}
+    decision = decide_order(source, matching, forced, names, pairs, times, opts)
+    write_text(Path(output), decision.to_json())
+    logger.info("%s: capture order %s%s (%s)", scene, decision.order, " (forced by the scene's order key)"
+                if decision.forced else "", ", ".join(f"{k} {v}" for k, v in decision.evidence.items()))
+    return decision
