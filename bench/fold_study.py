@@ -23,8 +23,9 @@ import pycolmap  # noqa: E402
 
 from semval.evaluation.cameras import camera_errors  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
+from semval.registration.order import CaptureOrder, capture_order_stage  # noqa: E402
 from semval.registration.repair import repair_stage  # noqa: E402
-from semval.registration.verdict import RegistrationOptions, gt_scores, judge, write_verdict  # noqa: E402
+from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
 from semval.sfm.mapping import MappingOptions, load_model, reconstruct, write_run_result  # noqa: E402
 from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
@@ -53,13 +54,15 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     """The workflow's registration and repair stages on one mapped run (``run/sparse``)."""
     rec = load_model(run / "sparse")
     start = time.perf_counter()
-    verdict = judge(db, rec, REGISTRATION, gt=gt, threshold_fraction=THRESHOLD)
+    order = run / "capture_order.json"
+    capture_order_stage(run.name, "synthetic", "exhaustive", "auto", db, images, order, order_options(REGISTRATION))
+    verdict = judge(db, rec, REGISTRATION, gt=gt, threshold_fraction=THRESHOLD, order=CaptureOrder.read(order))
     verdict_seconds = time.perf_counter() - start
     files = [run / "registration.parquet", run / "pairs.parquet", run / "registration.json"]
     write_verdict(verdict, *files)
     repaired = run.with_name(run.name + "-repaired")
     start = time.perf_counter()
-    result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, repaired / "sparse",
+    result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
                           repaired / "reconstruction.json", repaired / "repair.parquet", repaired / "database.db",
                           threads, REGISTRATION, MappingOptions.from_config())
     repair_seconds = time.perf_counter() - start
@@ -74,7 +77,8 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
             "repaired_median_centre_error_m": summary.get("median_centre_error"),
             "repaired_max_centre_error_m": summary.get("max_centre_error"),
             "repaired_fraction_within": summary.get("fraction_within"),
-            "repair_seconds": round(repair_seconds, 1), "remapped": not result.repair.startswith("nothing"),
+            "repair_seconds": round(repair_seconds, 1), "repair_decision": result.repair_decision,
+            "order": verdict.order,
             "tp_fp_fn": (scores.get("tp", 0), scores.get("fp", 0), scores.get("fn", 0)),
             "sensitivity": sensitivity(db, rec, gt) if SENSITIVITY else {}}
 

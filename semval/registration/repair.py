@@ -14,8 +14,9 @@ the repaired run is a copy of the raw model and says so), so a correct model can
 from __future__ import annotations
 
 import shutil
+import tempfile
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,16 +25,9 @@ import pycolmap
 
 from semval import logger
 from semval.io import atomic_directory, atomic_file, write_table
-from semval.registration.verdict import (
-    RegistrationOptions,
-    Verdict,
-    _focal,
-    _normalised,
-    _poses,
-    epipolar_agreement,
-    read_pairs,
-    read_verdict,
-)
+from semval.registration.order import CaptureOrder
+from semval.registration.pairs import Pose, epipolar_agreement, model_poses, normalised, read_pairs
+from semval.registration.verdict import RegistrationOptions, Verdict, judge, read_verdict
 from semval.sfm.features import match_listed_pairs
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
 
@@ -41,23 +35,11 @@ REPAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inlie
                   "agree_corrected", "same_group", "reason")
 
 
-def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict) -> dict[str, dict]:
+def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict) -> dict[str, Pose]:
     """Model poses with every group moved by its correction; images of groups without one are left out."""
-    poses = _poses(rec)
-    out = {}
-    for d in verdict.groups.values():
-        C = d["correction"]
-        if C is None:
-            continue
-        s = np.cbrt(np.linalg.det(C[:3, :3]))
-        Rc = C[:3, :3] / s
-        for n in d["images"]:
-            p = dict(poses[n])
-            c = s * Rc @ p["centre"] + C[:3, 3]
-            R = p["R"] @ Rc.T
-            p.update(R=R, t=-R @ c, centre=c)
-            out[n] = p
-    return out
+    poses = model_poses(rec)
+    return {n: poses[n].moved(d["correction"]) for d in verdict.groups.values() if d["correction"] is not None
+            for n in d["images"]}
 
 
 def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
@@ -87,9 +69,8 @@ def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
                 and abs(order[names[i]] - order[names[j]]) <= opts.sequence_window):
             continue  # sequence neighbours are the prior the grouping rests on: never blamed
         m = matches[(i, j)]
-        agree = epipolar_agreement(_normalised(a["camera"], keypoints[i][m[:, 0]]),
-                                   _normalised(b["camera"], keypoints[j][m[:, 1]]),
-                                   a["R"], a["t"], b["R"], b["t"], _focal(a["camera"]), opts.epipolar_px)
+        agree = epipolar_agreement(normalised(a.camera, keypoints[i][m[:, 0]]),
+                                   normalised(b.camera, keypoints[j][m[:, 1]]), a, b, opts.epipolar_px)
         if agree < opts.min_agree:
             same = bool(group[names[i]] == group[names[j]])
             rows.append((i, j, names[i], names[j], int(n), float(raw.get((i, j), np.nan)), agree, same,
@@ -98,7 +79,7 @@ def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
     return pd.DataFrame(rows, columns=cols)
 
 
-def loop_pairs(database: Path, poses: dict[str, dict], verified: pd.DataFrame,
+def loop_pairs(database: Path, poses: dict[str, Pose], verified: pd.DataFrame,
                opts: RegistrationOptions) -> list[tuple[str, str]]:
     """Image pairs never matched in ``database`` that the corrected model places as its
     ``verified`` pairs (the verdict's pair table: image_name1, image_name2, inliers) are
@@ -115,8 +96,8 @@ def loop_pairs(database: Path, poses: dict[str, dict], verified: pd.DataFrame,
         return []
     names = sorted(n for n in poses if not any(c.isspace() for c in n))  # COLMAP's pair list is space-separated
     index = {n: k for k, n in enumerate(names)}
-    centres = np.stack([poses[n]["centre"] for n in names])
-    views = np.stack([poses[n]["R"][2] for n in names])
+    centres = np.stack([poses[n].centre for n in names])
+    views = np.stack([poses[n].view for n in names])
     strong = verified[(verified["inliers"] >= opts.min_inliers) & verified["image_name1"].isin(index)
                       & verified["image_name2"].isin(index)]
     if strong.empty:
@@ -160,33 +141,99 @@ def edit_database(database: Path, out: Path, removed: pd.DataFrame, added: Calla
             return int(db.num_verified_image_pairs()), len(pairs)
 
 
+@dataclass(frozen=True)
+class RunEvidence:
+    """What the verdict says of one model on one database: the measure a repair must improve."""
+
+    registered: int
+    suspected: int
+    contradicted_inliers: int  # inlier mass of the strong pairs the model contradicts
+
+    @property
+    def trusted(self) -> int:
+        return self.registered - self.suspected
+
+    @classmethod
+    def of(cls, database: Path, rec: pycolmap.Reconstruction | None, opts: RegistrationOptions,
+           order: CaptureOrder) -> RunEvidence:
+        verdict = judge(database, rec, opts, order=order)
+        registered = verdict.images["registered"]
+        pairs = verdict.pairs
+        return cls(int(registered.sum()), int((registered & verdict.images["misregistered"]).sum()),
+                   int(pairs.loc[pairs["contradicted"], "inliers"].sum()))
+
+
+def repair_verdict(raw: RunEvidence, repaired: RunEvidence) -> str:
+    """Why the repaired run is not better than the raw one ("" when it is): judged by the same
+    verdict on the same database (the repair's), it must trust more images (registered and
+    not suspected) without contradicting more of the kept pairs."""
+    if repaired.trusted <= raw.trusted:
+        return (f"it trusts {repaired.trusted} images ({repaired.registered} registered, {repaired.suspected} "
+                f"suspected) against the raw run's {raw.trusted}")
+    if repaired.contradicted_inliers > raw.contradicted_inliers:
+        return (f"it contradicts {repaired.contradicted_inliers} inliers of the kept pairs against the raw "
+                f"run's {raw.contradicted_inliers}")
+    return ""
+
+
 def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
-                 registration_pairs: Path, registration_groups: Path, output_model: Path, output_result: Path,
-                 output_table: Path, output_database: Path, threads: int, options: RegistrationOptions,
-                 mapping: MappingOptions):
+                 registration_pairs: Path, registration_groups: Path, capture_order: Path, output_model: Path,
+                 output_result: Path, output_table: Path, output_database: Path, threads: int,
+                 options: RegistrationOptions, mapping: MappingOptions):
     """The repair stage: ``{run}-repaired``, mapped with the run's mapper and seed from a copy of
-    its database without the pairs the verdict blames, or the raw model copied when it blames none."""
+    its database without the pairs the verdict blames, and kept only when the same verdict
+    finds it better than the raw run; else (or when the verdict blames nothing) the raw
+    model and database copied, and ``reconstruction.json`` says why."""
     base = read_run_result(base_result)
     rec = load_model(model_dir)
     verdict = read_verdict(registration, registration_pairs, registration_groups)
     removed = blamed_pairs(database, rec, verdict, options)  # a failed run has one (empty) group: none
     write_table(removed, output_table)
     if removed.empty:
+        result = replace(base, repair="nothing to repair (one consistent image group): raw model copied",
+                         repair_decision="copied")
+    else:
+        result = _remap(database, image_dir, rec, verdict, removed, CaptureOrder.read(capture_order),
+                        output_model, output_database, base, threads, options, mapping)
+    if result.repair_decision != "kept":
         copy_database(database, output_database)
         with atomic_directory(Path(output_model)) as tmp:
             for source in sorted(Path(model_dir).iterdir()):
                 shutil.copy2(source, tmp / source.name)
-        result = replace(base, repair="nothing to repair (one consistent image group): raw model copied")
-    else:
-        poses = corrected_poses(rec, verdict)
-        left, matched = edit_database(database, output_database, removed,
-                                      lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
-        result = reconstruct(output_database, image_dir, output_model, base.mapper, base.seed, threads, mapping)
-        result.repair = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected "
-                         f"model places together matched ({left} verified pairs in all), re-mapped with the "
-                         f"{base.mapper} mapper and seed {base.seed}")
     write_run_result(result, output_result)
     logger.info("%s: %s; %s %s", Path(output_model).parent.name, result.repair, result.status, result.reason)
+    return result
+
+
+def _remap(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.DataFrame, order: CaptureOrder,
+           output_model: Path, output_database: Path, base, threads: int, options: RegistrationOptions,
+           mapping: MappingOptions):
+    """The re-mapped run, written to ``output_model`` and ``output_database`` when the verdict
+    keeps it; a rejected one leaves them to the caller and says why (``repair_decision``)."""
+    poses = corrected_poses(rec, verdict)
+    with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(output_model).parent) as scratch:
+        edited, candidate = Path(scratch) / "database.db", Path(scratch) / "sparse"
+        left, matched = edit_database(database, edited, removed,
+                                      lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
+        result = reconstruct(edited, image_dir, candidate, base.mapper, base.seed, threads, mapping)
+        done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
+                f"places together matched ({left} verified pairs in all), re-mapped with the {base.mapper} mapper "
+                f"and seed {base.seed}")
+        raw_evidence = RunEvidence.of(edited, rec, options, order)
+        repaired_evidence = RunEvidence.of(edited, load_model(candidate), options, order)
+        why = repair_verdict(raw_evidence, repaired_evidence) if result.status != "failed" else result.reason
+        if why:
+            logger.warning("%s: repair rejected: the re-mapped run is not better than the raw one (%s)",
+                           Path(output_model).parent.name, why)
+            return replace(base, repair=f"repair rejected ({done}): {why}; raw model copied",
+                           repair_decision="rejected")
+        shutil.move(edited, output_database)
+        with atomic_directory(Path(output_model)) as tmp:
+            for source in sorted(candidate.iterdir()):
+                shutil.copy2(source, tmp / source.name)
+    result.repair = (f"{done}; kept: it trusts {repaired_evidence.trusted} images against the raw run's "
+                     f"{raw_evidence.trusted}")
+    result.repair_decision = "kept"
     return result
 
 

@@ -36,6 +36,7 @@ class RunResult:
     registered_images: int = 0
     seconds: float = 0.0
     repair: str = ""  # a repaired run: what was done (pairs removed and re-mapped, or copied)
+    repair_decision: str = ""  # a repaired run: kept (re-mapped and better), rejected (raw copied) or copied
     retry: str = ""  # the incremental mapper's second try with relaxed initialisation, if made
 
 
