@@ -1,0 +1,153 @@
+"""The registration verdict and the repair on real photo sets with duplicate structure
+(``../shared/data/duplicate-structure``: books, cereal, oats), in capture order and as an
+unordered collection (the same photos under shuffled names, their EXIF removed).
+
+The sets have no GT cameras; each was taken in one pass, so the known layout is the
+capture order itself: a correct model places each photo beside its neighbours in capture
+order, a folded one places photos taken far apart in the pass beside each other. Per run
+this prints the verdict (order evidence, groups, suspects), the repair's decision, and the
+layout check of the raw and the repaired model (:func:`layout`).
+
+Databases and raw models are cached in ``--work`` (default ``/tmp/semval-real-folds``), so
+rerunning after a change of the verdict re-judges without re-mapping; ``--fresh`` remaps.
+
+Usage: .venv/bin/python bench/real_folds.py [--sets books cereal oats] [--modes ordered unordered]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pycolmap
+
+from semval.registration.order import CaptureOrder, capture_order_stage
+from semval.registration.repair import repair_stage
+from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
+from semval.sfm.features import FeatureOptions, build_database
+from semval.sfm.ingest import ingest_folder
+from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "duplicate-structure"
+REGISTRATION = RegistrationOptions.from_config()
+SHUFFLE_SEED = 7
+
+
+def strip_exif(data: bytes) -> bytes:
+    """A JPEG's bytes without its APP1 (EXIF, XMP) segments: no capture time, same pixels."""
+    out, k = bytearray(data[:2]), 2
+    while k + 4 <= len(data) and data[k] == 0xFF:
+        marker, length = data[k + 1], int.from_bytes(data[k + 2:k + 4], "big")
+        if marker == 0xDA:  # start of scan: the rest is image data
+            break
+        if marker != 0xE1:
+            out += data[k:k + 2 + length]
+        k += 2 + length
+    return bytes(out + data[k:])
+
+
+def prepare_images(name: str, mode: str, work: Path) -> tuple[Path, dict[str, int]]:
+    """The set's images as the workflow ingests them, and each ingested name's capture index."""
+    source = SHARED / name
+    files = sorted(source.glob("*.jpg"))
+    folder = work / f"{name}-{mode}" / "source"
+    if mode == "ordered":
+        index = {f.name: k for k, f in enumerate(files)}
+        source_dir = source
+    else:
+        order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files))
+        index = {}
+        if not folder.exists():
+            folder.mkdir(parents=True)
+            for k, f in enumerate(files):
+                (folder / f"photo-{order[k]:03d}.jpg").write_bytes(strip_exif(f.read_bytes()))
+        index = {f"photo-{order[k]:03d}.jpg": k for k in range(len(files))}
+        source_dir = folder
+    images = work / f"{name}-{mode}" / "images"
+    if not images.exists():
+        ingest_folder(source_dir, images, single_camera=False)
+    return images, index
+
+
+def layout(rec: pycolmap.Reconstruction | None, index: dict[str, int], window: int = 3) -> dict:
+    """The one-pass layout check: ``order_rho``, the Spearman correlation of capture-index
+    distance and camera distance over all pairs of registered photos (a pass that does not
+    come back: near 1 when the model lays the photos out in capture order, low when a fold
+    puts photos from both ends of the pass together); ``shortcuts``, photos whose nearest
+    camera in the model was taken more than ``window`` photos before or after it."""
+    if rec is None or rec.num_reg_images() < 3:
+        return {"registered": 0 if rec is None else rec.num_reg_images(), "order_rho": np.nan, "shortcuts": np.nan}
+    names = sorted((rec.image(i).name for i in rec.reg_image_ids()), key=index.get)
+    centres = {rec.image(i).name: np.asarray(rec.image(i).projection_center()) for i in rec.reg_image_ids()}
+    c = np.stack([centres[n] for n in names])
+    k = np.array([index[n] for n in names])
+    d = np.linalg.norm(c[:, None] - c[None], axis=2)
+    upper = np.triu_indices(len(names), 1)
+    rho = pd.Series(np.abs(k[:, None] - k[None])[upper]).rank().corr(pd.Series(d[upper]).rank())
+    np.fill_diagonal(d, np.inf)
+    nearest = k[np.argmin(d, axis=1)]
+    return {"registered": len(names), "order_rho": round(float(rho), 3),
+            "shortcuts": int((np.abs(nearest - k) > window).sum())}
+
+
+def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: bool) -> dict:
+    base = work / f"{name}-{mode}"
+    images, index = prepare_images(name, mode, work)
+    db = base / "database.db"
+    if fresh or not db.exists():
+        opts = FeatureOptions.from_scene({"images": str(images), "single_camera": False})
+        build_database(images, sorted(p.name for p in images.iterdir()), db, opts, 2)
+    run = base / f"{mapper}-seed{seed}"
+    if fresh or not (run / "reconstruction.json").exists():
+        shutil.rmtree(run, ignore_errors=True)
+        result = reconstruct(db, images, run / "sparse", mapper, seed, 1)
+        write_run_result(result, run / "reconstruction.json")
+    rec = load_model(run / "sparse")
+    order = run / "capture_order.json"
+    capture_order_stage(name, "images", "exhaustive", "auto", db, images, order, order_options(REGISTRATION))
+    started = time.perf_counter()
+    verdict = judge(db, rec, REGISTRATION, order=CaptureOrder.read(order))
+    seconds = time.perf_counter() - started
+    files = [run / "registration.parquet", run / "registration_pairs.parquet", run / "registration.json"]
+    write_verdict(verdict, *files)
+    repaired = base / f"{mapper}-seed{seed}-repaired"
+    shutil.rmtree(repaired, ignore_errors=True)
+    outcome = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
+                           repaired / "reconstruction.json", repaired / "repair.parquet",
+                           repaired / "database.db", 1, REGISTRATION, MappingOptions.from_config())
+    suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
+    return {"set": name, "mode": mode, "run": f"{mapper}-seed{seed}", "order": verdict.order,
+            "groups": len(verdict.groups), "suspected": len(suspects), "suspected_capture_index": suspects,
+            "verdict_s": round(seconds, 2), "mapping_s": read_run_result(run / "reconstruction.json").seconds,
+            "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair": outcome.repair,
+            "repaired": layout(load_model(repaired / "sparse"), index)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sets", nargs="+", default=["books", "cereal", "oats"])
+    parser.add_argument("--modes", nargs="+", default=["ordered", "unordered"])
+    parser.add_argument("--mappers", nargs="+", default=["incremental", "global"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/semval-real-folds"))
+    parser.add_argument("--fresh", action="store_true")
+    args = parser.parse_args()
+    if not SHARED.is_dir():
+        raise SystemExit(f"{SHARED}: the duplicate-structure sets are not there (../shared beside the project)")
+    rows = []
+    for name in args.sets:
+        for mode in args.modes:
+            for mapper in args.mappers:
+                for seed in args.seeds:
+                    row = mapped_run(name, mode, mapper, seed, args.work, args.fresh)
+                    rows.append(row)
+                    print(json.dumps(row, default=str), flush=True)
+
+
+if __name__ == "__main__":
+    main()
