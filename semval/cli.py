@@ -296,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", required=True)
     p.add_argument("--source", required=True, choices=["images", "video", "synthetic"])
     p.add_argument("--matching", required=True, choices=["exhaustive", "sequential"])
-    p.add_argument("--order", default="auto", help="the scene's `order:` (auto: decide from evidence)")
+    p.add_argument("--order", required=True, help="the scene's `order:` (auto: decide from evidence)")
     p.add_argument("--database", type=Path, required=True, help="the scene's matched database")
     p.add_argument("--images", type=Path, required=True, help="the scene's ingested images (EXIF times)")
     p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
