@@ -1,10 +1,11 @@
-"""How COLMAP folds the synthetic square, and what the registration verdict and the repair
-make of it: per layout (distinct facades, all copied, one pair copied), number of
+"""How COLMAP folds the synthetic square (or street: --layout street), and what the
+registration verdict and the repair make of it: per layout (distinct facades, all copied, one pair copied), number of
 distinguishing objects, mapper and seed, the raw run's camera-centre errors, the verdict's
 precision and recall against GT (an even split scores the better tied reference), and the
 repaired run's. Prints a table (the README's fold figures come from here).
 
 Usage: .venv/bin/python bench/fold_study.py [--images 36] [--objects 0 2 4] [--pair-objects 0] [--seeds 0 1]
+       [--layout square|street] [--size M] [--unordered]
 """
 
 from __future__ import annotations
@@ -84,12 +85,15 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
 
 
 def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[int], mappers: list[str],
-          threads: int, width: int, height: int) -> list[dict]:
+          threads: int, width: int, height: int, unordered: bool = False, layout: str = "square",
+          size: float | None = None) -> list[dict]:
     rows = []
     cases = [(False, 0)] + [(True, k) for k in objects] + [("pair", k) for k in pair_objects]
     for duplicate, k in cases:
         opts = SyntheticOptions.from_config({"num_images": images, "duplicate_facades": duplicate,
-                                             "distinguishing_objects": k, "width": width, "height": height})
+                                             "distinguishing_objects": k, "width": width, "height": height,
+                                             "unordered": unordered, "layout": layout,
+                                             **({"size": size} if size else {})})
         with tempfile.TemporaryDirectory() as tmp:
             scene = Path(tmp) / "scene"
             render_scene(opts, scene)
@@ -107,7 +111,7 @@ def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[
                     write_run_result(result, run / "reconstruction.json")
                     rec = load_model(run / "sparse")
                     summary = camera_errors(rec, gt, THRESHOLD)[1] if rec is not None else {}
-                    row = {"duplicate_facades": duplicate, "distinguishing_objects": k,
+                    row = {"layout": layout, "unordered": unordered, "duplicate_facades": duplicate, "distinguishing_objects": k,
                            "mapper": mapper, "seed": seed, "status": result.status,
                            "registered": result.registered_images, "images": images,
                            "median_centre_error_m": summary.get("median_centre_error"),
@@ -132,13 +136,18 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--out", type=Path, default=Path("bench/out/fold_study.json"))
+    parser.add_argument("--unordered", action="store_true",
+                        help="name the photos in a seeded shuffle (synthetic.unordered): a collection without capture order")
+    parser.add_argument("--layout", choices=["square", "street"], default="square",
+                        help="street: a row of houses walked sideways (synthetic.layout)")
+    parser.add_argument("--size", type=float, default=None, help="the square's side or the street's length (m)")
     parser.add_argument("--sensitivity", action="store_true",
                         help="also re-judge every raw run with each registration threshold varied")
     args = parser.parse_args()
     global SENSITIVITY
     SENSITIVITY = args.sensitivity
     rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,
-                 args.width, args.height)
+                 args.width, args.height, args.unordered, args.layout, args.size)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
     print(f"\n{'facades':>10} {'objects':>7} {'mapper':>11} {'seed':>4} {'reg':>7} {'median m':>8} {'max m':>8} "

@@ -1,12 +1,15 @@
-"""The registration verdict and the repair on real photo sets with duplicate structure
+"""The registration verdict and the repair on real photo sets: those with duplicate structure
 (``../shared/data/duplicate-structure``: books, cereal, oats), in capture order and as an
-unordered collection (the same photos under shuffled names, their EXIF removed).
+unordered collection (the same photos under shuffled names, their EXIF removed), and the
+correct real scenes where the verdict must do no harm (Strecha herzjesu-p8 and fountain-p11
+with GT cameras, Sceaux castle, every 4th frame of CamVid 0016E5 matched sequentially).
 
-The sets have no GT cameras; each was taken in one pass, so the known layout is the
-capture order itself: a correct model places each photo beside its neighbours in capture
-order, a folded one places photos taken far apart in the pass beside each other. Per run
-this prints the verdict (order evidence, groups, suspects), the repair's decision, and the
-layout check of the raw and the repaired model (:func:`layout`).
+The duplicate-structure sets have no GT cameras; each was taken in one pass, so the known
+layout is the capture order itself: a correct model places each photo beside its neighbours
+in capture order, a folded one places photos taken far apart in the pass beside each other.
+Per run this prints the verdict (order evidence, groups, suspects), the repair's decision,
+the layout check of the raw and the repaired model (:func:`layout`) and, with GT, the share
+of cameras within 5% of the GT camera extent.
 
 Databases and raw models are cached in ``--work`` (default ``/tmp/semval-real-folds``), so
 rerunning after a change of the verdict re-judges without re-mapping; ``--fresh`` remaps.
@@ -26,6 +29,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.evaluation.cameras import camera_errors
+from semval.evaluation.ground_truth import load_ground_truth
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.repair import repair_stage
 from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
@@ -33,7 +38,16 @@ from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.ingest import ingest_folder
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "duplicate-structure"
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+# name -> (image folder under SHARED, scene settings, GT folder or None, every k-th image)
+SETS = {
+    **{name: (f"duplicate-structure/{name}", {"single_camera": False}, None, 1) for name in ("books", "cereal", "oats")},
+    "herzjesu": ("strecha-herzjesu-p8/images", {"camera_model": "PINHOLE"}, "strecha-herzjesu-p8/gt_dense_cameras", 1),
+    "fountain": ("strecha-fountain-p11/images", {"camera_model": "PINHOLE"}, "strecha-fountain-p11/gt_dense_cameras", 1),
+    "sceaux": ("sceaux-castle/images", {}, None, 1),
+    "camvid": ("camvid-0016E5/images", {"max_image_size": 480, "matching": "sequential"}, None, 4),
+}
+THRESHOLD = 0.05
 REGISTRATION = RegistrationOptions.from_config()
 SHUFFLE_SEED = 7
 
@@ -53,24 +67,25 @@ def strip_exif(data: bytes) -> bytes:
 
 def prepare_images(name: str, mode: str, work: Path) -> tuple[Path, dict[str, int]]:
     """The set's images as the workflow ingests them, and each ingested name's capture index."""
-    source = SHARED / name
-    files = sorted(source.glob("*.jpg"))
-    folder = work / f"{name}-{mode}" / "source"
-    if mode == "ordered":
-        index = {f.name: k for k, f in enumerate(files)}
-        source_dir = source
-    else:
+    folder, _, _, step = SETS[name]
+    files = sorted(p for p in (SHARED / folder).iterdir() if p.suffix.lower() in (".jpg", ".png"))[::step]
+    source = work / f"{name}-{mode}" / "source"
+    if not source.exists():
+        source.mkdir(parents=True)
+        order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files)) if mode == "unordered" else None
+        for k, f in enumerate(files):
+            if order is None:
+                (source / f.name).symlink_to(f)
+            else:
+                (source / f"photo-{order[k]:03d}{f.suffix}").write_bytes(strip_exif(f.read_bytes()))
+    if mode == "unordered":
         order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files))
-        index = {}
-        if not folder.exists():
-            folder.mkdir(parents=True)
-            for k, f in enumerate(files):
-                (folder / f"photo-{order[k]:03d}.jpg").write_bytes(strip_exif(f.read_bytes()))
-        index = {f"photo-{order[k]:03d}.jpg": k for k in range(len(files))}
-        source_dir = folder
+        index = {f"photo-{order[k]:03d}{f.suffix}": k for k, f in enumerate(files)}
+    else:
+        index = {f.name: k for k, f in enumerate(files)}
     images = work / f"{name}-{mode}" / "images"
     if not images.exists():
-        ingest_folder(source_dir, images, single_camera=False)
+        ingest_folder(source, images, single_camera=SETS[name][1].get("single_camera", True))
     return images, index
 
 
@@ -99,8 +114,9 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     base = work / f"{name}-{mode}"
     images, index = prepare_images(name, mode, work)
     db = base / "database.db"
+    settings = SETS[name][1]
     if fresh or not db.exists():
-        opts = FeatureOptions.from_scene({"images": str(images), "single_camera": False})
+        opts = FeatureOptions.from_scene({"images": str(images), **settings})
         build_database(images, sorted(p.name for p in images.iterdir()), db, opts, 2)
     run = base / f"{mapper}-seed{seed}"
     if fresh or not (run / "reconstruction.json").exists():
@@ -109,7 +125,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
         write_run_result(result, run / "reconstruction.json")
     rec = load_model(run / "sparse")
     order = run / "capture_order.json"
-    capture_order_stage(name, "images", "exhaustive", "auto", db, images, order, order_options(REGISTRATION))
+    capture_order_stage(name, "images", settings.get("matching", "exhaustive"), "auto", db, images, order,
+                        order_options(REGISTRATION))
     started = time.perf_counter()
     verdict = judge(db, rec, REGISTRATION, order=CaptureOrder.read(order))
     seconds = time.perf_counter() - started
@@ -121,16 +138,20 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
                            repaired / "reconstruction.json", repaired / "repair.parquet",
                            repaired / "database.db", 1, REGISTRATION, MappingOptions.from_config())
     suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
+    fixed = load_model(repaired / "sparse")
+    gt = load_ground_truth(SHARED / SETS[name][2]) if SETS[name][2] and mode == "ordered" else None
+    within = {k: camera_errors(model, gt, THRESHOLD)[1]["fraction_within"] if gt is not None and model is not None
+              else None for k, model in (("raw", rec), ("repaired", fixed))}
     return {"set": name, "mode": mode, "run": f"{mapper}-seed{seed}", "order": verdict.order,
             "groups": len(verdict.groups), "suspected": len(suspects), "suspected_capture_index": suspects,
             "verdict_s": round(seconds, 2), "mapping_s": read_run_result(run / "reconstruction.json").seconds,
             "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair": outcome.repair,
-            "repaired": layout(load_model(repaired / "sparse"), index)}
+            "repaired": layout(fixed, index), "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sets", nargs="+", default=["books", "cereal", "oats"])
+    parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     parser.add_argument("--modes", nargs="+", default=["ordered", "unordered"])
     parser.add_argument("--mappers", nargs="+", default=["incremental", "global"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
@@ -138,7 +159,7 @@ def main() -> None:
     parser.add_argument("--fresh", action="store_true")
     args = parser.parse_args()
     if not SHARED.is_dir():
-        raise SystemExit(f"{SHARED}: the duplicate-structure sets are not there (../shared beside the project)")
+        raise SystemExit(f"{SHARED}: the shared data sets are not there (../shared beside the project)")
     rows = []
     for name in args.sets:
         for mode in args.modes:

@@ -54,7 +54,8 @@ def camera_prior(opts: SyntheticOptions, camera_model: str) -> str:
 
 
 def camera_path(opts: SyntheticOptions) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(R cam_from_world, centre) for each frame: a walk on a ring, looking outward with jitter.
+    """(R cam_from_world, centre) for each frame: a walk on a ring, looking outward with jitter
+    (``layout: street``: a sideways walk along the row of houses, looking at them).
 
     ``path_degrees`` over 360 walks the ring several times in small steps, a video-like walk;
     each frame draws its own height, heading and pitch jitter, so a later loop passes the same
@@ -63,9 +64,14 @@ def camera_path(opts: SyntheticOptions) -> list[tuple[np.ndarray, np.ndarray]]:
     radius = opts.ring_radius * opts.size
     poses = []
     for i in range(opts.num_images):
-        theta = math.radians(opts.path_degrees) * i / opts.num_images
-        centre = np.array([radius * math.cos(theta), radius * math.sin(theta),
-                           1.6 + float(rng.normal(0, 0.08))])
+        if opts.layout == "street":  # sideways along the row, 3 m short of each end, facing the houses
+            theta = math.pi / 2
+            x = -opts.size / 2 + 3 + (opts.size - 6) * i / max(opts.num_images - 1, 1)
+            centre = np.array([x, 0.0, 1.6 + float(rng.normal(0, 0.08))])
+        else:
+            theta = math.radians(opts.path_degrees) * i / opts.num_images
+            centre = np.array([radius * math.cos(theta), radius * math.sin(theta),
+                               1.6 + float(rng.normal(0, 0.08))])
         heading = theta + math.radians(float(rng.normal(0, 6)))
         pitch = math.radians(14 + float(rng.normal(0, 2)))
         forward = np.array([math.cos(heading) * math.cos(pitch), math.sin(heading) * math.cos(pitch),

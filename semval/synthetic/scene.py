@@ -41,6 +41,10 @@ class SyntheticOptions:
     people: int
     people_turn_back: bool  # walkers reflect off the square's edges instead of leaving it
     unordered: bool  # image names shuffled: a photo collection without capture order
+    layout: str  # square (the ring of four facades) | street (a straight row of houses, walked sideways)
+    street_houses: int  # street: houses in the row, each size / street_houses wide ...
+    street_styles: int  # ... in this many facade styles repeated along the row (copies of each other)
+    street_distance: float  # street: metres from the camera's walk to the facades
     seed: int
     supersample: int
     texture_px_per_m: int
@@ -111,6 +115,14 @@ def build_scene(opts: SyntheticOptions) -> Scene:
             static += coloured
         return gid
 
+    if opts.layout == "street":
+        front = _street_facades(opts, rng, textures, add, wall_h, ppm)
+        kinds = [DISTINGUISHING_KINDS[i % len(DISTINGUISHING_KINDS)] for i in range(opts.distinguishing_objects)]
+        _ground(opts, rng, textures, add, ppm)
+        _distinguishing_objects(kinds, front, half, rng, textures, add,
+                                lambda pos, yaw, tex: _place_car(add, pos, yaw, tex))
+        return _finish(opts, rng, raycaster, materials, textures, static, front)
+
     # Facades: wall k faces the square's centre; its texture runs left to right as seen from inside.
     styles = [_random_style(rng, opts.size) for _ in range(4)]
     copied = {2, 3} if opts.duplicate_facades is True else {2} if opts.duplicate_facades == "pair" else set()
@@ -139,19 +151,11 @@ def build_scene(opts: SyntheticOptions) -> Scene:
         add(mesh, Material("facade", facade_textures[k], CITYSCAPES_ID["building"], origin=origin,
                            axes=np.stack([left_to_right, inward, [0, 0, 1]]), wall_height=wall_h))
 
-    sidewalk = 2.5
-    textures.append(ground_texture(rng, opts.size, sidewalk, max(ppm // 2, 16), opts.duplicate_facades))
-    ground_tex = len(textures) - 1
-    ground_mesh, _ = _box((opts.size, opts.size, 0.2), (0, 0, -0.1))
-    add(ground_mesh, Material("ground", ground_tex, CITYSCAPES_ID["road"]))
+    sidewalk = _ground(opts, rng, textures, add, ppm)
 
     # Parked cars: symmetric pairs when duplicated (the copy is rotated 180 degrees with the square).
     def place_car(pos, yaw, tex):
-        body, rot = _box((4.2, 1.8, 0.9), (pos[0], pos[1], 0.75), yaw)
-        cabin, _ = _box((2.2, 1.6, 0.6), (pos[0], pos[1], 1.5), yaw)
-        for part in (body, cabin):
-            add(part, Material("object", tex, CITYSCAPES_ID["car"], origin=np.array(pos + [0.0]),
-                               axes=rot.T), is_static=True)
+        _place_car(add, pos, yaw, tex)
 
     for i in range(opts.parked_cars):
         tex_rgb = rng.uniform(0.1, 0.9, 3)
@@ -170,36 +174,86 @@ def build_scene(opts: SyntheticOptions) -> Scene:
                               side_angle + math.pi)
             place_car(other, side_angle + math.pi, len(textures) - 1)
 
-    # Distinguishing objects, all in front of wall 0 (the +y side).
+    _distinguishing_objects(kinds, half, half, rng, textures, add, place_car)
+    return _finish(opts, rng, raycaster, materials, textures, static, half)
+
+
+def _place_car(add, pos, yaw, tex) -> None:
+    body, rot = _box((4.2, 1.8, 0.9), (pos[0], pos[1], 0.75), yaw)
+    cabin, _ = _box((2.2, 1.6, 0.6), (pos[0], pos[1], 1.5), yaw)
+    for part in (body, cabin):
+        add(part, Material("object", tex, CITYSCAPES_ID["car"], origin=np.array(pos + [0.0]), axes=rot.T),
+            is_static=True)
+
+
+def _ground(opts: SyntheticOptions, rng, textures: list, add, ppm: int) -> float:
+    """The ground square (asphalt, paved sidewalks along the edges); returns the sidewalk width."""
+    sidewalk = 2.5
+    textures.append(ground_texture(rng, opts.size, sidewalk, max(ppm // 2, 16), opts.duplicate_facades))
+    ground_mesh, _ = _box((opts.size, opts.size, 0.2), (0, 0, -0.1))
+    add(ground_mesh, Material("ground", len(textures) - 1, CITYSCAPES_ID["road"]))
+    return sidewalk
+
+
+def _street_facades(opts: SyntheticOptions, rng, textures: list, add, wall_h: float, ppm: int) -> float:
+    """A straight row of ``street_houses`` houses along x at y = ``street_distance``, facing the
+    walk, in ``street_styles`` facade styles repeated along the row: house k is a copy of house
+    k - street_styles (duplicate_facades false: every house its own). Returns the facades' y."""
+    width = opts.size / opts.street_houses
+    kinds = opts.street_styles if opts.duplicate_facades else opts.street_houses
+    styles = [_random_style(rng, width) for _ in range(kinds)]
+    style_textures = []
+    for style in styles:
+        textures.append(facade_texture(rng, style, width, wall_h, opts.floors, ppm))
+        style_textures.append(len(textures) - 1)
+    along, inward = np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])
+    front = opts.street_distance
+    for k in range(opts.street_houses):
+        centre = np.array([-opts.size / 2 + (k + 0.5) * width, front, 0.0])
+        mesh, _ = _box((width, 0.3, wall_h), centre - inward * 0.15)
+        add(mesh, Material("facade", style_textures[k % kinds], CITYSCAPES_ID["building"],
+                           origin=centre - along * width / 2, axes=np.stack([along, inward, [0, 0, 1]]),
+                           wall_height=wall_h))
+    return front
+
+
+def _distinguishing_objects(kinds: list[str], front: float, half: float, rng, textures: list, add, place_car) -> None:
+    """Distinguishing objects spread along the facade at y = ``front`` (the square's wall 0)."""
     slots = np.linspace(-half + 3, half - 3, max(len(kinds), 1) + 2)[1:-1]
     rng.shuffle(slots)
     for kind, x in zip(kinds, slots):
         if kind == "tree":
             textures.append(object_texture(rng, (0.35, 0.25, 0.15)))
-            trunk, rot = _box((0.35, 0.35, 2.6), (x, half - 1.2, 1.3))
+            trunk, rot = _box((0.35, 0.35, 2.6), (x, front - 1.2, 1.3))
             add(trunk, Material("object", len(textures) - 1, CITYSCAPES_ID["vegetation"],
-                                origin=np.array([x, half - 1.2, 0.0]), axes=rot.T))
+                                origin=np.array([x, front - 1.2, 0.0]), axes=rot.T))
             textures.append(object_texture(rng, (0.2, 0.5, 0.15)))
             crown = o3d.geometry.TriangleMesh.create_sphere(radius=1.5, resolution=12)
-            crown.translate((x, half - 1.2, 3.6))
+            crown.translate((x, front - 1.2, 3.6))
             add(crown, Material("object", len(textures) - 1, CITYSCAPES_ID["vegetation"],
-                                origin=np.array([x, half - 1.2, 3.6])))
+                                origin=np.array([x, front - 1.2, 3.6])))
         elif kind == "sign":
             textures.append(object_texture(rng, rng.uniform(0.4, 1.0, 3), stripes=True))
-            sign, rot = _box((2.4, 0.15, 0.8), (x, half - 0.1, 3.0))
+            sign, rot = _box((2.4, 0.15, 0.8), (x, front - 0.1, 3.0))
             add(sign, Material("object", len(textures) - 1, CITYSCAPES_ID["building"],
-                               origin=np.array([x, half, 3.0]), axes=rot.T))
+                               origin=np.array([x, front, 3.0]), axes=rot.T))
         elif kind == "car":
             textures.append(object_texture(rng, rng.uniform(0.1, 0.9, 3), stripes=True))
-            place_car([x, half - sidewalk - 1.1], 0.0, len(textures) - 1)
+            place_car([x, front - 2.5 - 1.1], 0.0, len(textures) - 1)
 
+
+def _finish(opts: SyntheticOptions, rng, raycaster, materials: dict, textures: list, static, front: float) -> Scene:
+    """The scene from its geometry: each geometry's label, and the walking people (in front of
+    the facade at ``front``; on a square, turned to one of its four sides)."""
     labels_of_geometry = np.full(len(materials), CITYSCAPES_ID["sky"], np.int32)
     for gid, m in materials.items():
         labels_of_geometry[gid] = m.label
     people = []
+    half = opts.size / 2
     for _ in range(opts.people):
-        start = np.array([float(rng.uniform(-half + 2, half - 2)), half - 1.6 * float(rng.uniform(0.6, 1.0)), 0.0])
-        start[:2] = _rotate2d(start[:2].tolist(), float(rng.integers(0, 4)) * math.pi / 2)
+        start = np.array([float(rng.uniform(-half + 2, half - 2)), front - 1.6 * float(rng.uniform(0.6, 1.0)), 0.0])
+        if opts.layout == "square":
+            start[:2] = _rotate2d(start[:2].tolist(), float(rng.integers(0, 4)) * math.pi / 2)
         speed = rng.uniform(-0.5, 0.5, 2)
         people.append((start, np.array([speed[0], speed[1], 0.0])))
     return Scene(opts, raycaster, [materials[i] for i in range(len(materials))], textures, static,

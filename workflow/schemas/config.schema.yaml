@@ -491,6 +491,17 @@ $defs:
           unordered photo collection (the fold verdict must not take the names as capture order)
         type: boolean
         default: false
+      layout:
+        description: >
+          square: the ring of four facades; street: a straight row of houses along x, size
+          metres long, walked sideways at street_distance from it, looking at it (as street
+          photos are taken); duplicate_facades then repeats street_styles facade styles along
+          the row, false gives every house its own
+        enum: [square, street]
+        default: square
+      street_houses: {type: integer, minimum: 2, default: 8, description: "street: houses in the row"}
+      street_styles: {type: integer, minimum: 1, default: 2, description: "street: facade styles repeated along the row"}
+      street_distance: {type: number, exclusiveMinimum: 0, default: 9.0, description: "street: metres from the walk to the facades"}
       seed: {type: integer, minimum: 0, default: 0}
       supersample: {type: integer, minimum: 1, maximum: 4, default: 2}
       texture_px_per_m: {type: integer, minimum: 16, default: 96}
