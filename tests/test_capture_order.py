@@ -28,10 +28,12 @@ def _orbit_pairs(names: list[str], rng) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["image_name1", "image_name2", "inliers"])
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_names_in_capture_order_are_ordered_and_shuffled_names_are_not(seed):
+@pytest.mark.parametrize("seed, count", [(seed, 24) for seed in range(5)] + [(5, 8), (6, 8)])
+def test_names_in_capture_order_are_ordered_and_shuffled_names_are_not(seed, count):
+    """Also at 8 photos (the smallest Strecha set), where a window of a few names would span
+    most of the set and a random order would reach the same share by chance."""
     rng = np.random.default_rng(seed)
-    names = [f"img_{k:03d}.jpg" for k in range(24)]
+    names = [f"img_{k:03d}.jpg" for k in range(count)]
     ordered = decide_order("images", "exhaustive", "auto", names, _orbit_pairs(names, rng), {}, OPTS)
     assert ordered.order == "names" and ordered.sequence == names
     shuffled = list(rng.permutation(names))  # shuffled[k] is the k-th photo taken

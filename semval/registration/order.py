@@ -9,7 +9,7 @@ order is decided once per scene, from the first of these that holds:
 * ``exif``: every image has an EXIF capture time (DateTimeOriginal, with SubSecTimeOriginal
   where present), the times are not all equal, and they never decrease in name order;
 * ``names``: consecutive names are markedly stronger neighbours than the rest: the share of
-  images whose strongest verified partners lie within ``sequence_window`` names of them is
+  the images' strongest verified partners that lie within ``order_window`` names of them is
   above what the same match graph gives under random name orders (a permutation test).
   With exhaustive matching on a small set nearly every pair of names is a verified pair, so
   verified consecutive pairs say nothing about order; their strength does;
@@ -44,7 +44,7 @@ class OrderOptions:
 
     min_inliers: int
     ordered_fraction: float
-    sequence_window: int
+    order_window: int
     order_partners: int
     order_permutations: int
     order_significance: float
@@ -147,9 +147,9 @@ def names_evidence(strong: pd.DataFrame, count: int, opts: OrderOptions) -> dict
     partners = [np.zeros(0, dtype=int)] * count
     for k, group in top.groupby("k"):
         partners[int(k)] = group["j"].to_numpy()
-    observed = neighbour_statistic(partners, np.arange(count), opts.sequence_window)
+    observed = neighbour_statistic(partners, np.arange(count), opts.order_window)
     rng = np.random.default_rng(0)
-    shuffled = np.array([neighbour_statistic(partners, rng.permutation(count), opts.sequence_window)
+    shuffled = np.array([neighbour_statistic(partners, rng.permutation(count), opts.order_window)
                          for _ in range(opts.order_permutations)])
     p = (1 + int((shuffled >= observed).sum())) / (1 + len(shuffled))
     return {"neighbour_share": round(observed, 4), "shuffled_share_mean": round(float(shuffled.mean()), 4),

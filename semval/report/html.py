@@ -377,7 +377,7 @@ def capture_order_sentence(record: dict) -> str:
     why = {"video": "frames of a video", "sequential": "sequential matching",
            "exif": "EXIF capture times that never decrease in name order",
            "names": (f"consecutive names are the strongest neighbours: {_format(evidence.get('neighbour_share'))} of "
-                     f"each image's strongest partners within a few names, against "
+                     f"each image's strongest partners are its next or previous name, against "
                      f"{_format(evidence.get('shuffled_share_mean'))} for shuffled names")}[order]
     return f"Capture order: {order} ({why})."
 

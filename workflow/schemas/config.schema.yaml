@@ -237,10 +237,17 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.8
-      order_partners:
+      order_window:
         description: >
-          capture order from the names: each image's this many strongest verified partners
-          (by inliers) are asked whether they lie within sequence_window names of it
+          capture order from the names: an image's strongest verified partners (by inliers)
+          count as name neighbours when they lie within this many names of it. 1 (the next
+          and previous name) separated every ordered set here from its shuffled copy, the
+          8-photo Strecha set included (p 0.001; with 3, p 0.011: the window spans most of it)
+        type: integer
+        minimum: 1
+        default: 1
+      order_partners:
+        description: ... asked of each image's this many strongest partners
         type: integer
         minimum: 1
         default: 2
