@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -189,7 +190,9 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
     if order.ordered and reg:
         segments, link_far = sequence_segments(reg, ev, opts)
         chained = chain_corrections(segments, reg, ev, opts)
-        groups = group_segments(segments, chained, ev, opts)
+        pos = {n: k for k, n in enumerate(reg)}
+        groups = group_segments(segments, chained, ev, opts,
+                                lambda x, y: abs(pos[x] - pos[y]) <= opts.sequence_window)
     else:
         link_far = {}
         groups = {0: {"images": list(reg), "correction": np.eye(4)}}
@@ -264,29 +267,25 @@ def _contradicted_share(table: pd.DataFrame, inside: set[str], opts: Registratio
 
 
 def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], ev: Evidence,
-                   opts: RegistrationOptions) -> dict[int, dict]:
+                   opts: RegistrationOptions, near: Callable[[str, str], bool]) -> dict[int, dict]:
     """Segments clustered by chained correction: one group when the corrections agree
     (centres within group_tolerance x the camera extent, rotation within group_rotation_deg),
     or (loop closure) when they agree in rotation and a verified pair between two segments
-    that are not sequence neighbours is consistent with the model: chained translations
-    drift over several junctions, rotations much less. Segments joined by a sequence
-    neighbour pair are related by their junction's own correction, which has no drift to
-    forgive: a pair consistent with the model there is the fold's doppelganger pair (a fold
-    satisfies those by definition), not a loop closure."""
+    that are not backbone neighbours (``near``: within sequence_window along the backbone) is
+    consistent with the model: chained translations drift over several junctions, rotations
+    much less. Segments joined by a neighbour pair are related by their junction's own
+    correction, which has no drift to forgive: a pair consistent with the model there is the
+    fold's doppelganger pair (a fold satisfies those by definition), not a loop closure."""
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
-    pos = {n: k for k, seg in enumerate([sum(segments, [])]) for k, n in enumerate(seg)}
     extent = robust_extent(np.stack([ev.poses[n].centre for seg in segments for n in seg]))
-    consistent = set()
+    consistent, adjacent = set(), set()
     for r in ev.table.itertuples():
         a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)
         if r.inliers >= opts.min_inliers and a is not None and b is not None and a != b:
-            neighbours = abs(pos[r.image_name1] - pos[r.image_name2]) <= opts.sequence_window
-            if not r.contradicted and not neighbours:
+            if near(r.image_name1, r.image_name2):
+                adjacent.add((min(a, b), max(a, b)))
+            elif not r.contradicted:
                 consistent.add((min(a, b), max(a, b)))
-            elif neighbours:
-                consistent.discard((min(a, b), max(a, b)))
-    adjacent = {(min(seg_of[x], seg_of[y]), max(seg_of[x], seg_of[y])) for x, y in ev.verified(opts)
-                if x in seg_of and y in seg_of and abs(pos[x] - pos[y]) <= opts.sequence_window}
     consistent -= adjacent
     parent = list(range(len(segments)))
 
