@@ -115,3 +115,19 @@ def test_too_few_common_images_keep_the_gt_cameras_and_no_alignment():
     per_image, summary = camera_errors(_model(gt_centres[:2], rotations[:2]), _model(gt_centres, rotations), 0.05)
     assert summary["alignment"] is None and summary["images_within"] == 0 and np.isnan(summary["p90_centre_error"])
     assert per_image["gt_centre_x"].notna().all() and per_image["centre_error"].isna().all()
+
+
+def test_a_straight_street_walk_is_aligned_to_its_ground_truth():
+    """Camera centres on a line leave a centres-only similarity's rotation about that line free
+    (the estimate fails); the viewing directions fix it."""
+    from semval.synthetic.render import camera_intrinsics, camera_path, ground_truth_model, image_names
+    from semval.synthetic.scene import SyntheticOptions
+
+    opts = SyntheticOptions.from_config({"layout": "street", "size": 40.0, "num_images": 20})
+    gt = ground_truth_model(camera_intrinsics(opts), camera_path(opts), image_names(opts))
+    run = ground_truth_model(camera_intrinsics(opts), camera_path(opts), image_names(opts))
+    quaternion = np.array([0.3, 0.5, 0.2, 0.8]) / np.linalg.norm([0.3, 0.5, 0.2, 0.8])
+    run.transform(pycolmap.Sim3d(2.5, pycolmap.Rotation3d(quaternion), np.array([3.0, -1.0, 2.0])))
+    per_image, summary = camera_errors(run, gt, 0.05)
+    assert summary["fraction_within"] == 1.0
+    assert summary["max_centre_error"] < 1e-6 and summary["max_rotation_error_deg"] < 1e-6

@@ -76,6 +76,31 @@ def align_to(src: np.ndarray, tgt: np.ndarray, threshold: float, seed: int = 0) 
     return alignment
 
 
+def _collinear(centres: np.ndarray, ratio: float = 0.05) -> bool:
+    """Centres spread along one line (a street walked sideways): the second principal extent
+    under ``ratio`` of the first."""
+    spread = np.linalg.svd(centres - centres.mean(axis=0), compute_uv=False)
+    return len(spread) > 1 and spread[1] < ratio * spread[0]
+
+
+def gt_alignment(run: pd.DataFrame, truth: pd.DataFrame, threshold: float) -> Alignment | None:
+    """gt_from_run over the images' centres (``camera_poses`` rows of the same images). Centres
+    on a line leave the rotation about it free (the similarity cannot be estimated), so there
+    the points four thresholds ahead of each camera along its optical axis are added, at the
+    scale the centres' spreads give: the viewing directions fix that rotation."""
+    src, tgt = np.stack(run["centre"].to_numpy()), np.stack(truth["centre"].to_numpy())
+    if not _collinear(tgt):
+        return align_to(src, tgt, threshold)
+    spread = [np.linalg.svd(c - np.median(c, axis=0), compute_uv=False)[0] for c in (src, tgt)]
+    ahead = 4 * threshold
+    src_views = src + ahead * spread[0] / max(spread[1], 1e-12) * np.stack(run["view"].to_numpy())
+    tgt_views = tgt + ahead * np.stack(truth["view"].to_numpy())
+    alignment = align_to(np.concatenate([src, src_views]), np.concatenate([tgt, tgt_views]), threshold)
+    if alignment is not None:
+        alignment.inliers = int((np.linalg.norm(alignment.apply(src) - tgt, axis=1) < threshold).sum())
+    return alignment
+
+
 def _stacked(poses: pd.DataFrame, column: str, names: pd.Index) -> np.ndarray:
     """(len(names), 3) of ``column``, NaN rows for names ``poses`` lacks."""
     out = np.full((len(names), 3), np.nan)
@@ -121,8 +146,7 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
                                 "max_rotation_error_deg"), np.nan)}
     alignment = None
     if len(common) >= 3 and threshold > 0:
-        alignment = align_to(np.stack(run.loc[common, "centre"].to_numpy()),
-                             np.stack(truth.loc[common, "centre"].to_numpy()), threshold)
+        alignment = gt_alignment(run.loc[common], truth.loc[common], threshold)
     if alignment is None:
         return per_image, summary
     in_run = names.isin(run.index)
