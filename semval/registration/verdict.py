@@ -61,6 +61,7 @@ class RegistrationOptions:
     image_contradicted: float  # a segment without a correction stands apart above this contradicted share
     loop_pairs_per_image: int  # the repair matches up to this many never-matched images per image ...
     loop_pair_quantile: float  # ... placed within this quantile of the verified pairs' baseline and angle
+    order_free: bool  # without capture order, groups from a maximum spanning tree of the strong pairs
     order_window: int  # capture order by names: are an image's strongest partners this close in name ...
     order_partners: int  # ... for each image's this many strongest partners ...
     order_permutations: int  # ... against this many random name orders ...
@@ -193,6 +194,9 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
         pos = {n: k for k, n in enumerate(reg)}
         groups = group_segments(segments, chained, ev, opts,
                                 lambda x, y: abs(pos[x] - pos[y]) <= opts.sequence_window)
+    elif opts.order_free and len(reg) > 2:
+        link_far = {}
+        groups = tree_groups(reg, ev, opts)
     else:
         link_far = {}
         groups = {0: {"images": list(reg), "correction": np.eye(4)}}
@@ -257,6 +261,103 @@ def chain_corrections(segments: list[list[str]], reg: list[str], ev: Evidence,
             T_t = chained[t - 1]
         chained.append(T_t)
     return chained
+
+
+class Backbone:
+    """The order-free stand-in for capture order: a maximum spanning tree of the strong pairs
+    between registered images, by inliers (ties in database order). Its edges are taken as
+    true neighbours, as consecutive frames are in a sequence: an image's strongest partners
+    are its neighbours in capture order in every ordered set here (README, Folds)."""
+
+    def __init__(self, reg: list[str], ev: Evidence, opts: RegistrationOptions):
+        index = {n: k for k, n in enumerate(reg)}
+        strong = [(r.inliers, k, r.image_name1, r.image_name2) for k, r in enumerate(ev.table.itertuples())
+                  if r.inliers >= opts.min_inliers and r.image_name1 in index and r.image_name2 in index]
+        parent = list(range(len(reg)))
+
+        def find(x):
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        self.edges: list[tuple[str, str]] = []
+        for _, _, a, b in sorted(strong, key=lambda e: (-e[0], e[1])):
+            ra, rb = find(index[a]), find(index[b])
+            if ra != rb:
+                parent[ra] = rb
+                self.edges.append((a, b))
+        self.neighbours: dict[str, list[str]] = {n: [] for n in reg}
+        for a, b in self.edges:
+            self.neighbours[a].append(b)
+            self.neighbours[b].append(a)
+        self.window = opts.sequence_window
+        self._near: dict[str, set[str]] = {}
+
+    def near(self, x: str, y: str) -> bool:
+        """Within ``sequence_window`` edges of each other along the tree."""
+        if x not in self._near:
+            seen, frontier = {x}, [x]
+            for _ in range(self.window):
+                frontier = [m for n in frontier for m in self.neighbours[n] if m not in seen]
+                seen.update(frontier)
+            self._near[x] = seen
+        return y in self._near[x]
+
+
+def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict[int, dict]:
+    """The verdict's groups without capture order: the backbone tree cut at the edges the model
+    contradicts gives segments; across each cut, the correction from the pairs near the cut
+    (``Backbone.near``) maps the child segment into its parent's frame, chained from the
+    largest segment; segments whose chained corrections agree are one group."""
+    tree = Backbone(reg, ev, opts)
+    contradicted = {frozenset((r.image_name1, r.image_name2)) for r in ev.table.itertuples() if r.contradicted}
+    cut = [(a, b) for a, b in tree.edges if frozenset((a, b)) in contradicted]
+    parent = {n: n for n in reg}
+
+    def find(x):
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for a, b in tree.edges:
+        if frozenset((a, b)) not in contradicted:
+            parent[find(a)] = find(b)
+    roots = sorted({find(n) for n in reg}, key=lambda r: (-sum(find(n) == r for n in reg), r))
+    seg_index = {root: k for k, root in enumerate(roots)}
+    segments: list[list[str]] = [[] for _ in roots]
+    for n in reg:
+        segments[seg_index[find(n)]].append(n)
+    seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
+    chained: list[np.ndarray | None] = [None] * len(segments)
+    chained[0] = np.eye(4)
+    by_name, verified = ev.by_name, ev.verified(opts)
+    extent_points = robust_extent(ev.points[1]) if len(ev.points[1]) else 1.0
+    pending = list(cut)
+    while pending:  # breadth first over the tree of segments, from the largest
+        step = next(((a, b) for a, b in pending if (chained[seg_of[a]] is None) != (chained[seg_of[b]] is None)), None)
+        if step is None:
+            break
+        pending.remove(step)
+        a, b = step if chained[seg_of[step[0]]] is not None else step[::-1]
+        r, t = seg_of[a], seg_of[b]
+        between = [(by_name[x], by_name[y]) for x, y in verified if {seg_of.get(x), seg_of.get(y)} == {r, t}]
+        window = [(i, j) for i, j in between if tree.near(ev.names[i], ev.names[j])]
+        T = _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of, r,
+                                extent_points, opts)
+        if T is None:  # the other way round: the parent's frames placed on the child's points
+            T = _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of,
+                                    t, extent_points, opts)
+            T = None if T is None else np.linalg.inv(T)
+        if T is not None:
+            chained[t] = chained[r] @ T
+        elif _contradicted_share(ev.table, set(segments[t]), opts) < opts.image_contradicted:
+            chained[t] = chained[r]
+        else:
+            chained[t] = None
+            pending = [e for e in pending if seg_of[e[0]] != t and seg_of[e[1]] != t]
+    return group_segments(segments, chained, ev, opts, tree.near)
 
 
 def _contradicted_share(table: pd.DataFrame, inside: set[str], opts: RegistrationOptions) -> float:

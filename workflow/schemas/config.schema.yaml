@@ -237,6 +237,13 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.8
+      order_free:
+        description: >
+          without capture order (order none), form image groups on a maximum spanning tree of
+          the strong verified pairs (by inliers) as on a sequence: cut where the model
+          contradicts a tree edge, corrections across the cuts; false: one group, no verdict
+        type: boolean
+        default: true
       order_window:
         description: >
           capture order from the names: an image's strongest verified partners (by inliers)
