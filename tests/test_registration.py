@@ -447,3 +447,21 @@ def test_without_capture_order_the_spanning_tree_finds_the_hand_built_fold(tmp_p
     assert len(verdict.groups) == (2 if folded else 1)
     off = judge(database, rec, replace(options, order_free=False), order=CaptureOrder("none"))
     assert len(off.groups) == 1 and not off.images.misregistered.any()
+
+
+def test_one_wrong_frame_in_a_correct_ring_is_the_only_one_blamed(tmp_path):
+    """A lone frame placed wrong cuts the sequence twice; the segments before and after it are
+    joined directly by the neighbour pair between them that the model places right (18
+    inliers: the hand-built ring's frames two apart, hence min_inliers 15), so only the
+    wrong frame is suspected, with and without capture order."""
+    from dataclasses import replace
+
+    from semval.registration.order import CaptureOrder
+    from semval.registration.verdict import RegistrationOptions, judge
+
+    database, rec = _hand_fold(tmp_path, {5})
+    options = replace(RegistrationOptions.from_config(), min_inliers=15)
+    for order in (None, CaptureOrder("none")):
+        verdict = judge(database, rec, options, order=order)
+        table = verdict.images.set_index("image_name")
+        assert {int(name[6:10]) for name in table.index[table.misregistered]} == {5}

@@ -374,20 +374,21 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     or (loop closure) when they agree in rotation and a verified pair between two segments
     that are not backbone neighbours (``near``: within sequence_window along the backbone) is
     consistent with the model: chained translations drift over several junctions, rotations
-    much less. Segments joined by a neighbour pair are related by their junction's own
-    correction, which has no drift to forgive: a pair consistent with the model there is the
-    fold's doppelganger pair (a fold satisfies those by definition), not a loop closure."""
+    much less. Segments joined by neighbour pairs are related by their junction's own
+    correction, which has no drift to forgive: a pair consistent with the model there but not
+    a neighbour is the fold's doppelganger pair (a fold satisfies those by definition), not a
+    loop closure; neighbour pairs the model places right, though, join them directly."""
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     extent = robust_extent(np.stack([ev.poses[n].centre for seg in segments for n in seg]))
-    consistent, adjacent = set(), set()
+    consistent, near_mass = set(), {}  # near_mass: segment pair -> [consistent, contradicted] inliers
     for r in ev.table.itertuples():
         a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)
         if r.inliers >= opts.min_inliers and a is not None and b is not None and a != b:
             if near(r.image_name1, r.image_name2):
-                adjacent.add((min(a, b), max(a, b)))
+                near_mass.setdefault((min(a, b), max(a, b)), [0, 0])[int(r.contradicted)] += r.inliers
             elif not r.contradicted:
                 consistent.add((min(a, b), max(a, b)))
-    consistent -= adjacent
+    consistent -= set(near_mass)
     parent = list(range(len(segments)))
 
     def find(x):
@@ -395,6 +396,13 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
             parent[x] = parent[parent[x]]
             x = parent[x]
         return x
+
+    # Neighbour pairs the model places right, outweighing those it contradicts, join two
+    # segments directly: a lone wrong frame cuts the sequence twice, and the segments on
+    # either side of it agree with each other whatever the corrections chained through it say.
+    for (a, b), (agreeing, contradicting) in near_mass.items():
+        if agreeing > contradicting:
+            parent[find(b)] = find(a)
 
     for s_ in range(len(segments)):
         for r_ in range(s_):
