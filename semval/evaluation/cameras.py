@@ -87,13 +87,18 @@ def gt_alignment(run: pd.DataFrame, truth: pd.DataFrame, threshold: float) -> Al
     """gt_from_run over the images' centres (``camera_poses`` rows of the same images). Centres
     on a line leave the rotation about it free (the similarity cannot be estimated), so there
     the points four thresholds ahead of each camera along its optical axis are added, at the
-    scale the centres' spreads give: the viewing directions fix that rotation."""
+    run's scale (the median ratio of each camera's distance to its nearest GT neighbour, in
+    the run and in GT: a fold moves whole stretches, not neighbours): the viewing directions
+    fix that rotation."""
     src, tgt = np.stack(run["centre"].to_numpy()), np.stack(truth["centre"].to_numpy())
     if not _collinear(tgt):
         return align_to(src, tgt, threshold)
-    spread = [np.linalg.svd(c - np.median(c, axis=0), compute_uv=False)[0] for c in (src, tgt)]
+    gt_distance = np.linalg.norm(tgt[:, None] - tgt[None], axis=2)
+    np.fill_diagonal(gt_distance, np.inf)
+    nearest = np.argmin(gt_distance, axis=1)
+    ratio = np.linalg.norm(src - src[nearest], axis=1) / np.maximum(gt_distance[np.arange(len(tgt)), nearest], 1e-12)
     ahead = 4 * threshold
-    src_views = src + ahead * spread[0] / max(spread[1], 1e-12) * np.stack(run["view"].to_numpy())
+    src_views = src + ahead * float(np.median(ratio)) * np.stack(run["view"].to_numpy())
     tgt_views = tgt + ahead * np.stack(truth["view"].to_numpy())
     alignment = align_to(np.concatenate([src, src_views]), np.concatenate([tgt, tgt_views]), threshold)
     if alignment is not None:

@@ -55,6 +55,7 @@ class RegistrationOptions:
     ordered_fraction: float  # names are in capture order when this share of consecutive pairs is verified
     group_tolerance: float  # segments are one group when their correction moves centres less (x extent)
     group_rotation_deg: float  # ... and rotates them less
+    loop_tolerance: float  # a loop closure joins segments whose corrections move centres less (x extent)
     sequence_window: int  # frames this close in capture order are taken as true neighbours
     min_correspondences: int  # 3D-3D correspondences needed to estimate a correction
     sim3_tolerance: float  # RANSAC threshold of a correction, fraction of the point extent
@@ -373,11 +374,14 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     (centres within group_tolerance x the camera extent, rotation within group_rotation_deg),
     or (loop closure) when they agree in rotation and a verified pair between two segments
     that are not backbone neighbours (``near``: within sequence_window along the backbone) is
-    consistent with the model: chained translations drift over several junctions, rotations
-    much less. Segments joined by neighbour pairs are related by their junction's own
-    correction, which has no drift to forgive: a pair consistent with the model there but not
-    a neighbour is the fold's doppelganger pair (a fold satisfies those by definition), not a
-    loop closure; neighbour pairs the model places right, though, join them directly."""
+    consistent with the model and the corrections move one relative to the other by less than
+    loop_tolerance of the extent: chained translations drift over several junctions, rotations
+    much less, but a street folded along its walk is a shift by whole repeats of its facades,
+    whose doppelganger pairs between non-neighbour segments look like loop closures. Segments
+    joined by neighbour pairs are related by their junction's own correction, which has no
+    drift to forgive: a pair consistent with the model there but not a neighbour is the fold's
+    doppelganger pair (a fold satisfies those by definition), not a loop closure; neighbour
+    pairs the model places right, though, join them directly."""
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     extent = robust_extent(np.stack([ev.poses[n].centre for seg in segments for n in seg]))
     consistent, near_mass = set(), {}  # near_mass: segment pair -> [consistent, contradicted] inliers
@@ -414,7 +418,8 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
                 continue
             cs = np.stack([ev.poses[n].centre for n in segments[s_]])
             moved = np.linalg.norm(_apply(D, cs) - cs, axis=1).max()
-            if moved < opts.group_tolerance * max(extent, 1e-12) or (r_, s_) in consistent:
+            closes_loop = (r_, s_) in consistent and moved < opts.loop_tolerance * max(extent, 1e-12)
+            if moved < opts.group_tolerance * max(extent, 1e-12) or closes_loop:
                 parent[find(s_)] = find(r_)
     gid_of_root = {root: g for g, root in enumerate(sorted({find(x) for x in range(len(segments))}))}
     groups: dict[int, dict] = {}

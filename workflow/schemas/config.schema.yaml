@@ -291,6 +291,17 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 10.0
+      loop_tolerance:
+        description: >
+          a verified pair consistent with the model between two segments that are not
+          sequence neighbours (a loop closure) joins them only when their corrections move
+          camera centres less than this fraction of the robust camera extent: chained
+          corrections drift over many junctions, but a street folded along its walk is shifted
+          by whole repeats of its facades (on the synthetic street collapsed onto one repeat,
+          0.77 of the extent), and its doppelganger pairs look like loop closures
+        type: number
+        exclusiveMinimum: 0
+        default: 0.3
       min_correspondences:
         description: 3D-3D correspondences (or PnP inliers) needed to estimate a correction
         type: integer
