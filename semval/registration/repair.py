@@ -2,13 +2,16 @@
 
 The verdict (:func:`semval.registration.verdict.judge`) gives mutually consistent image groups and,
 for each, a correction (similarity, reference frame from group frame) estimated from the
-frames that are neighbours in capture order across the group boundary. Moving every group
+frames that are neighbours across the group boundary (in capture order, or along the
+spanning tree of a collection). Moving every group
 by its correction gives the corrected hypothesis; every verified pair of the database is
 checked against it with the verdict's epipolar test, and the pairs it contradicts (agree <
 ``min_agree``: the doppelganger pairs, which the fold satisfied) are deleted from a copy of
 the database. The run is then mapped again with the same mapper and seed
 (:func:`semval.sfm.mapping.reconstruct`). A run with a single group is not touched (no re-mapping:
-the repaired run is a copy of the raw model and says so), so a correct model cannot be harmed.
+the repaired run is a copy of the raw model and says so), so a correct model cannot be harmed;
+and a re-mapped run is kept only when the same verdict, on the same database, trusts more of
+its images than of the raw run's (:func:`repair_verdict`), so a repair never makes a run worse.
 """
 
 from __future__ import annotations
