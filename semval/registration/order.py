@@ -127,15 +127,15 @@ def consecutive_share(strong: pd.DataFrame, count: int) -> float:
     return float(((strong["b"] - strong["a"]) == 1).sum() / (count - 1))
 
 
-def neighbour_statistic(partners: list[np.ndarray], position: np.ndarray, window: int) -> float:
-    """Share of the images' strongest partners that lie within ``window`` of them, with the
-    names at ``position`` (position[k]: where image k stands in the name order)."""
-    near = total = 0
-    for k, strongest in enumerate(partners):
-        if len(strongest):
-            near += int((np.abs(position[strongest] - position[k]) <= window).sum())
-            total += len(strongest)
-    return near / total if total else 0.0
+def neighbour_statistic(partners: np.ndarray, position: np.ndarray, window: int) -> float:
+    """Share of the images' strongest partners (row k: image k's, -1 padded) that lie within
+    ``window`` of them, with the names at ``position`` (position[k]: image k's place in the
+    name order)."""
+    known = partners >= 0
+    if not known.any():
+        return 0.0
+    gaps = np.abs(position[np.where(known, partners, 0)] - position[:, None])
+    return float(((gaps <= window) & known).sum() / known.sum())
 
 
 def names_evidence(strong: pd.DataFrame, count: int, opts: OrderOptions) -> dict:
@@ -144,9 +144,9 @@ def names_evidence(strong: pd.DataFrame, count: int, opts: OrderOptions) -> dict
     both = pd.concat([strong.rename(columns={"a": "k", "b": "j"}), strong.rename(columns={"b": "k", "a": "j"})])
     both = both.sort_values(["k", "inliers", "j"], ascending=[True, False, True], kind="stable")
     top = both.groupby("k").head(opts.order_partners)
-    partners = [np.zeros(0, dtype=int)] * count
-    for k, group in top.groupby("k"):
-        partners[int(k)] = group["j"].to_numpy()
+    partners = np.full((count, opts.order_partners), -1, dtype=np.int64)
+    rank = top.groupby("k").cumcount().to_numpy()
+    partners[top["k"].to_numpy(), rank] = top["j"].to_numpy()
     observed = neighbour_statistic(partners, np.arange(count), opts.order_window)
     rng = np.random.default_rng(0)
     shuffled = np.array([neighbour_statistic(partners, rng.permutation(count), opts.order_window)
