@@ -2,7 +2,8 @@
 (``../shared/data/duplicate-structure``: books, cereal, oats), in capture order and as an
 unordered collection (the same photos under shuffled names, their EXIF removed), and the
 correct real scenes where the verdict must do no harm (Strecha herzjesu-p8 and fountain-p11
-with GT cameras, Sceaux castle, every 4th frame of CamVid 0016E5 matched sequentially).
+with GT cameras, Sceaux castle, every 4th frame of CamVid 0016E5 matched sequentially, and
+all its 101 frames: the verdict's cost beside the mapping's at 100 images).
 
 The duplicate-structure sets have no GT cameras; each was taken in one pass, so the known
 layout is the capture order itself: a correct model places each photo beside its neighbours
@@ -46,6 +47,7 @@ SETS = {
     "fountain": ("strecha-fountain-p11/images", {"camera_model": "PINHOLE"}, "strecha-fountain-p11/gt_dense_cameras", 1),
     "sceaux": ("sceaux-castle/images", {}, None, 1),
     "camvid": ("camvid-0016E5/images", {"max_image_size": 480, "matching": "sequential"}, None, 4),
+    "camvid101": ("camvid-0016E5/images", {"max_image_size": 480, "matching": "sequential"}, None, 1),
 }
 THRESHOLD = 0.05
 REGISTRATION = RegistrationOptions.from_config()
