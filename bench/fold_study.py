@@ -136,6 +136,8 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--out", type=Path, default=Path("bench/out/fold_study.json"))
+    parser.add_argument("--order-free", action="store_true",
+                        help="judge runs without capture order on the spanning tree (registration.order_free)")
     parser.add_argument("--unordered", action="store_true",
                         help="name the photos in a seeded shuffle (synthetic.unordered): a collection without capture order")
     parser.add_argument("--layout", choices=["square", "street"], default="square",
@@ -144,6 +146,8 @@ def main() -> None:
     parser.add_argument("--sensitivity", action="store_true",
                         help="also re-judge every raw run with each registration threshold varied")
     args = parser.parse_args()
+    global REGISTRATION
+    REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
     global SENSITIVITY
     SENSITIVITY = args.sensitivity
     rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,

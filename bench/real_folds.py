@@ -24,6 +24,7 @@ import argparse
 import json
 import shutil
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -159,7 +160,11 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/semval-real-folds"))
     parser.add_argument("--fresh", action="store_true")
+    parser.add_argument("--order-free", action="store_true",
+                        help="judge runs without capture order on the spanning tree (registration.order_free)")
     args = parser.parse_args()
+    global REGISTRATION
+    REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
     if not SHARED.is_dir():
         raise SystemExit(f"{SHARED}: the shared data sets are not there (../shared beside the project)")
     rows = []

@@ -241,9 +241,13 @@ properties:
         description: >
           without capture order (order none), form image groups on a maximum spanning tree of
           the strong verified pairs (by inliers) as on a sequence: cut where the model
-          contradicts a tree edge, corrections across the cuts; false: one group, no verdict
+          contradicts a tree edge, corrections across the cuts. Off by default: on shuffled
+          synthetic squares its pooled precision was 0.73 and recall 0.41, and one repaired run
+          came out worse than its raw one (0.64 -> 0.50 of the cameras within) while the
+          keep-or-reject check kept it; on the shuffled real sets it found cereal's fold and did
+          no harm (README, Folds). false: one group, no verdict
         type: boolean
-        default: true
+        default: false
       order_window:
         description: >
           capture order from the names: an image's strongest verified partners (by inliers)
