@@ -264,6 +264,27 @@ def chain_corrections(segments: list[list[str]], reg: list[str], ev: Evidence,
     return chained
 
 
+class DisjointSets:
+    """Union-find over hashable items (path halving): ``union(a, b)`` puts a's set under b's root."""
+
+    def __init__(self, items):
+        self.parent = {x: x for x in items}
+
+    def find(self, x):
+        while self.parent[x] != x:
+            self.parent[x] = self.parent[self.parent[x]]
+            x = self.parent[x]
+        return x
+
+    def union(self, a, b) -> bool:
+        """Join a's set to b's; False when they were one set already."""
+        ra, rb = self.find(a), self.find(b)
+        if ra == rb:
+            return False
+        self.parent[ra] = rb
+        return True
+
+
 class Backbone:
     """The order-free stand-in for capture order: a maximum spanning tree of the strong pairs
     between registered images, by inliers (ties in database order). Its edges are taken as
@@ -271,23 +292,12 @@ class Backbone:
     are its neighbours in capture order in every ordered set here (README, Folds)."""
 
     def __init__(self, reg: list[str], ev: Evidence, opts: RegistrationOptions):
-        index = {n: k for k, n in enumerate(reg)}
+        registered = set(reg)
         strong = [(r.inliers, k, r.image_name1, r.image_name2) for k, r in enumerate(ev.table.itertuples())
-                  if r.inliers >= opts.min_inliers and r.image_name1 in index and r.image_name2 in index]
-        parent = list(range(len(reg)))
-
-        def find(x):
-            while parent[x] != x:
-                parent[x] = parent[parent[x]]
-                x = parent[x]
-            return x
-
-        self.edges: list[tuple[str, str]] = []
-        for _, _, a, b in sorted(strong, key=lambda e: (-e[0], e[1])):
-            ra, rb = find(index[a]), find(index[b])
-            if ra != rb:
-                parent[ra] = rb
-                self.edges.append((a, b))
+                  if r.inliers >= opts.min_inliers and r.image_name1 in registered and r.image_name2 in registered]
+        sets = DisjointSets(reg)
+        self.edges: list[tuple[str, str]] = [(a, b) for _, _, a, b in sorted(strong, key=lambda e: (-e[0], e[1]))
+                                             if sets.union(a, b)]
         self.neighbours: dict[str, list[str]] = {n: [] for n in reg}
         for a, b in self.edges:
             self.neighbours[a].append(b)
@@ -314,22 +324,17 @@ def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict
     tree = Backbone(reg, ev, opts)
     contradicted = {frozenset((r.image_name1, r.image_name2)) for r in ev.table.itertuples() if r.contradicted}
     cut = [(a, b) for a, b in tree.edges if frozenset((a, b)) in contradicted]
-    parent = {n: n for n in reg}
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
-
+    sets = DisjointSets(reg)
     for a, b in tree.edges:
         if frozenset((a, b)) not in contradicted:
-            parent[find(a)] = find(b)
-    roots = sorted({find(n) for n in reg}, key=lambda r: (-sum(find(n) == r for n in reg), r))
+            sets.union(a, b)
+    root_of = {n: sets.find(n) for n in reg}
+    sizes = pd.Series(root_of).value_counts()
+    roots = sorted(sizes.index, key=lambda r: (-sizes[r], r))
     seg_index = {root: k for k, root in enumerate(roots)}
     segments: list[list[str]] = [[] for _ in roots]
     for n in reg:
-        segments[seg_index[find(n)]].append(n)
+        segments[seg_index[root_of[n]]].append(n)
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     chained: list[np.ndarray | None] = [None] * len(segments)
     chained[0] = np.eye(4)
@@ -393,20 +398,15 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
             elif not r.contradicted:
                 consistent.add((min(a, b), max(a, b)))
     consistent -= set(near_mass)
-    parent = list(range(len(segments)))
-
-    def find(x):
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        return x
+    sets = DisjointSets(range(len(segments)))
+    find = sets.find
 
     # Neighbour pairs the model places right, outweighing those it contradicts, join two
     # segments directly: a lone wrong frame cuts the sequence twice, and the segments on
     # either side of it agree with each other whatever the corrections chained through it say.
     for (a, b), (agreeing, contradicting) in near_mass.items():
         if agreeing > contradicting:
-            parent[find(b)] = find(a)
+            sets.union(b, a)
 
     for s_ in range(len(segments)):
         for r_ in range(s_):
@@ -420,7 +420,7 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
             moved = np.linalg.norm(_apply(D, cs) - cs, axis=1).max()
             closes_loop = (r_, s_) in consistent and moved < opts.loop_tolerance * max(extent, 1e-12)
             if moved < opts.group_tolerance * max(extent, 1e-12) or closes_loop:
-                parent[find(s_)] = find(r_)
+                sets.union(s_, r_)
     gid_of_root = {root: g for g, root in enumerate(sorted({find(x) for x in range(len(segments))}))}
     groups: dict[int, dict] = {}
     for s_, seg in enumerate(segments):
