@@ -19,6 +19,7 @@ dependencies:
       - pandas==3.1.1
       - pyarrow==26.0.1
       - matplotlib==3.11.2
+      - pillow==13.0.0
       - PyYAML==6.0.4
       - jsonschema==4.26.0
       - tqdm==4.70.1
