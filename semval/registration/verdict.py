@@ -145,6 +145,11 @@ class Evidence:
     def by_name(self) -> dict[str, int]:
         return {n: i for i, n in self.names.items()}
 
+    @property
+    def contradicted(self) -> set[frozenset[str]]:
+        """The contradicted pairs as unordered name pairs."""
+        return {frozenset((r.image_name1, r.image_name2)) for r in self.table.itertuples() if r.contradicted}
+
     def verified(self, opts: RegistrationOptions) -> list[tuple[str, str]]:
         """Strong pairs as name tuples, in database order: a set's order follows the hash seed,
         and the order of the pairs is the order of a junction's correspondences, which moves
@@ -213,15 +218,14 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
 def sequence_segments(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> tuple[list[list[str]], dict]:
     """Registered frames in capture order cut where a consecutive pair is contradicted, and
     each frame's step from the previous one in units of the median step (``sequence_score``)."""
-    by_name = ev.by_name
-    contradicted = {frozenset((r.image_name1, r.image_name2)) for r in ev.table.itertuples() if r.contradicted}
+    contradicted = ev.contradicted
     steps = [np.linalg.norm(ev.poses[a].centre - ev.poses[b].centre) for a, b in zip(reg, reg[1:])]
     step = max(float(np.median(steps)) if steps else 0.0, 1e-12)
     segments: list[list[str]] = [[reg[0]]]
     link_far = {}
     for (a, b), length in zip(zip(reg, reg[1:]), steps):
         link_far[b] = length / step
-        if frozenset((a, b)) in contradicted and a in by_name and b in by_name:
+        if frozenset((a, b)) in contradicted:
             segments.append([])
         segments[-1].append(b)
     return segments, link_far
@@ -238,10 +242,9 @@ def chain_corrections(segments: list[list[str]], reg: list[str], ev: Evidence,
     inlier mass of its verified pairs to other frames contradicts the model; otherwise the
     cut is taken as a spurious contradiction.
     """
-    by_name, verified = ev.by_name, ev.verified(opts)
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     pos = {n: k for k, n in enumerate(reg)}
-    extent_points = robust_extent(ev.points[1]) if len(ev.points[1]) else 1.0
+    correction = _Junctions(ev, seg_of, lambda x, y: abs(pos[x] - pos[y]) <= opts.sequence_window, opts)
     chained: list[np.ndarray | None] = [np.eye(4)]
     for t in range(1, len(segments)):
         T_t = None
@@ -251,10 +254,7 @@ def chain_corrections(segments: list[list[str]], reg: list[str], ev: Evidence,
                 break
             if chained[r] is None:
                 continue
-            between = [(by_name[x], by_name[y]) for x, y in verified if {seg_of.get(x), seg_of.get(y)} == {r, t}]
-            window = [(i, j) for i, j in between if abs(pos[ev.names[i]] - pos[ev.names[j]]) <= opts.sequence_window]
-            T = _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of,
-                                    r, extent_points, opts)
+            T = correction(r, t)
             if T is not None:
                 T_t = chained[r] @ T
                 break
@@ -262,6 +262,27 @@ def chain_corrections(segments: list[list[str]], reg: list[str], ev: Evidence,
             T_t = chained[t - 1]
         chained.append(T_t)
     return chained
+
+
+class _Junctions:
+    """The correction across a cut between two segments (``seg_of``: image -> segment), from the
+    verified pairs between them; the pairs ``near`` each other along the backbone straddle the
+    cut (the window), all of them refine the estimate."""
+
+    def __init__(self, ev: Evidence, seg_of: dict[str, int], near: Callable[[str, str], bool],
+                 opts: RegistrationOptions):
+        self.ev, self.seg_of, self.near, self.opts = ev, seg_of, near, opts
+        self.verified, self.by_name = ev.verified(opts), ev.by_name
+        self.extent_points = robust_extent(ev.points[1]) if len(ev.points[1]) else 1.0
+
+    def __call__(self, r: int, t: int) -> np.ndarray | None:
+        """ref_from_group similarity mapping segment t into segment r's frame, or None."""
+        ev, seg_of = self.ev, self.seg_of
+        between = [(self.by_name[x], self.by_name[y]) for x, y in self.verified
+                   if {seg_of.get(x), seg_of.get(y)} == {r, t}]
+        window = [(i, j) for i, j in between if self.near(ev.names[i], ev.names[j])]
+        return _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of, r,
+                                   self.extent_points, self.opts)
 
 
 class DisjointSets:
@@ -322,7 +343,7 @@ def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict
     (``Backbone.near``) maps the child segment into its parent's frame, chained from the
     largest segment; segments whose chained corrections agree are one group."""
     tree = Backbone(reg, ev, opts)
-    contradicted = {frozenset((r.image_name1, r.image_name2)) for r in ev.table.itertuples() if r.contradicted}
+    contradicted = ev.contradicted
     cut = [(a, b) for a, b in tree.edges if frozenset((a, b)) in contradicted]
     sets = DisjointSets(reg)
     for a, b in tree.edges:
@@ -338,8 +359,7 @@ def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     chained: list[np.ndarray | None] = [None] * len(segments)
     chained[0] = np.eye(4)
-    by_name, verified = ev.by_name, ev.verified(opts)
-    extent_points = robust_extent(ev.points[1]) if len(ev.points[1]) else 1.0
+    correction = _Junctions(ev, seg_of, tree.near, opts)
     pending = list(cut)
     while pending:  # breadth first over the tree of segments, from the largest
         step = next(((a, b) for a, b in pending if (chained[seg_of[a]] is None) != (chained[seg_of[b]] is None)), None)
@@ -348,13 +368,9 @@ def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict
         pending.remove(step)
         a, b = step if chained[seg_of[step[0]]] is not None else step[::-1]
         r, t = seg_of[a], seg_of[b]
-        between = [(by_name[x], by_name[y]) for x, y in verified if {seg_of.get(x), seg_of.get(y)} == {r, t}]
-        window = [(i, j) for i, j in between if tree.near(ev.names[i], ev.names[j])]
-        T = _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of, r,
-                                extent_points, opts)
+        T = correction(r, t)
         if T is None:  # the other way round: the parent's frames placed on the child's points
-            T = _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of,
-                                    t, extent_points, opts)
+            T = correction(t, r)
             T = None if T is None else np.linalg.inv(T)
         if T is not None:
             chained[t] = chained[r] @ T
