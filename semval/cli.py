@@ -104,11 +104,10 @@ def cmd_compare(args) -> None:
 
 
 def cmd_capture_order(args) -> None:
-    from semval.registration.order import capture_order_stage
-    from semval.registration.verdict import RegistrationOptions, order_options
+    from semval.registration.order import OrderOptions, capture_order_stage
 
     capture_order_stage(args.scene, args.source, args.matching, args.order, args.database, args.images, args.output,
-                        order_options(RegistrationOptions.from_config(_json(args.options))))
+                        OrderOptions.from_config(_json(args.options)))
 
 
 def cmd_registration(args) -> None:

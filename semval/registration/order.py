@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from semval import logger
+from semval.config import options_from_config
 from semval.io import InputError, write_text
 from semval.sfm.database import verified_pair_counts
 
@@ -48,6 +49,11 @@ class OrderOptions:
     order_partners: int
     order_permutations: int
     order_significance: float
+
+    @classmethod
+    def from_config(cls, block: dict | None = None) -> OrderOptions:
+        """From the ``registration:`` block (the keys it reads; the schema's defaults for the rest)."""
+        return options_from_config(cls, "registration", block)
 
 
 @dataclass

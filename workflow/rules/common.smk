@@ -1,5 +1,6 @@
 # Helpers shared by the rules: scenes, runs, the Python that runs the stages, resources.
 
+import dataclasses
 import functools
 import json
 import os
@@ -10,6 +11,7 @@ from pathlib import Path
 from snakemake_interface_executor_plugins.settings import DeploymentMethod
 
 from semval.io import source_fingerprint, source_files
+from semval.registration.order import OrderOptions
 from semval.sfm.ingest import image_count_hint
 from semval.sfm.mapping import run_id
 
@@ -184,9 +186,11 @@ def feature_chunks(wildcards):
             for i in range(planned_feature_chunks(wildcards.scene))]
 
 
-def block_json(name):
-    """A config block as JSON for a stage's --options (defaults filled by the schema)."""
-    return json.dumps(config[name], sort_keys=True)
+def block_json(name, keys=None):
+    """A config block as JSON for a stage's --options (defaults filled by the schema); with
+    ``keys``, only those settings, so that no other key of the block reruns the stage."""
+    block = config[name] if keys is None else {key: config[name][key] for key in keys}
+    return json.dumps(block, sort_keys=True)
 
 
 def scored_ground_truth(wildcards):

@@ -2,6 +2,10 @@
 # runs.repair, the repaired run {run}-repaired mapped without the pairs the verdict blames.
 
 
+# the registration keys the capture order reads (semval.registration.order.OrderOptions)
+ORDER_KEYS = [field.name for field in dataclasses.fields(OrderOptions)]
+
+
 rule capture_order:
     input:
         database=rules.features.output.database,
@@ -13,7 +17,7 @@ rule capture_order:
         source=lambda wc: next(key for key in ("video", "synthetic", "images") if key in scene_config(wc.scene)),
         matching=lambda wc: scene_config(wc.scene)["matching"],
         order=lambda wc: scene_config(wc.scene)["order"],
-        options=block_json("registration"),
+        options=block_json("registration", ORDER_KEYS),
     log:
         "results/{scene}/logs/capture_order.log",
     benchmark:
