@@ -37,6 +37,7 @@ for line in GROUND_TRUTH_ERRORS.values():
 include: "workflow/rules/common.smk"
 include: "workflow/rules/sfm.smk"
 include: "workflow/rules/semantics.smk"
+include: "workflow/rules/meshing.smk"
 include: "workflow/rules/gating.smk"
 include: "workflow/rules/registration.smk"
 include: "workflow/rules/report.smk"

@@ -89,6 +89,16 @@ def cmd_score(args) -> None:
               EvaluationOptions.from_config(_json(args.options)), args.points)
 
 
+def cmd_mesh(args) -> None:
+    from semval.evaluation.options import EvaluationOptions
+    from semval.meshing.stage import MeshFiles, MeshingOptions, mesh_run
+
+    files = MeshFiles(args.model, args.observations, args.output_dir, args.table, args.ground_truth,
+                      args.ground_truth_mesh)
+    mesh_run(args.scene, args.run, files, MeshingOptions.from_config(_json(args.options)),
+             EvaluationOptions.from_config(_json(args.evaluation)).threshold_fraction)
+
+
 def cmd_points_all(args) -> None:
     from semval.report.point_cloud import points_all_stage
 
@@ -134,7 +144,7 @@ def cmd_statistics(args) -> None:
     from semval.report.run_statistics import run_statistics
 
     run_statistics(args.scene, args.run, args.model, args.result, args.output, args.stage_tables,
-                   args.gating, args.registration, args.scoring)
+                   args.gating, args.registration, args.scoring, args.mesh)
 
 
 def cmd_provenance(args) -> None:
@@ -275,6 +285,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--points", type=Path, required=True, help="gt_points.parquet: the raw points' GT verdict")
     p.add_argument("--options", default="{}", help=f"`evaluation:`, {block}")
 
+    p = stage("mesh", cmd_mesh, "Poisson and Delaunay meshes of the raw and validated points, scored")
+    p.add_argument("--scene", required=True)
+    p.add_argument("--run", required=True)
+    p.add_argument("--model", type=Path, required=True, help="the run's raw sparse/ model")
+    p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
+    p.add_argument("--ground-truth", type=Path, default=None, help="GT cameras (scenes with a GT mesh)")
+    p.add_argument("--ground-truth-mesh", type=Path, default=None, help="the GT mesh (PLY)")
+    p.add_argument("--output-dir", type=Path, required=True, help="mesh/: {stage}-{mesher}.ply")
+    p.add_argument("--table", type=Path, required=True, help="mesh.parquet")
+    p.add_argument("--options", default="{}", help=f"`meshing:`, {block}")
+    p.add_argument("--evaluation", default="{}", help=f"`evaluation:` (its threshold_fraction), {block}")
+
     p = stage("points-all", cmd_points_all, "points_all.ply: every raw point with its stage and GT fields")
     p.add_argument("--model", type=Path, required=True, help="the run's raw sparse/ model")
     p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
@@ -342,6 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gating", required=True, help="the run's mapping variant")
     p.add_argument("--registration", type=Path, required=True, help="the run's registration.parquet")
     p.add_argument("--scoring", type=Path, default=None, help="the run's GT scoring table")
+    p.add_argument("--mesh", type=Path, default=None, help="the run's mesh.parquet (meshing.enabled)")
     p.add_argument("stage_tables", type=Path, nargs="*", help="rows of the validated stages")
 
     p = stage("provenance", cmd_provenance, "software versions, model checksums, the resolved config")

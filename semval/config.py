@@ -22,14 +22,21 @@ from referencing.jsonschema import DRAFT202012
 
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "workflow" / "schemas"
 CONFIG_SCHEMA = SCHEMA_DIR / "config.schema.yaml"
+# libyaml's loader where PyYAML has it: every job reads the schema for its defaults, and the
+# pure-Python loader takes a third of a second for it.
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 SEGMENTATION_SCHEMA = SCHEMA_DIR / "segmentation.schema.yaml"
+
+
+def _load_yaml(path: Path):
+    return yaml.load(Path(path).read_text(), Loader=_LOADER)
 
 
 def _registry(schema_dir: Path) -> Registry:
     """The schema files beside the main one, so relative ``$ref``s resolve."""
     resources = []
     for path in schema_dir.glob("*.schema.yaml"):
-        contents = yaml.safe_load(path.read_text())
+        contents = _load_yaml(path)
         resources.append((path.name, Resource.from_contents(contents, default_specification=DRAFT202012)))
     return Registry().with_resources(resources)
 
@@ -43,7 +50,7 @@ def config_error(config: dict, schema_path: Path = CONFIG_SCHEMA) -> str | None:
     """One line naming the first (most relevant) violation of ``config``, or None: of the
     schema, then of the scene rules it cannot express."""
     schema_path = Path(schema_path)
-    schema = yaml.safe_load(schema_path.read_text())
+    schema = _load_yaml(schema_path)
     validator = jsonschema.Draft202012Validator(schema, registry=_registry(schema_path.parent))
     error = jsonschema.exceptions.best_match(validator.iter_errors(config))
     if error is None:
@@ -119,7 +126,7 @@ def _filling_validator(schema_path: Path) -> jsonschema.protocols.Validator:
         yield from check_properties(validator, properties, instance, schema)
 
     filling = jsonschema.validators.extend(base, {"properties": properties_with_defaults})
-    return filling(yaml.safe_load(schema_path.read_text()), registry=_registry(schema_path.parent))
+    return filling(_load_yaml(schema_path), registry=_registry(schema_path.parent))
 
 
 def with_defaults(config: Mapping[str, Any], schema_path: Path = CONFIG_SCHEMA) -> dict:
@@ -147,7 +154,7 @@ def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:
         filled = copy.deepcopy(values)
         _filling_validator(SEGMENTATION_SCHEMA).validate(filled)
         return filled
-    top = sorted(set(yaml.safe_load(CONFIG_SCHEMA.read_text())["properties"]) - {"scenes"})
+    top = sorted(set(_load_yaml(CONFIG_SCHEMA)["properties"]) - {"scenes"})
     if block not in top:  # the top-level blocks are the schema's own
         raise KeyError(f"no config block '{block}' (blocks: {', '.join([*top, 'scene', 'synthetic', 'segmentation'])})")
     return with_defaults({"scenes": {"scene": dict(_PLACEHOLDER_SCENE)}, block: values})[block]

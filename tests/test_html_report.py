@@ -16,6 +16,7 @@ from semval.config import block_defaults
 from semval.evaluation.compare import compare_scene
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import score_run
+from semval.meshing.stage import MeshFiles, MeshingOptions, mesh_run
 from semval.report.html import SECTIONS, build_report, ranking_summary
 from semval.statistics import rows_to_frame, statistics_row
 
@@ -72,6 +73,8 @@ def _scene(results):
             "threshold": 0.5}}))
         score_run("tiny", run, run_dir / "sparse", run_dir / "observations.parquet", scene / "gt",
                   run_dir / "scoring.parquet", EvaluationOptions.from_config())
+        mesh_run("tiny", run, MeshFiles(run_dir / "sparse", run_dir / "observations.parquet", run_dir / "mesh",
+                                        run_dir / "mesh.parquet"), MeshingOptions.from_config(), 0.05)
         fields = dict(scene="tiny", run=run, mapper=run.split("-")[0], seed=0)
         rows = [statistics_row(rec, stage="raw", gt_fraction_within=1.0 if swap is None else 0.8,
                                gt_median_centre_error=0.0, **fields)]
@@ -152,7 +155,7 @@ def test_report_renders_every_section(tmp_path, monkeypatch):
     assert all(base64.b64decode(data)[:4] == b"\x89PNG" for data in images)
     pngs = sorted(p.name for p in (results / "report" / "figures" / "tiny").glob("*.png"))
     assert pngs == ["classes.png", "funnel.png", "matches.png", "point_labels.png", "precision_recall.png",
-                    "segmentation.png", "topdown-global-seed0.png", "topdown-incremental-seed0.png",
+                    "segmentation.png", "surfaces.png", "topdown-global-seed0.png", "topdown-incremental-seed0.png",
                     "variability.png"]
     assert len(images) == len(pngs)
     assert "src='http" not in page and "<link" not in page  # self-contained
@@ -162,7 +165,7 @@ def test_report_renders_every_section(tmp_path, monkeypatch):
 
 def test_every_figure_has_a_legend_and_axis_labels_and_holds_its_cameras(tmp_path, monkeypatch):
     _, _, drawn = _built(tmp_path, monkeypatch)
-    assert len(drawn) == 9
+    assert len(drawn) == 10
     assert [(name, problems) for name, problems in drawn if problems] == []
 
 

@@ -115,6 +115,18 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tiny_workflow, tmp_path):
         assert {"image_name", "registered", "group", "misregistered", "verdict", "geometric_score", "sequence_score",
                 "semantic_score", "occlusion_score", "gt_centre_error", "gt_rotation_error_deg",
                 "gt_misregistered"} <= set(verdict.columns)
+        # the meshes of the raw and validated points, scored against the GT mesh and the rays
+        meshes = pd.read_parquet(run_dir / "mesh.parquet")
+        assert meshes[["stage", "mesher"]].values.tolist() == [
+            ["raw", "poisson"], ["raw", "delaunay"], ["validated", "poisson"], ["validated", "delaunay"]]
+        assert (meshes.fscore > 0.5).all() and (meshes.threshold == row.gt_threshold).all()
+        for stage in ("raw", "validated"):
+            for mesher in ("poisson", "delaunay"):
+                assert f"element face {int(meshes.set_index(['stage', 'mesher']).triangles[stage, mesher])}".encode() \
+                    in (run_dir / "mesh" / f"{stage}-{mesher}.ply").read_bytes()[:400]
+        assert row.delaunay_fscore == meshes.fscore.iloc[1]
+        assert table[table.stage == "validated"].poisson_fscore.iloc[0] == meshes.fscore.iloc[2]
+        assert pd.read_parquet(res / "noise" / "runs" / run / "mesh.parquet").empty
         repaired = res / "tiny" / "runs" / f"{run}-repaired"
         assert pd.read_parquet(repaired / "repair.parquet").empty
         assert json.loads((repaired / "reconstruction.json").read_text())["repair"].startswith("nothing to repair")

@@ -5,7 +5,7 @@ per run, a repaired run right after its base run) saying which runs are folded o
 many cameras are off, how many points are GT-erroneous before and after validation, and the
 ranking. Then, in order (each present even when its inputs are missing, with a line saying
 why): top-down views of every run, the stage funnel with what each validator does,
-segmentation samples and label histograms, GT scoring, run variability, the match matrix,
+segmentation samples and label histograms, GT scoring, the meshes, run variability, the match matrix,
 gating, the ranking's details. The full statistics tables are in ``statistics.html``.
 Figures are also written as PNG under ``figures/{scene}/``.
 
@@ -13,7 +13,8 @@ Files read, by the workflow's layout under ``results/`` (all inputs of the ``rep
 ``statistics.parquet``, ``report/provenance.json``, ``{scene}/database.db``,
 ``{scene}/class_fractions.parquet``, ``{scene}/images/``, ``{scene}/labels/``,
 ``{scene}/runs/{run}/{sparse/,observations.parquet,scoring.parquet,gt_points.parquet,
-registration.parquet,registration.json}``, ``{scene}/comparison/{pairs,ranking}.parquet``.
+registration.parquet,registration.json,mesh.parquet,mesh/}``, ``{scene}/synthetic/mesh.ply``,
+``{scene}/comparison/{pairs,ranking}.parquet``.
 """
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ from semval import logger
 from semval.io import write_text
 from semval.report.tables import format_number
 
-SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "variability", "matches",
-            "gating", "ranking")
+SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "surfaces", "variability",
+            "matches", "gating", "ranking")
 
 # Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
 GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "gt_fraction_within",
@@ -474,6 +475,9 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     else:
         parts.append(_note("this scene has no ground truth"))
 
+    heading("surfaces", "Surfaces: Poisson and Delaunay meshes of the raw and validated points")
+    parts.append(surfaces_html(files, out))
+
     heading("variability", "Run variability (each run aligned to each other run)")
     pairs = _read(files.dir / "comparison" / "pairs.parquet")
     if pairs is not None and len(pairs):
@@ -509,6 +513,38 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     else:
         parts.append(_note("no ranking"))
     parts.append("</section>")
+    return "\n".join(parts)
+
+
+def surfaces_html(files: SceneFiles, out: Path) -> str:
+    """The mesh table and the meshes seen from above (runs with a mesh.parquet)."""
+    from semval.meshing.stage import MESHER_METHODS
+    from semval.report import figures as fg
+    from semval.report import surfaces as sf
+    from semval.sfm.mapping import load_model
+
+    tables = {run: t for run in files.runs if (t := _read(files.run_dir(run) / "mesh.parquet")) is not None}
+    if not tables:
+        return _note("no meshes (meshing.enabled is off, or no run has a model)")
+    scores = pd.concat(tables.values(), ignore_index=True)
+    has_gt = scores["fscore"].notna().any()
+    parts = [_table_html(sf.mesh_table(scores), "Per run and stage: each mesher's F-score, precision and recall "
+                         "against the GT mesh (threshold: the GT camera threshold), median accuracy and "
+                         "completeness (m), the share of the mesh the validated rays cross, and its area"
+                         if has_gt else "Per run and stage: the share of each mesh the validated observation "
+                         "rays cross (surface in space a camera saw through), and its area")]
+    parts.append("<ul>" + "".join(f"<li><b>{name}</b>: {html.escape(text)}</li>" for name, text in MESHER_METHODS.items())
+                 + "</ul>")
+    surfaces, frames = {}, {}
+    for run in tables:
+        model = files.run_dir(run) / "sparse"
+        transform, frames[run] = sf.view_frame(load_model(model) if model.is_dir() else None,
+                                               files.alignment(run), files.verdicts.get(run))
+        surfaces[run] = sf.run_surfaces(files.run_dir(run), transform)
+    truth = sf.read_surface(files.dir / "synthetic" / "mesh.ply") if has_gt else None
+    figure = sf.surfaces_figure(surfaces, frames, scores, f"{files.dir.name}: meshes from above, coloured "
+                                "by height", truth)
+    parts.append(_img(fg.save_png(figure, out / "surfaces.png", dpi=80), "meshes seen from above"))
     return "\n".join(parts)
 
 

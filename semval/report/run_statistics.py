@@ -22,13 +22,14 @@ SCORING_COUNTS = {"flagged_points": "gt_flagged_points", "true_positives": "gt_t
 
 def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
                    stage_tables: list[Path], gating: str, registration: Path,
-                   scoring: Path | None = None) -> pd.DataFrame:
+                   scoring: Path | None = None, mesh: Path | None = None) -> pd.DataFrame:
     """The statistics stage: the run's ``raw`` row followed by the rows of the validated
     stages (``stage_tables``). Values of the run as a whole (mapping, the verdict's suspected
     mis-registered images, with ``scoring`` the GT camera errors, the observation table's
     figures) are on every row, so a filter on one stage loses nothing; ``scoring`` (the run's
     GT scoring table, scenes with ground truth) adds per stage the GT-erroneous points and
-    each validator's precision/recall with their counts."""
+    each validator's precision/recall with their counts; ``mesh`` (mesh.parquet) each mesher's
+    F-score, area and free-space share on the raw and validated rows."""
     from semval.sfm.mapping import load_model, read_run_result
 
     result = read_run_result(result_path)
@@ -49,6 +50,11 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
         by_stage = statistics_extra(scores)
         counts = scores.set_index("stage")[[c for c in SCORING_COUNTS if c in scores]]
         for stage, values in counts.rename(columns=SCORING_COUNTS).to_dict("index").items():
+            by_stage.setdefault(stage, {}).update(values)
+    if mesh is not None:
+        from semval.meshing.stage import mesh_statistics
+
+        for stage, values in mesh_statistics(mesh).items():
             by_stage.setdefault(stage, {}).update(values)
     raw = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
                          stage="raw", status=result.status)

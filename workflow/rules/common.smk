@@ -11,6 +11,7 @@ from pathlib import Path
 from snakemake_interface_executor_plugins.settings import DeploymentMethod
 
 from semval.io import source_fingerprint, source_files
+from semval.meshing import mesh_file_names
 from semval.registration.order import OrderOptions
 from semval.sfm.ingest import image_count_hint
 from semval.sfm.mapping import run_id
@@ -231,3 +232,20 @@ def source_inputs(paths):
 def scene_sources(wildcards):
     scene = scene_config(wildcards.scene)
     return [scene[key] for key in ("images", "video") if scene.get(key)]
+
+
+# The mesh rule's PLY outputs (workflow/rules/meshing.smk), one per stage and mesher.
+MESH_FILES = {name: f"results/{{scene}}/runs/{{run}}/mesh/{file}" for name, file in mesh_file_names().items()}
+
+
+def mesh_tables(scene):
+    """The scene's mesh.parquet files, or none with meshing.enabled off."""
+    return run_files(scene, "mesh.parquet") if config["meshing"]["enabled"] else []
+
+
+def mesh_ground_truth(wildcards):
+    """--ground-truth and --ground-truth-mesh where the scene has a GT mesh (synthetic scenes)."""
+    if not is_synthetic(wildcards.scene):
+        return ""
+    folder = f"results/{wildcards.scene}/synthetic"
+    return f"--ground-truth {folder}/gt_sparse --ground-truth-mesh {folder}/mesh.ply"

@@ -80,6 +80,10 @@ rule report:
         labels=expand("results/{scene}/labels", scene=SCENES),
         databases=expand("results/{scene}/database.db", scene=SCENES),
         capture_orders=expand("results/{scene}/capture_order.json", scene=SCENES),
+        meshes=[f for scene in SCENES for f in mesh_tables(scene)],
+        mesh_files=[f.format(scene=scene, run=run) for scene in SCENES for run in sorted(RUNS)
+                    for f in MESH_FILES.values()] if config["meshing"]["enabled"] else [],
+        synthetic=[f"results/{scene}/synthetic" for scene in SCENES if is_synthetic(scene)],
         gating=gated_files("gating.parquet"),
         gating_pairs=gated_files("gating_pairs.parquet"),
     output:

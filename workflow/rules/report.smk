@@ -8,10 +8,12 @@ rule statistics:
         stages=rules.validate.output.rows,
         registration=rules.registration.output.table,
         scoring=lambda wc: f"results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else [],
+        mesh=lambda wc: expand(rules.mesh.output.table, scene=wc.scene, run=wc.run) if config["meshing"]["enabled"] else [],
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
     params:
         scoring=lambda wc, input: f"--scoring {input.scoring}" if input.scoring else "",
+        mesh=lambda wc, input: f"--mesh {input.mesh}" if input.mesh else "",
         gating=lambda wc: RUNS[wc.run]["gating"],
     log:
         "results/{scene}/logs/statistics-{run}.log",
@@ -25,7 +27,7 @@ rule statistics:
         CONDA_ENV
     shell:
         "semval --log {log} statistics --scene {wildcards.scene:q} --run {wildcards.run}"
-        " --model {input.model} --result {input.result} --output {output} {params.scoring}"
+        " --model {input.model} --result {input.result} --output {output} {params.scoring} {params.mesh}"
         " --gating {params.gating} --registration {input.registration} {input.stages}"
 
 

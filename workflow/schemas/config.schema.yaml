@@ -379,6 +379,55 @@ properties:
         minimum: 0
         maximum: 1
         default: 0.01
+  meshing:
+    description: >
+      the `mesh` rule: a Poisson and a Delaunay surface of every run's raw and validated points
+      (runs/{run}/mesh/{stage}-{mesher}.ply), scored in runs/{run}/mesh.parquet against the
+      observation rays and, on synthetic scenes, the GT mesh (docs/meshing.md). Lengths are in
+      median point spacings of the stage's cloud, so one setting serves every scale
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      enabled:
+        description: mesh every run (adds the mesh rule and its table to the statistics and report)
+        type: boolean
+        default: true
+      normal_neighbours:
+        description: >
+          points each normal is fitted to (Poisson); every normal is turned to face the images
+          that observe its point
+        type: integer
+        minimum: 3
+        default: 20
+      poisson_cell_spacings:
+        description: >
+          width of Poisson's finest octree cell, in median point spacings (a width, not a depth:
+          a depth follows the bounding box, which one far outlier doubles)
+        type: number
+        exclusiveMinimum: 0
+        default: 2.0
+      poisson_trim_spacings:
+        description: >
+          Poisson closes a watertight surface over unseen space; its vertices farther than this
+          from every point (median point spacings) are cut
+        type: number
+        exclusiveMinimum: 0
+        default: 4.0
+      delaunay_max_edge_spacings:
+        description: >
+          Delaunay surface faces with an edge longer than this (median point spacings) are cut:
+          slivers across space no ray reached
+        type: number
+        exclusiveMinimum: 0
+        default: 25.0
+      samples:
+        description: >
+          surface samples per mesh (and of the GT mesh) for the GT scores; seeded, so a mesh
+          always gets the same score (50,000 put the F-score within about 0.005)
+        type: integer
+        minimum: 1000
+        default: 50000
   features:
     description: >
       feature extraction in `extract_features` jobs of one thread each (in parallel across
