@@ -90,7 +90,7 @@ def _normals(cells: Cells, faces: np.ndarray) -> np.ndarray:
 
 def _cast(scene, starts: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rays = np.concatenate([starts, directions], axis=1).astype(np.float32)
-    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    hit = scene.cast_rays(o3d.core.Tensor(rays), nthreads=1)
     return hit["t_hit"].numpy(), hit["primitive_ids"].numpy().astype(np.int64)
 
 
@@ -131,7 +131,7 @@ def votes(cells: Cells, starts: np.ndarray, end_vertex: np.ndarray) -> tuple[np.
         return free, matter
     ends = cells.vertices[end_vertex]
     crossings = scene.list_intersections(
-        o3d.core.Tensor(np.concatenate([starts, ends - starts], axis=1).astype(np.float32)))
+        o3d.core.Tensor(np.concatenate([starts, ends - starts], axis=1).astype(np.float32)), nthreads=1)
     before = crossings["t_hit"].numpy() < 1 - _END_MARGIN
     crossed = crossings["primitive_ids"].numpy().astype(np.int64)[before]
     np.add.at(free, cells.sides[crossed].reshape(-1), 1)

@@ -58,7 +58,7 @@ def raycasting_scene(mesh: o3d.geometry.TriangleMesh, origin: np.ndarray) -> o3d
 def _distance(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
     if not len(points):
         return np.zeros(0)
-    return scene.compute_distance(o3d.core.Tensor((points - origin).astype(np.float32))).numpy().astype(float)
+    return scene.compute_distance(o3d.core.Tensor((points - origin).astype(np.float32)), nthreads=1).numpy().astype(float)
 
 
 def seen_surface(mesh: o3d.geometry.TriangleMesh, cameras: pycolmap.Reconstruction, count: int) -> np.ndarray:
@@ -83,7 +83,7 @@ def seen_surface(mesh: o3d.geometry.TriangleMesh, cameras: pycolmap.Reconstructi
         towards = samples[candidate] - origin - centre
         distance = np.linalg.norm(towards, axis=1)
         rays = np.concatenate([np.broadcast_to(centre, towards.shape), towards / distance[:, None]], axis=1)
-        first = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy()
+        first = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)), nthreads=1)["t_hit"].numpy()
         seen[candidate[first >= distance * (1 - _END_MARGIN) - 1e-4]] = True
     return samples[seen]
 
@@ -114,7 +114,7 @@ def free_space_share(mesh: o3d.geometry.TriangleMesh, starts: np.ndarray, ends: 
     origin = np.median(ends, axis=0) if len(ends) else np.zeros(3)
     scene = raycasting_scene(mesh, origin)
     rays = np.concatenate([starts - origin, ends - starts], axis=1).astype(np.float32)
-    crossings = scene.list_intersections(o3d.core.Tensor(rays))
+    crossings = scene.list_intersections(o3d.core.Tensor(rays), nthreads=1)
     before = crossings["t_hit"].numpy() < 1 - _END_MARGIN
     crossed = np.unique(crossings["primitive_ids"].numpy()[before])
     return float(areas[crossed].sum() / areas.sum())

@@ -27,6 +27,7 @@ from semval.meshing.scoring import free_space_share, gt_scores, seen_surface, tr
 from semval.validation.occlusion import CameraCentres
 from semval.validation.ply import write_ply
 from semval.validation.points import effective_drop, point_codes
+from semval.validation.surfaces import single_threaded_open3d
 
 # mesh.parquet, one row per stage and mesher. GT columns are NaN without a GT mesh.
 MESH_COLUMNS: tuple[str, ...] = (
@@ -167,6 +168,19 @@ def write_mesh(mesh: o3d.geometry.TriangleMesh, path: Path, comment: str) -> Non
     write_ply(path, comment, vertex, face)
 
 
+def _meshes_and_scores(scene: str, run: str, clouds: dict[str, StageCloud], truth: GroundTruthSurface | None,
+                       files: MeshFiles, options: MeshingOptions) -> list[dict]:
+    rows = []
+    for stage, cloud in clouds.items():
+        for mesher, mesh in stage_meshes(cloud, options).items():
+            mesh.compute_vertex_normals()
+            write_mesh(mesh, files.output_dir / f"{stage}-{mesher}.ply",
+                       f"semval {scene}/{run} {stage} points, {mesher}: {MESHER_METHODS[mesher]}")
+            rows.append({"stage": stage, "mesher": mesher,
+                         **score_mesh(mesh, cloud, clouds["validated"], truth, options.samples)})
+    return rows
+
+
 def mesh_run(scene: str, run: str, files: MeshFiles, options: MeshingOptions,
              threshold_fraction: float) -> pd.DataFrame:
     """The mesh stage: every stage's meshes under ``files.output_dir``, their scores in ``files.table``."""
@@ -182,14 +196,10 @@ def mesh_run(scene: str, run: str, files: MeshFiles, options: MeshingOptions,
         centres = CameraCentres.from_reconstruction(rec)
         clouds = {stage: stage_cloud(obs, centres, stage) for stage in MESH_STAGES}
         truth = ground_truth_surface(rec, files, threshold_fraction, options.samples)
-        for stage, cloud in clouds.items():
-            for mesher, mesh in stage_meshes(cloud, options).items():
-                mesh.compute_vertex_normals()
-                write_mesh(mesh, files.output_dir / f"{stage}-{mesher}.ply",
-                           f"semval {scene}/{run} {stage} points, {mesher}: {MESHER_METHODS[mesher]}")
-                rows.append({"stage": stage, "mesher": mesher,
-                             **score_mesh(mesh, cloud, clouds["validated"], truth, options.samples)})
-    frame = pd.DataFrame(rows).reindex(columns=[c for c in MESH_COLUMNS if c not in ("scene", "run")])
+        with single_threaded_open3d():  # the rule's one thread; jobs run side by side
+            rows = _meshes_and_scores(scene, run, clouds, truth, files, options)
+    frame = pd.DataFrame(rows)
+    frame = frame.reindex(columns=[c for c in MESH_COLUMNS if c not in ("scene", "run")])
     frame.insert(0, "scene", scene)
     frame.insert(1, "run", run)
     write_table(frame, files.table)
