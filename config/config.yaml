@@ -14,3 +14,6 @@ scenes:
 runs:
   seeds: [0, 1]
   mappers: [incremental, global]
+# The demo meshes every run (off by default for its cost; docs/meshing.md).
+meshing:
+  enabled: true

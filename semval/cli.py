@@ -94,9 +94,15 @@ def cmd_mesh(args) -> None:
     from semval.meshing.stage import MeshFiles, MeshingOptions, mesh_run
 
     files = MeshFiles(args.model, args.observations, args.output_dir, args.table, args.ground_truth,
-                      args.ground_truth_mesh)
+                      args.ground_truth_mesh, args.fused)
     mesh_run(args.scene, args.run, files, MeshingOptions.from_config(_json(args.options)),
              EvaluationOptions.from_config(_json(args.evaluation)).threshold_fraction)
+
+
+def cmd_dense(args) -> None:
+    from semval.meshing.dense import DenseOptions, dense_run
+
+    dense_run(args.model, args.images, args.workspace, args.fused, DenseOptions.from_config(_json(args.options)))
 
 
 def cmd_points_all(args) -> None:
@@ -296,6 +302,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--table", type=Path, required=True, help="mesh.parquet")
     p.add_argument("--options", default="{}", help=f"`meshing:`, {block}")
     p.add_argument("--evaluation", default="{}", help=f"`evaluation:` (its threshold_fraction), {block}")
+    p.add_argument("--fused", type=Path, default=None, help="the dense rule's fused/ model (meshed as `fused`)")
+
+    p = stage("dense", cmd_dense, "dense MVS (needs CUDA): undistortion, PatchMatch stereo, fusion")
+    p.add_argument("--model", type=Path, required=True, help="the run's validated/ model")
+    p.add_argument("--images", type=Path, required=True, help="the scene's ingested images")
+    p.add_argument("--workspace", type=Path, required=True, help="dense/: undistorted images, depth maps")
+    p.add_argument("--fused", type=Path, required=True, help="fused/: the fused points as a COLMAP model")
+    p.add_argument("--options", default="{}", help=f"`dense:`, {block}")
 
     p = stage("points-all", cmd_points_all, "points_all.ply: every raw point with its stage and GT fields")
     p.add_argument("--model", type=Path, required=True, help="the run's raw sparse/ model")

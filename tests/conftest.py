@@ -61,9 +61,9 @@ def fresh_copy(tmp_path):
     return copy
 
 
-def write_config(tmp_path: Path, scenes: dict, runs: dict) -> Path:
+def write_config(tmp_path: Path, scenes: dict, runs: dict, **blocks) -> Path:
     path = tmp_path / "config.yaml"
-    path.write_text(yaml.safe_dump({"scenes": scenes, "runs": runs}))
+    path.write_text(yaml.safe_dump({"scenes": scenes, "runs": runs, **blocks}))
     return path
 
 
@@ -81,8 +81,8 @@ class FinishedWorkflow:
 
 @pytest.fixture(scope="session")
 def tiny_workflow(tmp_path_factory) -> FinishedWorkflow:
-    """The whole workflow run once on the tiny synthetic scene (both mappers, gated and not)
-    beside a scene of noise images that fails (tests read it; they never edit it)."""
+    """The whole workflow run once on the tiny synthetic scene (both mappers, gated and not,
+    meshed) beside a scene of noise images that fails (tests read it; they never edit it)."""
     import cv2
     import numpy as np
 
@@ -95,5 +95,6 @@ def tiny_workflow(tmp_path_factory) -> FinishedWorkflow:
     config = write_config(workdir, {"tiny": {"synthetic": TINY_SYNTHETIC, "max_image_size": 320,
                                              "segmentation": {"chunk_size": 5}},
                                     "noise": {"images": str(noise)}},
-                          {"seeds": [0], "mappers": ["incremental", "global"], "gating": ["none", "semantic"]})
+                          {"seeds": [0], "mappers": ["incremental", "global"], "gating": ["none", "semantic"]},
+                          meshing={"enabled": True})
     return FinishedWorkflow(workdir, config, run_snakemake(workdir, config))

@@ -15,11 +15,15 @@ default-resources:
   runtime: 30
   # slurm_account: "my_account"
   # slurm_partition: "compute"
-# Per-rule overrides, e.g. a GPU partition for segmentation:
+# Per-rule overrides, e.g. a GPU partition for segmentation, and for the dense rule (which
+# already asks for gpu=1, sent as --gpus=1; it runs only where pycolmap has CUDA, see
+# docs/meshing.md):
 # set-resources:
 #   segment:
 #     slurm_partition: "gpu"
 #     slurm_extra: "'--gres=gpu:1'"
+#   dense:
+#     slurm_partition: "gpu"
 # Outputs are written on the compute nodes; the shared filesystem may show them late.
 latency-wait: 60
 # A failed job is resubmitted once with twice the memory and time (the rules scale by attempt).

@@ -20,7 +20,7 @@ import pycolmap
 from semval import logger
 from semval.config import options_from_config
 from semval.io import write_table
-from semval.meshing import MESH_STAGES, mesh_file_names
+from semval.meshing import FUSED_STAGE, MESH_STAGES, mesh_file_names
 from semval.meshing.delaunay import carved_surface
 from semval.meshing.poisson import median_spacing, oriented_cloud, poisson_surface
 from semval.meshing.scoring import free_space_share, gt_scores, seen_surface, triangle_areas
@@ -67,6 +67,7 @@ class MeshFiles:
     table: Path  # mesh.parquet
     ground_truth: Path | None = None  # the GT cameras (COLMAP model)
     ground_truth_mesh: Path | None = None
+    fused: Path | None = None  # the dense rule's fused points as a COLMAP model (stage `fused`)
 
 
 @dataclass
@@ -97,6 +98,20 @@ def stage_cloud(obs: pd.DataFrame, centres: CameraCentres, stage: str) -> StageC
     xyz = kept[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
     first = np.unique(codes, return_index=True)[1]
     return StageCloud(xyz[first], centres.lookup(kept["image_id"].to_numpy()), codes)
+
+
+def model_cloud(rec: pycolmap.Reconstruction) -> StageCloud:
+    """The points of a model and their rays (each track element: image centre -> point)."""
+    ids = list(rec.points3D)
+    points = np.array([rec.points3D[i].xyz for i in ids]).reshape(-1, 3)
+    centre = {image_id: rec.image(image_id).projection_center() for image_id in rec.reg_image_ids()}
+    starts, rows = [], []
+    for row, point_id in enumerate(ids):
+        for element in rec.points3D[point_id].track.elements:
+            if element.image_id in centre:
+                starts.append(centre[element.image_id])
+                rows.append(row)
+    return StageCloud(points, np.array(starts).reshape(-1, 3), np.array(rows, dtype=np.int64))
 
 
 def stage_meshes(cloud: StageCloud, options: MeshingOptions) -> dict[str, o3d.geometry.TriangleMesh]:
@@ -190,11 +205,13 @@ def mesh_run(scene: str, run: str, files: MeshFiles, options: MeshingOptions,
     obs = pd.read_parquet(files.observations)
     rows = []
     if rec is None or obs.empty:
-        for name in mesh_file_names().values():
+        for name in mesh_file_names(files.fused is not None).values():
             write_mesh(o3d.geometry.TriangleMesh(), files.output_dir / name, f"semval {name}: the run has no model")
     else:
         centres = CameraCentres.from_reconstruction(rec)
         clouds = {stage: stage_cloud(obs, centres, stage) for stage in MESH_STAGES}
+        if files.fused is not None:
+            clouds[FUSED_STAGE] = model_cloud(pycolmap.Reconstruction(str(files.fused)))
         truth = ground_truth_surface(rec, files, threshold_fraction, options.samples)
         with single_threaded_open3d():  # the rule's one thread; jobs run side by side
             rows = _meshes_and_scores(scene, run, clouds, truth, files, options)

@@ -21,7 +21,7 @@ from matplotlib.collections import PolyCollection  # noqa: E402
 
 from semval.meshing import MESH_STAGES, MESHERS, mesh_file_names  # noqa: E402
 
-MAX_DRAWN_TRIANGLES = 40_000
+MAX_DRAWN_TRIANGLES = 15_000  # a panel is about 190 px wide
 
 
 @dataclass

@@ -234,8 +234,24 @@ def scene_sources(wildcards):
     return [scene[key] for key in ("images", "video") if scene.get(key)]
 
 
+# Dense MVS (the dense rule) where meshing is on and dense.mode allows: auto asks pycolmap for
+# CUDA and, without it, says once that the rule is skipped.
+def dense_planned():
+    from semval.meshing.dense import has_cuda, skipped_line
+
+    mode = config["dense"]["mode"]
+    if not config["meshing"]["enabled"] or mode == "never":
+        return False
+    if mode == "always" or has_cuda():
+        return True
+    if workflow.exec_mode == ExecMode.DEFAULT:
+        logger.info(skipped_line())
+    return False
+
+
+DENSE = dense_planned()
 # The mesh rule's PLY outputs (workflow/rules/meshing.smk), one per stage and mesher.
-MESH_FILES = {name: f"results/{{scene}}/runs/{{run}}/mesh/{file}" for name, file in mesh_file_names().items()}
+MESH_FILES = {name: f"results/{{scene}}/runs/{{run}}/mesh/{file}" for name, file in mesh_file_names(DENSE).items()}
 
 
 def mesh_tables(scene):

@@ -390,9 +390,12 @@ properties:
     default: {}
     properties:
       enabled:
-        description: mesh every run (adds the mesh rule and its table to the statistics and report)
+        description: >
+          mesh every run (adds the mesh rule and its table to the statistics and report). Off
+          unless asked for: on make demo it added 36% to the wall time (docs/meshing.md, Cost);
+          the demo's config/config.yaml turns it on
         type: boolean
-        default: true
+        default: false
       normal_neighbours:
         description: >
           points each normal is fitted to (Poisson); every normal is turned to face the images
@@ -428,6 +431,33 @@ properties:
         type: integer
         minimum: 1000
         default: 50000
+  dense:
+    description: >
+      the `dense` rule: COLMAP's dense MVS of every run (undistortion, PatchMatch stereo,
+      fusion) into runs/{run}/fused/, which the mesh rule meshes as a third stage, `fused`.
+      PatchMatch needs CUDA: install envs/requirements-cuda.txt on a GPU machine (the SLURM
+      profile shows how to ask for a GPU)
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      mode:
+        description: >
+          auto runs it where pycolmap reports CUDA and otherwise says in one line that it is
+          skipped; always plans it (a job without CUDA fails with one line naming the fix);
+          never does not
+        type: string
+        enum: [auto, always, never]
+        default: auto
+      max_image_size:
+        description: longer image side for undistortion and PatchMatch (0 keeps the ingested size)
+        type: integer
+        minimum: 0
+        default: 1600
+      geom_consistency:
+        description: PatchMatch's geometric consistency pass (and fusion of its depth maps)
+        type: boolean
+        default: true
   features:
     description: >
       feature extraction in `extract_features` jobs of one thread each (in parallel across
