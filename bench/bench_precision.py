@@ -52,6 +52,7 @@ VARIANTS: dict[str, dict] = {
     "coarse cells": {"surface_cell_fraction": 0.05},
     "coarse, no carving": {"surface_cell_fraction": 0.05, "occlusion_min_support": None},
     "every label votes": {"label_boundary_fraction": 0},
+    "seed sky rule": {"sky_min_triangulation_deg": None},
     "seed occlusion rule": {"surface_cell_fraction": 0.05, "occlusion_min_support": None,
                             "occlusion_min_fraction": None, "occlusion_tolerance_fraction": 0.02},
 }

@@ -10,8 +10,10 @@ from hand_models import BUILDING, CAR, CLASS_NAMES, GROUPS, ROAD, SKY, votes_fra
 
 from semval.classes import UNLABELLED_ID as UNL
 from semval.classes import group_partition
+from semval.validation.points import triangulation_angles
 from semval.validation.validators import (
     LabelEvidence,
+    SkyAtInfinity,
     apply_in_sequence,
     group_label_ids,
     label_votes,
@@ -114,6 +116,33 @@ def test_motion_removal_removes_dynamic_majority_points():
         [True] * 3, [False] * 3, [True] * 5, [True] * 2, [False] * 2, [False] * 2,
     ]
     assert violation_points(frame, drop) == 3
+
+
+def test_sky_at_a_finite_depth_is_kept_and_sky_at_infinity_removed():
+    frame = votes_frame([
+        [SKY, SKY, SKY],  # a roof line the network called sky, triangulated at a finite depth
+        [SKY, SKY, SKY],  # a cloud: no triangulation angle to speak of
+        [CAR, CAR, BUILDING],  # a car at a finite depth: still removed
+        [SKY, UNL, UNL],  # one labelled observation, finite: kept too
+    ])
+    sky = SkyAtInfinity(sky_ids=(SKY,), finite=np.array([True, False, True, True]))
+    drop = motion_removal(frame, DYNAMIC, sky=sky)
+    assert drops_per_point(frame, drop) == [[False] * 3, [True] * 3, [True] * 3, [False] * 3]
+    # without the rule (the seed's), every sky point goes
+    seed = motion_removal(frame, DYNAMIC)
+    assert drops_per_point(frame, seed) == [[True] * 3] * 4
+
+
+def test_triangulation_angles_are_the_widest_angle_between_a_points_rays():
+    frame = votes_frame([[BUILDING, BUILDING], [BUILDING, BUILDING, BUILDING], [BUILDING, BUILDING]])
+    frame[["X", "Y", "Z"]] = np.array([[0, 0, 10.0]] * 2 + [[0, 0, 10.0]] * 3 + [[0, 0, 1000.0]] * 2)
+    centres = np.array([[-1, 0, 0], [1, 0, 0],  # 2 * atan(1 / 10)
+                        [-1, 0, 0], [0.5, 0, 0], [1, 0, 0],  # the widest pair is the outer one
+                        [-1, 0, 0], [1, 0, 0.0]])  # far away: a tiny angle
+    angles = triangulation_angles(frame, centres)
+    widest = np.degrees(2 * np.arctan(0.1))
+    assert angles[0] == pytest.approx(widest) and angles[1] == pytest.approx(widest)
+    assert angles[2] == pytest.approx(np.degrees(2 * np.arctan(1e-3)), rel=1e-6) and angles[2] < 0.2
 
 
 def test_motion_removal_ignores_dynamic_ids_absent_from_the_table():

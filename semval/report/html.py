@@ -535,15 +535,16 @@ def surfaces_html(files: SceneFiles, out: Path) -> str:
                          "rays cross (surface in space a camera saw through), and its area")]
     parts.append("<ul>" + "".join(f"<li><b>{name}</b>: {html.escape(text)}</li>" for name, text in MESHER_METHODS.items())
                  + "</ul>")
-    surfaces, frames = {}, {}
+    surfaces, frames, in_gt = {}, {}, []
     for run in tables:
         model = files.run_dir(run) / "sparse"
         transform, frames[run] = sf.view_frame(load_model(model) if model.is_dir() else None,
                                                files.alignment(run), files.verdicts.get(run))
         surfaces[run] = sf.run_surfaces(files.run_dir(run), transform)
+        in_gt.append(transform is not None)
     truth = sf.read_surface(files.dir / "synthetic" / "mesh.ply") if has_gt else None
     figure = sf.surfaces_figure(surfaces, frames, scores, f"{files.dir.name}: meshes from above, coloured "
-                                "by height", truth)
+                                "by height", truth, "m, GT frame" if all(in_gt) else "model units")
     parts.append(_img(fg.save_png(figure, out / "surfaces.png", dpi=80), "meshes seen from above"))
     return "\n".join(parts)
 

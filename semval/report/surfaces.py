@@ -89,14 +89,15 @@ def _score(scores: pd.DataFrame | None, run: str, stage: str, mesher: str) -> st
 
 
 def surfaces_figure(surfaces: dict[str, dict[tuple[str, str], Surface | None]], frames: dict[str, np.ndarray],
-                    scores: pd.DataFrame | None, title: str = "", truth: Surface | None = None) -> plt.Figure:
+                    scores: pd.DataFrame | None, title: str = "", truth: Surface | None = None,
+                    unit: str = "model units") -> plt.Figure:
     """One row per run (the GT mesh first where given), one column per stage and mesher; with
     the GT mesh every panel spans its extent, so a missing wall is an empty side."""
     columns = [(stage, mesher) for mesher in MESHERS for stage in MESH_STAGES]
     rows = ([("GT mesh", None)] if truth is not None else []) + list(surfaces.items())
     fig, axes = plt.subplots(len(rows), len(columns), figsize=(2.4 * len(columns), 2.3 * len(rows) + 0.4),
                              layout="constrained", squeeze=False)
-    limits, unit = None, "m, GT frame" if truth is not None else "model units"
+    limits = None
     if truth is not None and len(truth.vertices):
         flat = truth.vertices @ next(iter(frames.values()))[:2].T
         limits = np.stack([flat.min(axis=0), flat.max(axis=0)])

@@ -21,6 +21,31 @@ def point_codes(obs: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     return pd.factorize(obs["point3D_id"].to_numpy(), sort=False)
 
 
+def triangulation_angles(obs: pd.DataFrame, centres: np.ndarray) -> np.ndarray:
+    """Per point (:func:`point_codes` order), the widest angle in degrees between two of its
+    observation rays, ``centres`` being each observation's camera centre. Found in two passes
+    (the ray farthest from the rays' mean direction, then the ray farthest from that one):
+    exact for two rays, and never more than the true widest angle."""
+    codes, ids = point_codes(obs)
+    towards = centres - obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
+    towards /= np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-300)
+    mean = np.zeros((len(ids), 3))
+    np.add.at(mean, codes, towards)
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
+    extreme = _argmin_per_point(np.einsum("ij,ij->i", towards, mean[codes]), codes, len(ids))
+    cosine = np.einsum("ij,ij->i", towards, towards[extreme[codes]])
+    widest = np.ones(len(ids))
+    np.minimum.at(widest, codes, cosine)
+    return np.degrees(np.arccos(np.clip(widest, -1.0, 1.0)))
+
+
+def _argmin_per_point(values: np.ndarray, codes: np.ndarray, num_points: int) -> np.ndarray:
+    """Per point, the observation row with the smallest value."""
+    order = np.lexsort((values, codes))
+    first = np.searchsorted(codes[order], np.arange(num_points))
+    return order[np.minimum(first, len(order) - 1)]
+
+
 def first_rows(codes: np.ndarray) -> np.ndarray:
     """The first observation row of each point (codes as :func:`point_codes` numbers them)."""
     first = np.full(int(codes.max(initial=-1)) + 1, len(codes), dtype=np.int64)

@@ -38,9 +38,10 @@ from semval.validation.occlusion import (
 )
 from semval.validation.outputs import VALIDATED_STAGES, ValidationOutputs
 from semval.validation.ply import write_labelled_ply
+from semval.validation.points import triangulation_angles
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check
 from semval.validation.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
-from semval.validation.validators import LabelEvidence, group_label_ids
+from semval.validation.validators import LabelEvidence, SkyAtInfinity, group_label_ids
 from semval.validation.writer import stage_masks, validation_steps, write_stage_models
 
 
@@ -57,6 +58,7 @@ class ValidationOptions:
     surface_cell_fraction: float
     label_boundary_fraction: float
     reprojection_neighbourhood_fraction: float
+    sky_min_triangulation_deg: float | None
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> ValidationOptions:
@@ -69,6 +71,15 @@ class ValidationOptions:
 
     def evidence(self, partition) -> LabelEvidence:
         return LabelEvidence(partition=partition, min_boundary_distance=self.label_boundary_fraction)
+
+    def sky(self, obs: pd.DataFrame, centres: CameraCentres, classes, dynamic: list[int]) -> SkyAtInfinity | None:
+        """Which sky-labelled points are at a finite depth (None: the seed's rule, sky is
+        always dynamic)."""
+        if self.sky_min_triangulation_deg is None:
+            return None
+        angles = triangulation_angles(obs, centres.lookup(obs["image_id"].to_numpy()))
+        return SkyAtInfinity(tuple(i for i in dynamic if classes[i] == "sky"),
+                             angles >= self.sky_min_triangulation_deg)
 
     def planes(self) -> PlaneOptions:
         return PlaneOptions(cell_fraction=self.surface_cell_fraction)
@@ -116,7 +127,8 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     centres = CameraCentres.from_reconstruction(rec)
     surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
     occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
-    steps = {**validation_steps(dynamic, options.min_track_length, evidence), "unoccluded": occlusion}
+    steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, classes, dynamic)),
+             "unoccluded": occlusion}
     masks = stage_masks(obs, steps)
     write_surfaces_ply(occlusion.scene.surfaces, outputs.surfaces, palette)
     rows, _ = write_stage_models(rec, obs, {stage: outputs.model(stage) for stage in masks}, masks, **fields)

@@ -65,27 +65,47 @@ def semantic_consistency(
     return active & (drop | (kept < min_track_length)[codes])
 
 
+@dataclass(frozen=True)
+class SkyAtInfinity:
+    """Sky is dynamic only at infinity: a point labelled sky that its cameras triangulate at a
+    finite depth is a roof line, chimney or finial the network called sky, not the sky."""
+
+    sky_ids: tuple[int, ...]  # the dynamic classes that are sky
+    finite: np.ndarray  # per point (point_codes order): triangulated at a finite depth
+
+
 def motion_removal(
     obs: pd.DataFrame, dynamic_ids: Collection[int], active: np.ndarray | None = None,
-    evidence: LabelEvidence | None = None,
+    evidence: LabelEvidence | None = None, sky: SkyAtInfinity | None = None,
 ) -> np.ndarray:
     """Drop every observation of points whose majority label (or a tied top label) is dynamic.
 
     The majority is taken over the point's evidence. A point with no evidence (every keypoint
     near a class edge, such as a roof line against the sky) whose labels say dynamic is not
-    removed outright: only its dynamic-labelled observations are dropped.
+    removed outright: only its dynamic-labelled observations are dropped. With ``sky``, a
+    finite point's sky label is no reason to drop anything.
     """
     active = _active_mask(obs, active)
     reliable = active & reliable_votes(obs, evidence.min_boundary_distance if evidence is not None else 0.0)
     by_evidence = label_votes(obs, reliable)
     codes = by_evidence.point_codes
-    drop = active & _dynamic_top(by_evidence, dynamic_ids)[codes]
+    drop = active & _moving(by_evidence, dynamic_ids, sky)[codes]
     if not reliable[active].all():
-        no_evidence = (by_evidence.top == 0) & _dynamic_top(label_votes(obs, active), dynamic_ids)
+        no_evidence = (by_evidence.top == 0) & _moving(label_votes(obs, active), dynamic_ids, sky)
         labels = obs["label_id"].to_numpy()
         dynamic_label = np.isin(labels, np.asarray(list(dynamic_ids), dtype=labels.dtype))
+        if sky is not None:
+            dynamic_label &= ~(np.isin(labels, np.asarray(sky.sky_ids, dtype=labels.dtype)) & sky.finite[codes])
         drop |= active & no_evidence[codes] & dynamic_label
     return drop
+
+
+def _moving(votes: LabelVotes, dynamic_ids: Collection[int], sky: SkyAtInfinity | None) -> np.ndarray:
+    """Per point: a top label is dynamic (sky counting only for points at infinity)."""
+    if sky is None:
+        return _dynamic_top(votes, dynamic_ids)
+    others = [i for i in dynamic_ids if i not in sky.sky_ids]
+    return _dynamic_top(votes, others) | (_dynamic_top(votes, sky.sky_ids) & ~sky.finite)
 
 
 def _dynamic_top(votes: LabelVotes, dynamic_ids: Collection[int]) -> np.ndarray:

@@ -25,6 +25,7 @@ from semval.statistics import statistics_row
 from semval.validation.points import effective_drop, flagged_points, point_codes
 from semval.validation.validators import (
     LabelEvidence,
+    SkyAtInfinity,
     Validator,
     apply_in_sequence,
     motion_removal,
@@ -80,7 +81,7 @@ def table_statistics(obs: pd.DataFrame, drop: np.ndarray | None = None) -> dict[
 
 
 def validation_steps(dynamic_ids: Collection[int], min_track_length: int = 2,
-                     evidence: LabelEvidence | None = None) -> dict[str, Validator]:
+                     evidence: LabelEvidence | None = None, sky: SkyAtInfinity | None = None) -> dict[str, Validator]:
     """The stage name and validator of each validation step, in the validated model's order.
 
     A later step (occlusion, reprojection) is one more entry: it becomes its own stage on the
@@ -88,7 +89,7 @@ def validation_steps(dynamic_ids: Collection[int], min_track_length: int = 2,
     """
     return {
         "consistent": partial(semantic_consistency, min_track_length=min_track_length, evidence=evidence),
-        "static": partial(motion_removal, dynamic_ids=tuple(dynamic_ids), evidence=evidence),
+        "static": partial(motion_removal, dynamic_ids=tuple(dynamic_ids), evidence=evidence, sky=sky),
     }
 
 

@@ -186,6 +186,16 @@ properties:
         minimum: 0
         maximum: 0.5
         default: 0.01
+      sky_min_triangulation_deg:
+        description: >
+          sky is dynamic (motion removal drops the point) only at infinity: a point whose
+          widest angle between two of its observation rays is at least this (degrees) is at a
+          finite depth, so its sky label is a segmentation error (roof lines, chimneys,
+          finials) and it is kept. COLMAP's mapper itself keeps no point under 1.5 degrees.
+          null: the seed's rule, every sky point is removed; README, Validation
+        type: [number, "null"]
+        minimum: 0
+        default: 2.0
       surface_cell_fraction:
         description: >
           side of the occupancy cells that bound each fitted plane, as a fraction of the median
