@@ -45,7 +45,9 @@ from semval.validation.observations import (
     write_labelled_points_csv,
     write_observations,
 )
+from semval.validation.occlusion import CameraCentres  # noqa: E402
 from semval.validation.ply import write_labelled_ply  # noqa: E402
+from semval.validation.stage import ValidationOptions  # noqa: E402
 from semval.validation.validators import (
     group_label_ids,
     motion_removal,
@@ -155,10 +157,13 @@ def validate_run(raw_dir: Path, run_dir: Path, label_of_image: Callable[[str], n
     obs = table.frame
     with timer.step("consistency"):
         consistent = semantic_consistency(obs, min_track_length=2)
+    with timer.step("sky_at_infinity"):  # the widest ray angle of every point (motion removal's sky rule)
+        sky = ValidationOptions.from_config({}).sky(obs, CameraCentres.from_reconstruction(rec),
+                                                    CITYSCAPES_CLASSES, dynamic)
     with timer.step("motion_removal"):
-        static = motion_removal(obs, dynamic)
+        static = motion_removal(obs, dynamic, sky=sky)
     with timer.step("stage_masks"):
-        masks = stage_masks(obs, validation_steps(dynamic))  # all three masks, as the workflow does
+        masks = stage_masks(obs, validation_steps(dynamic, sky=sky))  # all three masks, as the workflow does
     assert np.array_equal(consistent, masks["consistent"]) and np.array_equal(static, masks["static"])
     models = {}
     for stage, drop in masks.items():
