@@ -263,15 +263,16 @@ def test_killed_run_resumes_to_identical_results_without_recomputing(finished, t
 
 
 def test_a_run_with_no_points_left_after_validation(finished, tmp_path):
-    """Every pixel labelled sky (dynamic): motion removal empties the model; the stage and the
-    statistics still finish and say 0 points."""
+    """Every pixel labelled car (dynamic; sky would not do: its points at a finite depth are
+    kept): motion removal empties the model; the stage and the statistics still finish and
+    say 0 points."""
     workdir, _, _ = finished
     src = workdir / "results" / "tiny"
     labels = tmp_path / "labels"
     labels.mkdir()
     for label in (src / "labels").glob("*.png"):
         shape = cv2.imread(str(label), cv2.IMREAD_UNCHANGED).shape
-        cv2.imwrite(str(labels / label.name), np.full(shape, 10, np.uint8))  # 10 = sky
+        cv2.imwrite(str(labels / label.name), np.full(shape, 13, np.uint8))  # 13 = car
     run_dir = tmp_path / "run"
     seg = json.dumps({"masks": str(labels), "classes": "cityscapes"})
     from semval.validation.stage import ValidationOutputs
