@@ -61,3 +61,38 @@ def test_images_no_other_image_matches_make_a_partial_run(tiny_scene, tmp_path):
     # the default fraction (half) counts 12 of 16 as a whole run, and no retry is made
     whole = reconstruct(tmp_path / "database.db", images, tmp_path / "whole", "incremental", 0, threads=1)
     assert whole.status == "ok" and whole.registered_images == 12 and not whole.retry
+
+
+def test_a_global_run_whose_seed_registers_nothing_retries_with_derived_seeds(tiny_database, tiny_scene, tmp_path,
+                                                                             monkeypatch):
+    """Global mapping hangs on its seed. Seed 0 is made to register nothing here (as it did on
+    a real street video); the retry maps with seed 1000, keeps that model and says so."""
+    from semval.sfm import mapping
+
+    database, images = tiny_database, tiny_scene / "images"
+    real_map = mapping._map
+    seeds = []
+
+    def seed_zero_fails(database, image_dir, folder, mapper, seed, opts, total):
+        seeds.append(seed)
+        if seed == 0:
+            folder.mkdir()
+            return [], "COLMAP global mapping raised: no images registered"
+        return real_map(database, image_dir, folder, mapper, seed, opts, total)
+
+    monkeypatch.setattr(mapping, "_map", seed_zero_fails)
+    result = reconstruct(database, images, tmp_path / "sparse", "global", 0, threads=1)
+    assert seeds == [0, 1000]  # the first derived seed registers enough: no third try
+    assert result.status == "ok" and result.registered_images >= 10 and result.model_seed == 1000
+    assert result.retry == (f"registered of 12 images by seed: seed 0: 0, seed 1000: {result.registered_images}; "
+                            "the model is seed 1000's")
+    # nothing registers under any seed: failed, with every seed's count
+    monkeypatch.setattr(mapping, "_map", lambda database, image_dir, folder, mapper, seed, opts, total:
+                        (seeds.append(seed), folder.mkdir(), ([], "no images registered"))[-1])
+    seeds.clear()
+    failed = reconstruct(database, images, tmp_path / "failed", "global", 3, threads=1)
+    assert seeds == [3, 1003, 2003] and failed.status == "failed" and failed.model_seed == 3
+    assert failed.retry.startswith("registered of 12 images by seed: seed 3: 0, seed 1003: 0, seed 2003: 0")
+    off = reconstruct(database, images, tmp_path / "off", "global", 3, threads=1,
+                      options=MappingOptions.from_config({"global_retry_seeds": 0}))
+    assert off.status == "failed" and off.retry == "" and off.model_seed == 3

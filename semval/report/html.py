@@ -175,6 +175,9 @@ def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[s
             state, css = f"{off} cameras off, not detected", "warn"
         else:
             state, css = "consistent", "good"
+        model_seed, seed = _value(raw, "model_seed"), _value(raw, "seed")
+        if model_seed is not None and seed is not None and int(model_seed) != int(seed):
+            state = f"{state}; the model is from retry seed {int(model_seed)} (seed {int(seed)} registered too few)"
         if str(_value(raw, "repair") or "").startswith("repair rejected"):
             state = f"{state}; repair rejected: the re-mapped run was not better, the raw model kept"
             css = "bad" if css == "bad" else "warn"

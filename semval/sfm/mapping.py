@@ -20,6 +20,7 @@ from semval.config import options_from_config
 from semval.io import InputError, atomic_directory, write_model, write_text
 
 MAPPERS = ("incremental", "global")
+GLOBAL_RETRY_SEED_STEP = 1000  # a global run's retry k maps with seed + 1000 k
 
 
 @dataclass
@@ -37,7 +38,8 @@ class RunResult:
     seconds: float = 0.0
     repair: str = ""  # a repaired run: what was done (pairs removed and re-mapped, or copied)
     repair_decision: str = ""  # a repaired run: kept (re-mapped and better), rejected (raw copied) or copied
-    retry: str = ""  # the incremental mapper's second try with relaxed initialisation, if made
+    retry: str = ""  # the incremental mapper's second try, or the global mapper's other seeds, if made
+    model_seed: int | None = None  # the seed whose mapping is the model (a global retry's may differ)
 
 
 @dataclass(frozen=True)
@@ -49,10 +51,16 @@ class MappingOptions:
     retry_init_min_num_inliers: int
     retry_abs_pose_min_num_inliers: int
     retry_init_max_forward_motion: float
+    global_retry_seeds: int
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> MappingOptions:
         return options_from_config(cls, "mapping", block)
+
+    def retry_seeds(self, seed: int) -> list[int]:
+        """The global mapper's further seeds, derived from the run's own (deterministic, and
+        apart from the seeds the runs grid uses)."""
+        return [seed + GLOBAL_RETRY_SEED_STEP * k for k in range(1, self.global_retry_seeds + 1)]
 
     def relaxed(self) -> str:
         return (f"init_min_tri_angle {self.retry_init_min_tri_angle:g}, init_min_num_inliers "
@@ -117,7 +125,8 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
     result says ``failed`` and why, so the rest of the workflow completes. An incremental run
     that registers fewer than ``options.min_registered_fraction`` of the images is tried
     once more with relaxed initialisation (a forward street walk has no wide-angle initial
-    pair) and the larger model kept; still below it, the run is ``partial``.
+    pair), a global one with ``options.global_retry_seeds`` seeds derived from its own, and
+    the larger model kept; still below it, the run is ``partial``.
     """
     if mapper not in MAPPERS:
         raise InputError(f"runs.mappers: unknown mapper '{mapper}'; use one of {', '.join(MAPPERS)}")
@@ -132,6 +141,7 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
         opts = _incremental_options(seed, threads) if mapper == "incremental" else _global_options(seed, threads)
         ranked, reason = _map(database, image_dir, Path(scratch) / "first", mapper, seed, opts, total)
         needed = options.min_registered_fraction * total
+        result.model_seed = seed
         if mapper == "incremental" and _registered(ranked) < needed:
             retried, retry_reason = _map(database, image_dir, Path(scratch) / "retry", mapper, seed,
                                          _incremental_options(seed, threads, options), total)
@@ -140,6 +150,9 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
             logger.warning("%s seed %d: %s", mapper, seed, result.retry)
             if _registered(retried) > _registered(ranked):
                 ranked, reason = retried, retry_reason
+        elif mapper == "global" and _registered(ranked) < needed and options.global_retry_seeds:
+            ranked, reason = _retry_global(database, image_dir, Path(scratch), seed, threads, options, total,
+                                           (ranked, reason), result)
         if ranked and ranked[0].num_reg_images() > 0:
             best = ranked[0]
             write_model(best, output)
@@ -158,6 +171,27 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
         result.other_model_sizes = [int(r.num_reg_images()) for r in ranked[1:]]
     result.seconds = round(time.perf_counter() - started, 3)
     return result
+
+
+def _retry_global(database: Path, image_dir: Path, scratch: Path, seed: int, threads: int, options: MappingOptions,
+                  total: int, first: tuple[list[pycolmap.Reconstruction], str], result: RunResult
+                  ) -> tuple[list[pycolmap.Reconstruction], str]:
+    """Global mapping hangs on its seed (a real street video: 60 of 60 with one seed, none
+    with another): map with the derived seeds until one registers enough, keep the largest
+    model, and say which seed made it."""
+    best, tries = first, [f"seed {seed}: {_registered(first[0])}"]
+    for retry_seed in options.retry_seeds(seed):
+        attempt = _map(database, image_dir, scratch / f"seed{retry_seed}", "global", retry_seed,
+                       _global_options(retry_seed, threads), total)
+        tries.append(f"seed {retry_seed}: {_registered(attempt[0])}")
+        if _registered(attempt[0]) > _registered(best[0]):
+            best, result.model_seed = attempt, retry_seed
+        if _registered(best[0]) >= options.min_registered_fraction * total:
+            break
+    result.retry = (f"registered of {total} images by seed: {', '.join(tries)}; "
+                    f"the model is seed {result.model_seed}'s")
+    logger.warning("global seed %d: %s", seed, result.retry)
+    return best
 
 
 def _map(database: Path, image_dir: Path, folder: Path, mapper: str, seed: int, opts, total: int

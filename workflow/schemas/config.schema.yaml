@@ -51,7 +51,8 @@ properties:
         default: true
   mapping:
     description: >
-      when a run counts as partial, and the incremental mapper's second try. Measured on CamVid
+      when a run counts as partial, the incremental mapper's second try and the global
+      mapper's further seeds. Measured on CamVid
       0016E5 (every 4th frame: a 26-frame street walk, sequential matching), COLMAP's default
       initialisation registered 2 and 0 images (seeds 0 and 1: "no good initial image pair");
       with the relaxed values below, 26 of 26 (README, What the workflow does)
@@ -89,6 +90,17 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.99
+      global_retry_seeds:
+        description: >
+          a global run that registers fewer than min_registered_fraction of the images maps
+          again with up to this many seeds derived from its own (seed + 1000, + 2000, ...),
+          stopping at the first that registers enough, and keeps the largest model;
+          reconstruction.json says which seed made it (model_seed) and what each registered.
+          Global mapping hangs on its seed: on a 60-frame street video one seed registered
+          60 of 60 images, others none. 0: no retry
+        type: integer
+        minimum: 0
+        default: 2
   gating:
     description: semantic match gating before mapping (runs.gating semantic)
     type: object
