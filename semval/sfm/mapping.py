@@ -21,6 +21,13 @@ from semval.io import InputError, atomic_directory, write_model, write_text
 
 MAPPERS = ("incremental", "global")
 GLOBAL_RETRY_SEED_STEP = 1000  # a global run's retry k maps with seed + 1000 k
+# The mapping keys each mapper reads (the reconstruct rule's params: a key one mapper does not
+# read reruns none of its runs).
+MAPPER_KEYS: dict[str, tuple[str, ...]] = {
+    "incremental": ("min_registered_fraction", "retry_init_min_tri_angle", "retry_init_min_num_inliers",
+                    "retry_abs_pose_min_num_inliers", "retry_init_max_forward_motion"),
+    "global": ("min_registered_fraction", "global_retry_seeds"),
+}
 
 
 @dataclass

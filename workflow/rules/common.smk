@@ -14,7 +14,7 @@ from semval.io import source_fingerprint, source_files
 from semval.meshing import mesh_file_names
 from semval.registration.order import OrderOptions
 from semval.sfm.ingest import image_count_hint
-from semval.sfm.mapping import run_id
+from semval.sfm.mapping import MAPPER_KEYS, run_id
 
 SCENES = sorted(config["scenes"])
 # The mapped runs ({mapper}-seed{N}[-semantic]) and, with runs.repair, each one's repaired

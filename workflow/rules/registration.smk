@@ -89,7 +89,7 @@ rule repair:
         base=alternatives(MAPPED_RUNS),
     params:
         options=block_json("registration"),
-        mapping=block_json("mapping"),
+        mapping=lambda wc: block_json("mapping", MAPPER_KEYS[RUNS[wc.base]["mapper"]]),
     log:
         "results/{scene}/logs/repair-{base}.log",
     benchmark:

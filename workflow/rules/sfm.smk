@@ -110,7 +110,8 @@ rule reconstruct:
     params:
         mapper=lambda wc: RUNS[wc.run]["mapper"],
         seed=lambda wc: RUNS[wc.run]["seed"],
-        options=block_json("mapping"),
+        # only the keys the run's mapper reads, so that another mapper's setting reruns nothing
+        options=lambda wc: block_json("mapping", MAPPER_KEYS[RUNS[wc.run]["mapper"]]),
     log:
         "results/{scene}/logs/reconstruct-{run}.log",
     benchmark:
