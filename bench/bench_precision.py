@@ -206,6 +206,25 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     print(f"wrote {args.out}")
+    print("\n" + markdown_table(result))
+
+
+def markdown_table(result: dict[str, dict]) -> str:
+    """Per run and variant: each validator's share of the GT-correct points it removes, and on
+    folded runs (over 1% GT-erroneous points) its precision and recall (docs/validators.md)."""
+    validators = list(VALIDATORS)
+    lines = ["| scene | run | variant | points | GT-erroneous | " + " | ".join(validators) + " |",
+             "|---|---|---|---:|---:|" + "---|" * len(validators)]
+    for key, rows in result.items():
+        if key == "camvid":
+            continue
+        scene, run = key.split("/", 1)
+        for name, row in rows.items():
+            folded = row["gt_erroneous"] > 0.01 * row["points"]
+            cells = [cell(row[v], folded).strip() if v in row else "-" for v in validators]
+            lines.append(f"| {scene} | {run} | {name} | {row['points']:,} | {row['gt_erroneous']:,} | "
+                         + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
