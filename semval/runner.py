@@ -18,17 +18,27 @@ from semval import logger
 from semval.io import InputError
 
 
+def native_log(log: Path) -> Path:
+    """Where a stage's native output goes: ``{job}.colmap.log`` beside its log ``{job}.log``."""
+    return log.with_name(f"{log.stem}.colmap.log")
+
+
 def _redirect_output(log: Path | None) -> int:
-    """Point fds 1 and 2 at ``log`` (so C++ logging lands there too); return the old stderr."""
+    """Send the stage's own lines (Python's stdout and stderr: the package logger, progress
+    bars, tracebacks) to ``log``, and what C++ writes to fds 1 and 2 (COLMAP's glog lines and
+    abort traces, also from forked children) to :func:`native_log`, so that the log Snakemake
+    shows for a failed job holds the project's lines only; return the old stderr."""
     saved = os.dup(2)
     if log is not None:
         log.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         sys.stdout.flush()
         sys.stderr.flush()
+        fd = os.open(native_log(log), os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.dup2(fd, 1)
         os.dup2(fd, 2)
         os.close(fd)
+        # open for the rest of the process: every later line of the stage goes there
+        sys.stdout = sys.stderr = open(log, "w", buffering=1, encoding="utf-8", errors="replace")  # noqa: SIM115
     return saved
 
 
@@ -81,6 +91,14 @@ def _disk_error(err: BaseException) -> str | None:
     return None
 
 
+def _native_note(log: Path | None) -> str:
+    """Where COLMAP's own output is, when it wrote any (an abort's trace is there)."""
+    if log is None:
+        return ""
+    native = native_log(log)
+    return f" (COLMAP's output: {native})" if native.exists() and native.stat().st_size else ""
+
+
 def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
     """Run one stage with its output in ``log``; bad input is one line on the terminal too.
 
@@ -98,7 +116,7 @@ def run_stage(log: Path | None, stage: Callable[[], object]) -> int:
             if disk is None:
                 raise
             err = disk
-        message = f"error: {err}\n"
+        message = f"error: {err}{_native_note(log)}\n"
         sys.stderr.write(message)
         sys.stderr.flush()
         if log is not None:

@@ -145,10 +145,14 @@ def test_a_full_disk_during_feature_extraction_is_one_line_and_leaves_no_databas
                "--summary", str(disk / "features.json"), "--threads", "2"]
     out = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert out.returncode == 2, out.stderr[-3000:]
+    native = tmp_path / "features.colmap.log"
+    note = f" (COLMAP's output: {native})" if native.stat().st_size else ""  # named where COLMAP wrote
     assert out.stderr.strip().splitlines() == [
         f"error: {disk / 'database.db'}: No space left on device (COLMAP aborted writing the database); "
-        "free space there or point the results elsewhere"]
+        f"free space there or point the results elsewhere{note}"]
     assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+    # COLMAP's abort trace is in the .colmap.log beside the log, not in the log Snakemake shows
+    assert "stack trace" not in (tmp_path / "features.log").read_text()
     (disk / "filler").unlink()
     assert subprocess.run(command, capture_output=True, text=True, timeout=600).returncode == 0
     with pycolmap.Database.open(str(disk / "database.db")) as db:

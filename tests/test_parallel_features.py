@@ -175,10 +175,14 @@ def test_a_full_disk_in_a_chunk_job_or_the_merge_is_one_line_and_leaves_nothing(
                                                             disk / "chunk.db")):
         out = subprocess.run(command, capture_output=True, text=True, timeout=600)
         assert out.returncode == 2, out.stderr[-3000:]
+        native = tmp_path / "stage.colmap.log"
+        note = f" (COLMAP's output: {native})" if native.stat().st_size else ""  # named where COLMAP wrote
         assert out.stderr.strip().splitlines() == [
             f"error: {output}: No space left on device (COLMAP aborted writing the database); "
-            "free space there or point the results elsewhere"]
+            f"free space there or point the results elsewhere{note}"]
         assert sorted(p.name for p in disk.iterdir()) == ["filler"]
+        # the log Snakemake shows for the failed job holds the project's lines, no abort trace
+        assert "stack trace" not in (tmp_path / "stage.log").read_text()
     (disk / "filler").unlink()
     assert subprocess.run(merge, capture_output=True, text=True, timeout=600).returncode == 0
     assert _tables(disk / "database.db")["images"] == _tables(tmp_path / "chunk.db")["images"]
