@@ -17,6 +17,36 @@ import pycolmap
 REQUIRED_BINARY_FILES = ("cameras.bin", "images.bin", "points3D.bin")
 
 
+# Text model files, the header comment COLMAP writes with their record count, and how many
+# lines a record takes (an image is a pose line and a points line, which may be empty).
+_TEXT_RECORDS = {"cameras.txt": ("cameras", 1), "images.txt": ("images", 2), "points3D.txt": ("points", 1),
+                 "rigs.txt": ("rigs", 1), "frames.txt": ("frames", 1)}
+
+
+def broken_text_model_file(folder: Path) -> Path | None:
+    """The first file of the text model in ``folder`` that is not whole, or None. pycolmap
+    reads a file cut at a line break as a smaller model: an images.txt whose lines do not
+    pair up, or any file with fewer records than its ``# Number of ...: N`` header says."""
+    for name, (noun, lines_per_record) in _TEXT_RECORDS.items():
+        path = Path(folder) / name
+        if not path.is_file():
+            continue
+        lines = path.read_text(errors="replace").splitlines()
+        data = [line for line in lines if not line.startswith("#")]
+        if lines_per_record == 1:
+            data = [line for line in data if line.strip()]
+        declared = next((_count(line, noun) for line in lines if line.startswith(f"# Number of {noun}:")), None)
+        if len(data) % lines_per_record or (declared is not None and len(data) != declared * lines_per_record):
+            return path
+    return None
+
+
+def _count(header: str, noun: str) -> int | None:
+    """N of COLMAP's ``# Number of {noun}: N[, ...]`` header line."""
+    value = header[len(f"# Number of {noun}:"):].split(",")[0].strip()
+    return int(value) if value.isdigit() else None
+
+
 def broken_model_file(folder: Path) -> Path | None:
     """The first file of the binary model in ``folder`` that is missing or not whole, or None."""
     folder = Path(folder)

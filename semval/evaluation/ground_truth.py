@@ -8,7 +8,7 @@ import numpy as np
 import pycolmap
 
 from semval.io import InputError
-from semval.model_files import REQUIRED_BINARY_FILES, broken_model_file
+from semval.model_files import REQUIRED_BINARY_FILES, broken_model_file, broken_text_model_file
 
 STRECHA_SUFFIX = ".camera"
 STRECHA_VALUES = 9 + 3 + 9 + 3 + 2  # K, distortion, R, C, width height
@@ -26,6 +26,9 @@ def read_strecha_cameras(folder: Path) -> pycolmap.Reconstruction:
         values = _strecha_values(path)
         K = values[:9].reshape(3, 3)
         R = values[12:21].reshape(3, 3)
+        if not (np.allclose(R @ R.T, np.eye(3), atol=1e-4) and np.linalg.det(R) > 0):
+            raise InputError(f"{path}: its R (numbers 13-21) is not a rotation (R R^T is not the identity "
+                             "or its determinant not 1); copy the file again from the dataset")
         centre = values[21:24]
         width, height = int(values[24]), int(values[25])
         camera = pycolmap.Camera(model="PINHOLE", width=width, height=height,
@@ -82,6 +85,10 @@ def load_ground_truth(path: Path) -> pycolmap.Reconstruction:
     if not (path / "images.txt").exists():
         raise InputError(f"{path}: neither a COLMAP model (images.bin/images.txt) nor Strecha "
                          "*.camera files; point `ground_truth:` at one")
+    broken = broken_text_model_file(path)
+    if broken is not None:
+        raise InputError(f"{broken}: truncated COLMAP text model file (it holds fewer records than it "
+                         "announces, or an image without its points line); export the model again")
     try:
         return pycolmap.Reconstruction(str(path))
     except Exception as err:  # pycolmap raises whatever its reader hits
