@@ -25,11 +25,13 @@ if (problem := config_error(config, Path(workflow.basedir) / "workflow/schemas/c
     raise WorkflowError(problem)
 validate(config, "workflow/schemas/config.schema.yaml")
 
-# Ground truth is read now, so that a missing or broken one is reported before any job; the
+# Ground truth is read now (once per fingerprint of its files: the answers are kept in
+# results/.ground-truth-checks), so that a missing or broken one is reported before any job; the
 # scene's registration and scoring then stop the run, or with --keep-going only that scene
 # (common.smk, ground_truth_input). A job on a cluster node reads this file again: the check
 # is the main process's alone.
-GROUND_TRUTH_ERRORS = ground_truth_errors(config) if workflow.exec_mode == ExecMode.DEFAULT else {}
+GROUND_TRUTH_ERRORS = (ground_truth_errors(config, cache=Path("results") / ".ground-truth-checks")
+                       if workflow.exec_mode == ExecMode.DEFAULT else {})
 for line in GROUND_TRUTH_ERRORS.values():
     logger.error(line)
 

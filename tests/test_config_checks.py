@@ -134,6 +134,37 @@ def test_ground_truth_is_checked_when_the_config_is_loaded(tmp_path):
     assert all("\n" not in line for line in errors.values())
 
 
+def test_the_ground_truth_check_reads_each_model_once_per_fingerprint(tmp_path, monkeypatch):
+    """Every snakemake call (-n and --lint too) checks the ground truth; its answers are kept
+    per fingerprint of the GT files and the image names, so a model is read once."""
+    import os
+
+    import semval.config as config_module
+
+    images = _images(tmp_path / "images")
+    good, bad = _strecha(tmp_path / "good"), _strecha(tmp_path / "bad", ["0000.jpg"])
+    scenes = {"good": {"images": str(images), "ground_truth": str(good)},
+              "bad": {"images": str(images), "ground_truth": str(bad)}}
+    reads = []
+    check = config_module._ground_truth_problem
+    monkeypatch.setattr(config_module, "_ground_truth_problem", lambda scene: reads.append(scene) or check(scene))
+    cache = tmp_path / "results" / ".ground-truth-checks"
+    first = ground_truth_errors({"scenes": scenes}, cache=cache)
+    assert sorted(first) == ["bad"] and len(reads) == 2
+    # the passed check comes from the cache; a failed one is made again (the user fixes it next)
+    assert ground_truth_errors({"scenes": scenes}, cache=cache) == first and len(reads) == 3
+    assert reads[-1]["ground_truth"] == str(bad)
+    # a changed file (or a newer copy of it) is read again
+    camera = next(good.glob("*.camera"))
+    os.utime(camera, ns=(camera.stat().st_atime_ns, camera.stat().st_mtime_ns + 10**9))
+    assert ground_truth_errors({"scenes": scenes}, cache=cache) == first and len(reads) == 5
+    camera.write_text("1 2 3\n")
+    assert sorted(ground_truth_errors({"scenes": scenes}, cache=cache)) == ["bad", "good"] and len(reads) == 7
+    # a read-only results folder: the check is made and nothing is kept
+    assert ground_truth_errors({"scenes": scenes}, cache=tmp_path / "file-not-dir" / "x") == \
+        ground_truth_errors({"scenes": scenes})
+
+
 def test_a_synthetic_scene_with_a_ground_truth_is_a_config_error():
     """The workflow scores a synthetic scene against its rendered cameras: the path would be ignored."""
     problem = config_error({"scenes": {"sq": {"synthetic": {}, "ground_truth": "gt"}}})
