@@ -1,6 +1,7 @@
 """The Snakemake workflow end to end on a tiny synthetic scene, its DAG, and a failed scene."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -173,3 +174,54 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tiny_workflow, tmp_path):
     # Nothing to do on a rerun: finished jobs are not recomputed.
     again = run_snakemake(tiny_workflow.workdir, config, "-n")
     assert "Nothing to be done" in again.stdout + again.stderr
+
+
+def _timing(name: str) -> bool:
+    """Durations and rates (``seconds``, ``*_seconds``, ``*_per_second``): the one thing a rerun may change."""
+    return name.endswith("seconds") or name.endswith("_per_second")
+# What a rerun may not change, under results/{scene}/ (the report, logs and benchmarks hold
+# times, paths and versions; the databases are compared through what was mapped from them).
+COMPARED = ("*.parquet", "*.ply", "*.csv", "*.json", "*.bin")
+
+
+def _outputs(results: Path) -> dict[str, object]:
+    """Every compared file of a finished results folder, timings left out."""
+    out = {}
+    for pattern in COMPARED:
+        for path in sorted(results.rglob(pattern)):
+            relative = path.relative_to(results)
+            if relative.parts[0] in ("report", "benchmarks") or "logs" in relative.parts \
+                    or any(part.startswith(".") for part in relative.parts):
+                continue
+            if path.suffix == ".parquet":
+                frame = pd.read_parquet(path)
+                out[str(relative)] = frame.drop(columns=[c for c in frame.columns if _timing(c)])
+            elif path.suffix == ".json":
+                record = json.loads(path.read_text())
+                out[str(relative)] = {k: v for k, v in record.items() if not _timing(k)} \
+                    if isinstance(record, dict) else record
+            else:
+                out[str(relative)] = path.read_bytes()
+    return out
+
+
+@pytest.mark.slow
+def test_a_rerun_in_another_folder_gives_identical_tables_models_and_plys(tiny_workflow, tmp_path):
+    """The project's stated use is rerunning experiments: the same config in a fresh folder
+    gives the same tables (all columns but timings), models, point clouds and meshes, for
+    both mappers, gated and not, repaired, validated and meshed."""
+    assert tiny_workflow.process.returncode == 0, tiny_workflow.process.stderr[-3000:]
+    again = run_snakemake(tmp_path, tiny_workflow.config)
+    assert again.returncode == 0, again.stderr[-3000:]
+    first, second = _outputs(tiny_workflow.workdir / "results"), _outputs(tmp_path / "results")
+    assert first.keys() == second.keys()
+    assert any(name.endswith("global-seed0/sparse/points3D.bin") for name in first)
+    assert any(name.endswith("mesh/validated-delaunay.ply") for name in first)
+    differing = []
+    for name, value in first.items():
+        if isinstance(value, pd.DataFrame):
+            if not value.equals(second[name]):
+                differing.append(name)
+        elif value != second[name]:
+            differing.append(name)
+    assert not differing, differing
