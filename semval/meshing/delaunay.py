@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from semval.meshing.rays import END_MARGIN, crossed_before_end, triangle_scene
+
 # Opposite-vertex order of a tetrahedron's four faces: face k leaves out vertex k.
 _FACES = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]])
-_END_MARGIN = 1e-3  # share of a ray's length before its point where crossings stop counting
 
 
 @dataclass
@@ -74,15 +75,6 @@ def _unique_faces(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.
     return unique, inverse.reshape(-1), counts
 
 
-def _scene(cells: Cells) -> o3d.t.geometry.RaycastingScene:
-    scene = o3d.t.geometry.RaycastingScene()
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(cells.vertices.astype(np.float32))
-    mesh.triangle.indices = o3d.core.Tensor(cells.faces.astype(np.int32))
-    scene.add_triangles(mesh)
-    return scene
-
-
 def _normals(cells: Cells, faces: np.ndarray) -> np.ndarray:
     a, b, c = (cells.vertices[cells.faces[faces, k]] for k in range(3))
     return np.cross(b - a, c - a) * cells.front[faces, None]
@@ -124,21 +116,18 @@ def _ranks(counts: np.ndarray) -> np.ndarray:
 def votes(cells: Cells, starts: np.ndarray, end_vertex: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(free, matter) votes per cell from the rays ``starts`` -> vertex ``end_vertex`` (shifted
     coordinates)."""
-    scene = _scene(cells)
+    scene = triangle_scene(cells.vertices, cells.faces)
     free = np.zeros(cells.num_cells, dtype=np.int64)
     matter = np.zeros(cells.num_cells, dtype=np.int64)
     if not len(starts):
         return free, matter
     ends = cells.vertices[end_vertex]
-    crossings = scene.list_intersections(
-        o3d.core.Tensor(np.concatenate([starts, ends - starts], axis=1).astype(np.float32)), nthreads=1)
-    before = crossings["t_hit"].numpy() < 1 - _END_MARGIN
-    crossed = crossings["primitive_ids"].numpy().astype(np.int64)[before]
+    crossed = crossed_before_end(scene, starts, ends)
     np.add.at(free, cells.sides[crossed].reshape(-1), 1)
     # The cell just behind the point: the first face beyond it tells which side the ray is on.
     length = np.linalg.norm(ends - starts, axis=1, keepdims=True)
     unit = (ends - starts) / np.maximum(length, 1e-12)
-    t_hit, face = _cast(scene, ends + _END_MARGIN * length * unit, unit)
+    t_hit, face = _cast(scene, ends + END_MARGIN * length * unit, unit)
     ahead = np.isfinite(t_hit)
     going = np.einsum("ij,ij->i", _normals(cells, face[ahead]), unit[ahead]) > 0
     np.add.at(matter, np.where(going, cells.sides[face[ahead], 0], cells.sides[face[ahead], 1]), 1)

@@ -19,7 +19,7 @@ import numpy as np
 import open3d as o3d
 import pycolmap
 
-_END_MARGIN = 1e-3  # share of a ray's length before its point where crossings stop counting
+from semval.meshing.rays import END_MARGIN, crossed_before_end, triangle_scene
 
 
 def triangle_areas(mesh: o3d.geometry.TriangleMesh) -> np.ndarray:
@@ -47,12 +47,7 @@ def sample_surface(mesh: o3d.geometry.TriangleMesh, count: int, seed: int = 0) -
 
 def raycasting_scene(mesh: o3d.geometry.TriangleMesh, origin: np.ndarray) -> o3d.t.geometry.RaycastingScene:
     """The mesh shifted by ``-origin`` (Open3D casts in float32)."""
-    scene = o3d.t.geometry.RaycastingScene()
-    shifted = o3d.t.geometry.TriangleMesh()
-    shifted.vertex.positions = o3d.core.Tensor((np.asarray(mesh.vertices) - origin).astype(np.float32))
-    shifted.triangle.indices = o3d.core.Tensor(np.asarray(mesh.triangles).astype(np.int32))
-    scene.add_triangles(shifted)
-    return scene
+    return triangle_scene(np.asarray(mesh.vertices) - origin, np.asarray(mesh.triangles))
 
 
 def _distance(scene: o3d.t.geometry.RaycastingScene, points: np.ndarray, origin: np.ndarray) -> np.ndarray:
@@ -84,7 +79,7 @@ def seen_surface(mesh: o3d.geometry.TriangleMesh, cameras: pycolmap.Reconstructi
         distance = np.linalg.norm(towards, axis=1)
         rays = np.concatenate([np.broadcast_to(centre, towards.shape), towards / distance[:, None]], axis=1)
         first = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)), nthreads=1)["t_hit"].numpy()
-        seen[candidate[first >= distance * (1 - _END_MARGIN) - 1e-4]] = True
+        seen[candidate[first >= distance * (1 - END_MARGIN) - 1e-4]] = True
     return samples[seen]
 
 
@@ -112,9 +107,5 @@ def free_space_share(mesh: o3d.geometry.TriangleMesh, starts: np.ndarray, ends: 
     if not len(areas) or areas.sum() <= 0:
         return np.nan
     origin = np.median(ends, axis=0) if len(ends) else np.zeros(3)
-    scene = raycasting_scene(mesh, origin)
-    rays = np.concatenate([starts - origin, ends - starts], axis=1).astype(np.float32)
-    crossings = scene.list_intersections(o3d.core.Tensor(rays), nthreads=1)
-    before = crossings["t_hit"].numpy() < 1 - _END_MARGIN
-    crossed = np.unique(crossings["primitive_ids"].numpy()[before])
+    crossed = np.unique(crossed_before_end(raycasting_scene(mesh, origin), starts - origin, ends - origin))
     return float(areas[crossed].sum() / areas.sum())
