@@ -47,7 +47,7 @@ from semval.validation.observations import (
 )
 from semval.validation.occlusion import CameraCentres  # noqa: E402
 from semval.validation.ply import write_labelled_ply  # noqa: E402
-from semval.validation.stage import ValidationOptions  # noqa: E402
+from semval.validation.stage import ValidationOptions, sky_ids  # noqa: E402
 from semval.validation.validators import (
     group_label_ids,
     motion_removal,
@@ -159,7 +159,7 @@ def validate_run(raw_dir: Path, run_dir: Path, label_of_image: Callable[[str], n
         consistent = semantic_consistency(obs, min_track_length=2)
     with timer.step("sky_at_infinity"):  # the widest ray angle of every point (motion removal's sky rule)
         sky = ValidationOptions.from_config({}).sky(obs, CameraCentres.from_reconstruction(rec),
-                                                    CITYSCAPES_CLASSES, dynamic)
+                                                    sky_ids(CITYSCAPES_CLASSES, dynamic))
     with timer.step("motion_removal"):
         static = motion_removal(obs, dynamic, sky=sky)
     with timer.step("stage_masks"):

@@ -72,14 +72,13 @@ class ValidationOptions:
     def evidence(self, partition) -> LabelEvidence:
         return LabelEvidence(partition=partition, min_boundary_distance=self.label_boundary_fraction)
 
-    def sky(self, obs: pd.DataFrame, centres: CameraCentres, classes, dynamic: list[int]) -> SkyAtInfinity | None:
-        """Which sky-labelled points are at a finite depth (None: the seed's rule, sky is
-        always dynamic)."""
+    def sky(self, obs: pd.DataFrame, centres: CameraCentres, sky_ids: tuple[int, ...]) -> SkyAtInfinity | None:
+        """Which points labelled ``sky_ids`` are at a finite depth (None: the seed's rule, sky
+        is always dynamic)."""
         if self.sky_min_triangulation_deg is None:
             return None
         angles = triangulation_angles(obs, centres.lookup(obs["image_id"].to_numpy()))
-        return SkyAtInfinity(tuple(i for i in dynamic if classes[i] == "sky"),
-                             angles >= self.sky_min_triangulation_deg)
+        return SkyAtInfinity(sky_ids, angles >= self.sky_min_triangulation_deg)
 
     def planes(self) -> PlaneOptions:
         return PlaneOptions(cell_fraction=self.surface_cell_fraction)
@@ -87,6 +86,12 @@ class ValidationOptions:
     def reprojection(self) -> ReprojectionOptions:
         return ReprojectionOptions(point_threshold=self.reprojection_point_threshold, image_z=self.outlier_z,
                                    neighbourhood_fraction=self.reprojection_neighbourhood_fraction)
+
+
+def sky_ids(classes, dynamic: list[int]) -> tuple[int, ...]:
+    """The dynamic classes that are sky: at infinity, not moving (motion removal keeps them at
+    a finite depth), and hiding nothing behind them (the reprojection check)."""
+    return tuple(i for i in dynamic if classes[i] == "sky")
 
 
 def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,
@@ -121,13 +126,14 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     table = build_observations(rec, labels, classes, partition=partition)
     obs = table.frame
     dynamic = group_label_ids(classes, groups, "dynamic")
+    sky = sky_ids(classes, dynamic)
     opaque = group_label_ids(classes, groups, "opaque")
     palette = class_palette(classes)
 
     centres = CameraCentres.from_reconstruction(rec)
     surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
     occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
-    steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, classes, dynamic)),
+    steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, sky)),
              "unoccluded": occlusion}
     masks = stage_masks(obs, steps)
     write_surfaces_ply(occlusion.scene.surfaces, outputs.surfaces, palette)
@@ -138,7 +144,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     write_flagged_ply(obs, masks["unoccluded"], outputs.ply_occluded)
 
     # People and cars hide what is behind them, so they are no evidence of a conflict.
-    hiders = [i for i in dynamic if classes[i] != "sky"]
+    hiders = [i for i in dynamic if i not in sky]
     check = reprojection_check(obs, rec, labels, occlusion.scene, occlusion.tolerance, options.reprojection(),
                                num_classes=len(classes), ignore_ids=hiders, active=~masks["validated"],
                                evidence=evidence)
