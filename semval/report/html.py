@@ -123,11 +123,21 @@ class SceneFiles:
                          if (t := _read(self.run_dir(run) / "registration.parquet")) is not None}
         self.alignments = {run: json.loads(path.read_text()).get("gt_alignment") for run in self.runs
                            if (path := self.run_dir(run) / "registration.json").exists()}
+        self._models: dict = {}
         order = self.dir / "capture_order.json"
         self.capture_order = json.loads(order.read_text()) if order.exists() else None
 
     def run_dir(self, run: str) -> Path:
         return self.dir / "runs" / run
+
+    def model(self, run: str):
+        """The run's raw model (None for a failed run), read once for every section."""
+        if run not in self._models:
+            from semval.sfm.mapping import load_model
+
+            folder = self.run_dir(run) / "sparse"
+            self._models[run] = load_model(folder) if folder.is_dir() else None
+        return self._models[run]
 
     def row(self, run: str, stage: str) -> pd.Series | None:
         rows = self.statistics[(self.statistics.run == run) & (self.statistics.stage == stage)]
@@ -391,7 +401,6 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
                   provenance: dict) -> str:
     """The HTML of one scene's section (figures written under ``figures/{scene}/``)."""
     from semval.report import figures as fg
-    from semval.sfm.mapping import load_model
 
     files = SceneFiles(results, scene, statistics)
     out = Path(figures) / scene
@@ -418,8 +427,7 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
         if not obs_path.exists():
             continue
         obs = observations[run] = pd.read_parquet(obs_path)
-        model = files.run_dir(run) / "sparse"
-        rec = load_model(model) if model.is_dir() else None
+        rec = files.model(run)
         view = fg.top_down_scene(obs, rec, files.verdicts.get(run), files.alignment(run),
                                  _read(files.run_dir(run) / "gt_points.parquet"))
         names = dict(zip(obs.label_id.astype(int), obs.label))
@@ -524,7 +532,6 @@ def surfaces_html(files: SceneFiles, out: Path) -> str:
     from semval.meshing.stage import MESHER_METHODS
     from semval.report import figures as fg
     from semval.report import surfaces as sf
-    from semval.sfm.mapping import load_model
 
     tables = {run: t for run in files.runs if (t := _read(files.run_dir(run) / "mesh.parquet")) is not None}
     if not tables:
@@ -540,9 +547,7 @@ def surfaces_html(files: SceneFiles, out: Path) -> str:
                  + "</ul>")
     surfaces, frames, in_gt = {}, {}, []
     for run in tables:
-        model = files.run_dir(run) / "sparse"
-        transform, frames[run] = sf.view_frame(load_model(model) if model.is_dir() else None,
-                                               files.alignment(run), files.verdicts.get(run))
+        transform, frames[run] = sf.view_frame(files.model(run), files.alignment(run), files.verdicts.get(run))
         surfaces[run] = sf.run_surfaces(files.run_dir(run), transform)
         in_gt.append(transform is not None)
     truth = sf.read_surface(files.dir / "synthetic" / "mesh.ply") if has_gt else None
