@@ -25,6 +25,7 @@ import pycolmap  # noqa: E402
 from semval.evaluation.cameras import camera_errors  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.registration.order import CaptureOrder, capture_order_stage  # noqa: E402
+from semval.registration.refine import RefineOptions  # noqa: E402
 from semval.registration.repair import repair_stage  # noqa: E402
 from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
@@ -34,6 +35,7 @@ from semval.synthetic.scene import SyntheticOptions  # noqa: E402
 
 THRESHOLD = EvaluationOptions.from_config().threshold_fraction
 REGISTRATION = RegistrationOptions.from_config()
+REFINE = RefineOptions.from_config()
 SENSITIVITY = False
 # Each registration threshold at half and double its default (or a plausible range).
 VARIANTS = {"min_agree": [0.3, 0.7], "min_inliers": [15, 60], "epipolar_px": [2.0, 8.0],
@@ -65,7 +67,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     start = time.perf_counter()
     result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
                           repaired / "reconstruction.json", repaired / "repair.parquet", repaired / "database.db",
-                          threads, REGISTRATION, MappingOptions.from_config())
+                          threads, REGISTRATION, MappingOptions.from_config(), REFINE)
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]
     scores = gt_scores(verdict.images)
@@ -79,6 +81,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
             "repaired_max_centre_error_m": summary.get("max_centre_error"),
             "repaired_fraction_within": summary.get("fraction_within"),
             "repair_seconds": round(repair_seconds, 1), "repair_decision": result.repair_decision,
+            "repair_path": result.repair_path,
             "order": verdict.order,
             "tp_fp_fn": (scores.get("tp", 0), scores.get("fp", 0), scores.get("fn", 0)),
             "sensitivity": sensitivity(db, rec, gt) if SENSITIVITY else {}}
@@ -136,6 +139,8 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--out", type=Path, default=Path("bench/out/fold_study.json"))
+    parser.add_argument("--remap", action="store_true",
+                        help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
     parser.add_argument("--order-free", action="store_true",
                         help="judge runs without capture order on the spanning tree (registration.order_free)")
     parser.add_argument("--unordered", action="store_true",
@@ -146,8 +151,9 @@ def main() -> None:
     parser.add_argument("--sensitivity", action="store_true",
                         help="also re-judge every raw run with each registration threshold varied")
     args = parser.parse_args()
-    global REGISTRATION
+    global REGISTRATION, REFINE
     REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
+    REFINE = replace(REFINE, refine=not args.remap)
     global SENSITIVITY
     SENSITIVITY = args.sensitivity
     rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,

@@ -34,6 +34,7 @@ import pycolmap
 from semval.evaluation.cameras import camera_errors
 from semval.evaluation.ground_truth import load_ground_truth
 from semval.registration.order import CaptureOrder, capture_order_stage
+from semval.registration.refine import RefineOptions
 from semval.registration.repair import repair_stage
 from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
 from semval.sfm.features import FeatureOptions, build_database
@@ -52,6 +53,7 @@ SETS = {
 }
 THRESHOLD = 0.05
 REGISTRATION = RegistrationOptions.from_config()
+REFINE = RefineOptions.from_config()
 SHUFFLE_SEED = 7
 
 
@@ -139,7 +141,7 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     shutil.rmtree(repaired, ignore_errors=True)
     outcome = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
                            repaired / "reconstruction.json", repaired / "repair.parquet",
-                           repaired / "database.db", 1, REGISTRATION, MappingOptions.from_config())
+                           repaired / "database.db", 1, REGISTRATION, MappingOptions.from_config(), REFINE)
     suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
     fixed = load_model(repaired / "sparse")
     gt = load_ground_truth(SHARED / SETS[name][2]) if SETS[name][2] and mode == "ordered" else None
@@ -148,7 +150,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     return {"set": name, "mode": mode, "run": f"{mapper}-seed{seed}", "order": verdict.order,
             "groups": len(verdict.groups), "suspected": len(suspects), "suspected_capture_index": suspects,
             "verdict_s": round(seconds, 2), "mapping_s": read_run_result(run / "reconstruction.json").seconds,
-            "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair": outcome.repair,
+            "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair_path": outcome.repair_path,
+            "repair": outcome.repair,
             "repaired": layout(fixed, index), "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]}
 
 
@@ -160,11 +163,14 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/semval-real-folds"))
     parser.add_argument("--fresh", action="store_true")
+    parser.add_argument("--remap", action="store_true",
+                        help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
     parser.add_argument("--order-free", action="store_true",
                         help="judge runs without capture order on the spanning tree (registration.order_free)")
     args = parser.parse_args()
-    global REGISTRATION
+    global REGISTRATION, REFINE
     REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
+    REFINE = replace(REFINE, refine=not args.remap)
     if not SHARED.is_dir():
         raise SystemExit(f"{SHARED}: the shared data sets are not there (../shared beside the project)")
     rows = []

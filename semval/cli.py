@@ -137,13 +137,15 @@ def cmd_registration(args) -> None:
 
 
 def cmd_repair(args) -> None:
+    from semval.registration.refine import RefineOptions
     from semval.registration.repair import repair_stage
     from semval.registration.verdict import RegistrationOptions
     from semval.sfm.mapping import MappingOptions
 
     repair_stage(args.database, args.images, args.model, args.result, args.registration, args.pairs, args.groups,
                  args.capture_order, args.output, args.output_result, args.table, args.output_database, args.threads,
-                 RegistrationOptions.from_config(_json(args.options)), MappingOptions.from_config(_json(args.mapping)))
+                 RegistrationOptions.from_config(_json(args.options)), MappingOptions.from_config(_json(args.mapping)),
+                 RefineOptions.from_config(_json(args.repair)))
 
 
 def cmd_statistics(args) -> None:
@@ -352,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pairs", type=Path, required=True)
     p.add_argument("--groups", type=Path, required=True)
 
-    p = stage("repair", cmd_repair, "map {run}-repaired without the pairs the verdict blames")
+    p = stage("repair", cmd_repair, "refine or re-map {run}-repaired without the pairs the verdict blames")
     p.add_argument("--database", type=Path, required=True)
     p.add_argument("--images", type=Path, required=True)
     p.add_argument("--model", type=Path, required=True, help="the run's raw model")
@@ -368,6 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output-database", type=Path, required=True)
     p.add_argument("--threads", type=int, required=True)
     p.add_argument("--mapping", default="{}", help=f"`mapping:`, {block}")
+    p.add_argument("--repair", default="{}", help=f"`repair:`, {block}")
 
     p = stage("statistics", cmd_statistics, "the run's statistics table")
     p.add_argument("--scene", required=True)

@@ -81,11 +81,12 @@ def _mapped_scene(root, synthetic: dict, max_image_size: int, mapper: str = "inc
     return root / "scene", database, root / "run"
 
 
-def _judge_and_repair(scene, database, run, tmp):
+def _judge_and_repair(scene, database, run, tmp, refine=True):
     import pycolmap
 
     from semval.evaluation.cameras import camera_errors
     from semval.registration.order import CaptureOrder, capture_order_stage
+    from semval.registration.refine import RefineOptions
     from semval.registration.repair import repair_stage
     from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
     from semval.sfm.mapping import MappingOptions, load_model
@@ -102,7 +103,8 @@ def _judge_and_repair(scene, database, run, tmp):
     repaired = tmp / "repaired"
     result = repair_stage(database, scene / "images", run / "sparse", run / "reconstruction.json", *files, order,
                           repaired / "sparse", repaired / "reconstruction.json", repaired / "repair.parquet",
-                          repaired / "database.db", 1, options, MappingOptions.from_config())
+                          repaired / "database.db", 1, options, MappingOptions.from_config(),
+                          RefineOptions.from_config({"refine": refine}))
     within = {name: camera_errors(load_model(path), gt, 0.05)[1]["fraction_within"]
               for name, path in (("raw", run / "sparse"), ("repaired", repaired / "sparse"))}
     return verdict, result, within, pd.read_parquet(repaired / "repair.parquet")

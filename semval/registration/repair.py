@@ -1,23 +1,26 @@
-"""Repair a folded run: remove the pairs the corrected model contradicts, then re-map once.
+"""Repair a folded run: remove the pairs the corrected model contradicts, then refine or re-map.
 
 The verdict (:func:`semval.registration.verdict.judge`) gives mutually consistent image groups and,
 for each, a correction (similarity, reference frame from group frame) estimated from the
 frames that are neighbours across the group boundary (in capture order, or along the
-spanning tree of a collection). Moving every group
-by its correction gives the corrected hypothesis; every verified pair of the database is
-checked against it with the verdict's epipolar test, and the pairs it contradicts (agree <
-``min_agree``: the doppelganger pairs, which the fold satisfied) are deleted from a copy of
-the database. The run is then mapped again with the same mapper and seed
-(:func:`semval.sfm.mapping.reconstruct`). A run with a single group is not touched (no re-mapping:
-the repaired run is a copy of the raw model and says so), so a correct model cannot be harmed;
-and a re-mapped run is kept only when the same verdict, on the same database, trusts more of
-its images than of the raw run's (:func:`repair_verdict`), so a repair never makes a run worse.
+spanning tree of a collection). Moving every group by its correction gives the corrected
+hypothesis; every verified pair of the database is checked against it with the verdict's
+epipolar test, and the pairs it contradicts (agree < ``min_agree``: the doppelganger pairs,
+which the fold satisfied) are deleted from a copy of the database. The raw model is then
+refined under the corrections (:mod:`semval.registration.refine`: re-triangulated from the
+kept matches and bundle-adjusted); where the refined model is not better, the run is mapped
+again with the same mapper and seed (:func:`semval.sfm.mapping.reconstruct`). A run with a
+single group is not touched (the repaired run is a copy of the raw model and says so), so a
+correct model cannot be harmed; and a refined or re-mapped run is kept only when the same
+verdict, on the same database, trusts more of its images than of the raw run's
+(:func:`repair_verdict`), so a repair never makes a run worse.
 """
 
 from __future__ import annotations
 
 import shutil
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -27,12 +30,22 @@ import pandas as pd
 import pycolmap
 
 from semval import logger
-from semval.io import atomic_directory, atomic_file, write_table
+from semval.io import atomic_directory, atomic_file, write_model, write_table
 from semval.registration.order import CaptureOrder
 from semval.registration.pairs import Pose, epipolar_agreement, model_poses, normalised, read_pairs
+from semval.registration.refine import RefineOptions, refine
 from semval.registration.verdict import RegistrationOptions, Verdict, judge, read_verdict
 from semval.sfm.features import match_listed_pairs
-from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
+from semval.sfm.mapping import (
+    MappingOptions,
+    RunResult,
+    image_count,
+    load_model,
+    read_run_result,
+    reconstruct,
+    registered_status,
+    write_run_result,
+)
 
 REPAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inliers", "agree_raw",
                   "agree_corrected", "same_group", "reason")
@@ -45,6 +58,19 @@ def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict) -> dict[str,
             for n in d["images"]}
 
 
+def sequence_neighbours(verdict: Verdict, opts: RegistrationOptions) -> Callable[[str, str], bool]:
+    """Whether two images are sequence neighbours (within ``sequence_window`` of each other
+    among the registered images in capture order): the prior the grouping rests on, so the
+    repair never removes their pairs. Without capture order there are none."""
+    registered = verdict.images.loc[verdict.images["registered"], "image_name"]
+    position = {n: k for k, n in enumerate(sorted(registered))}
+
+    def near(a: str, b: str) -> bool:
+        return (verdict.ordered and a in position and b in position
+                and abs(position[a] - position[b]) <= opts.sequence_window)
+    return near
+
+
 def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
                  opts: RegistrationOptions) -> pd.DataFrame:
     """Verified pairs contradicted by the corrected model (empty when the run has one group)."""
@@ -55,21 +81,20 @@ def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
     poses = corrected_poses(rec, verdict)
     raw = verdict.pairs.set_index(["image_id1", "image_id2"])["agree"]
     group = verdict.images.set_index("image_name")["group"]
-    order = {n: k for k, n in enumerate(sorted(verdict.images.loc[verdict.images["registered"], "image_name"]))}
+    near = sequence_neighbours(verdict, opts)
     rows = []
     for i, j, n in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False):
         a, b = poses.get(names[i]), poses.get(names[j])
         if a is None or b is None:
             # An image whose group has no correction has no usable pose: with capture order it
             # keeps only its sequence neighbours' pairs (the prior the grouping uses), else all.
-            if (verdict.ordered and names[i] in order and names[j] in order
-                    and abs(order[names[i]] - order[names[j]]) > opts.sequence_window):
+            registered = group.get(names[i], -1) >= 0 and group.get(names[j], -1) >= 0
+            if verdict.ordered and registered and not near(names[i], names[j]):
                 rows.append((i, j, names[i], names[j], int(n), float(raw.get((i, j), np.nan)), np.nan,
                              bool(group[names[i]] == group[names[j]]),
                              "unplaced image, not a sequence neighbour"))
             continue
-        if (verdict.ordered and names[i] in order and names[j] in order
-                and abs(order[names[i]] - order[names[j]]) <= opts.sequence_window):
+        if near(names[i], names[j]):
             continue  # sequence neighbours are the prior the grouping rests on: never blamed
         m = matches[(i, j)]
         agree = epipolar_agreement(normalised(a.camera, keypoints[i][m[:, 0]]),
@@ -182,22 +207,24 @@ def repair_verdict(raw: RunEvidence, repaired: RunEvidence) -> str:
 def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
                  registration_pairs: Path, registration_groups: Path, capture_order: Path, output_model: Path,
                  output_result: Path, output_table: Path, output_database: Path, threads: int,
-                 options: RegistrationOptions, mapping: MappingOptions):
-    """The repair stage: ``{run}-repaired``, mapped with the run's mapper and seed from a copy of
-    its database without the pairs the verdict blames, and kept only when the same verdict
-    finds it better than the raw run; else (or when the verdict blames nothing) the raw
-    model and database copied, and ``reconstruction.json`` says why."""
+                 options: RegistrationOptions, mapping: MappingOptions, refinement: RefineOptions):
+    """The repair stage: ``{run}-repaired``, the raw model refined with its groups moved by
+    their corrections (:mod:`semval.registration.refine`), or else mapped again with the run's
+    mapper and seed, each from a copy of the database without the pairs the verdict blames and
+    kept only when the same verdict finds it better than the raw run; else (or when the verdict
+    blames nothing) the raw model and database copied. ``reconstruction.json`` and
+    ``repair.parquet`` (``repair_path``) say which path was taken and why."""
     base = read_run_result(base_result)
     rec = load_model(model_dir)
     verdict = read_verdict(registration, registration_pairs, registration_groups)
     removed = blamed_pairs(database, rec, verdict, options)  # a failed run has one (empty) group: none
-    write_table(removed, output_table)
     if removed.empty:
         result = replace(base, repair="nothing to repair (one consistent image group): raw model copied",
-                         repair_decision="copied")
+                         repair_decision="copied", repair_path="none")
     else:
-        result = _remap(database, image_dir, rec, verdict, removed, CaptureOrder.read(capture_order),
-                        output_model, output_database, base, threads, options, mapping)
+        result, removed = _repair(database, image_dir, rec, verdict, removed, CaptureOrder.read(capture_order),
+                                  output_model, output_database, base, threads, options, mapping, refinement)
+    write_table(removed.assign(repair_path=result.repair_path), output_table)
     if result.repair_decision != "kept":
         copy_database(database, output_database)
         with atomic_directory(Path(output_model)) as tmp:
@@ -208,36 +235,90 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     return result
 
 
-def _remap(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.DataFrame, order: CaptureOrder,
-           output_model: Path, output_database: Path, base, threads: int, options: RegistrationOptions,
-           mapping: MappingOptions):
-    """The re-mapped run, written to ``output_model`` and ``output_database`` when the verdict
-    keeps it; a rejected one leaves them to the caller and says why (``repair_decision``)."""
+def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.DataFrame, order: CaptureOrder,
+            output_model: Path, output_database: Path, base: RunResult, threads: int, options: RegistrationOptions,
+            mapping: MappingOptions, refinement: RefineOptions) -> tuple[RunResult, pd.DataFrame]:
+    """The repaired run and every pair removed for it: refined, else re-mapped, written to
+    ``output_model`` and ``output_database`` when the verdict keeps it; a rejected one leaves
+    them to the caller and says why (``repair_decision``)."""
+    started = time.perf_counter()
     poses = corrected_poses(rec, verdict)
-    with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(output_model).parent) as scratch:
-        edited, candidate = Path(scratch) / "database.db", Path(scratch) / "sparse"
+    Path(output_model).parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(output_model).parent) as folder:
+        scratch = Path(folder)
+        edited = scratch / "database.db"
         left, matched = edit_database(database, edited, removed,
                                       lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
-        result = reconstruct(edited, image_dir, candidate, base.mapper, base.seed, threads, mapping)
         done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
-                f"places together matched ({left} verified pairs in all), re-mapped with the {base.mapper} mapper "
-                f"and seed {base.seed}")
-        raw_evidence = RunEvidence.of(edited, rec, options, order)
-        repaired_evidence = RunEvidence.of(edited, load_model(candidate), options, order)
-        why = repair_verdict(raw_evidence, repaired_evidence) if result.status != "failed" else result.reason
+                f"places together matched ({left} verified pairs in all)")
+        dropped = ""
+        if refinement.refine:
+            refined, refined_database = refine(
+                rec, poses, edited, image_dir, scratch,
+                lambda pairs: _without(edited, scratch / "refined.db", pairs, threads),
+                sequence_neighbours(verdict, options), base.seed, threads, options, refinement)
+            why, raw_evidence, evidence = judged(refined_database, rec, refined.model, options, order)
+            if not why:
+                write_model(refined.model, output_model)
+                shutil.move(refined_database, output_database)
+                status, reason = registered_status(int(refined.model.num_reg_images()), image_count(database),
+                                                   mapping)
+                steps = (f"{done}, the groups moved by their corrections, {len(refined.refuted)} more pairs the "
+                         f"triangulated model contradicts removed, bundle-adjusted in {refined.rounds} round(s)"
+                         + (f", {refined.added} image(s) registered after" if refined.added else ""))
+                result = replace(base, status=status, reason=reason, models=1, other_models=0, other_model_sizes=[],
+                                 registered_images=int(refined.model.num_reg_images()), retry="",
+                                 seconds=round(time.perf_counter() - started, 3),
+                                 repair=f"refined ({steps}); kept: {evidence.trusted} trusted images against the "
+                                        f"raw run's {raw_evidence.trusted}",
+                                 repair_decision="kept", repair_path="refined")
+                return result, pd.concat([removed, refuted_rows(refined.refuted, verdict)], ignore_index=True)
+            dropped = f"; the refined model was not better ({why}), so re-mapped"
+            logger.info("%s: refined model not kept (%s): re-mapping", Path(output_model).parent.name, why)
+        candidate = scratch / "sparse"
+        result = reconstruct(edited, image_dir, candidate, base.mapper, base.seed, threads, mapping)
+        done = f"{done}{dropped}, re-mapped with the {base.mapper} mapper and seed {base.seed}"
+        why, raw_evidence, evidence = judged(edited, rec, load_model(candidate), options, order)
+        why = why if result.status != "failed" else result.reason
         if why:
-            logger.warning("%s: repair rejected: the re-mapped run is not better than the raw one (%s)",
+            logger.warning("%s: repair rejected: the repaired run is not better than the raw one (%s)",
                            Path(output_model).parent.name, why)
             return replace(base, repair=f"repair rejected ({done}): {why}; raw model copied",
-                           repair_decision="rejected")
+                           repair_decision="rejected", repair_path="none"), removed
         shutil.move(edited, output_database)
         with atomic_directory(Path(output_model)) as tmp:
             for source in sorted(candidate.iterdir()):
                 shutil.copy2(source, tmp / source.name)
-    result.repair = (f"{done}; kept: it trusts {repaired_evidence.trusted} images against the raw run's "
-                     f"{raw_evidence.trusted}")
-    result.repair_decision = "kept"
-    return result
+    result.repair = f"{done}; kept: {evidence.trusted} trusted images against the raw run's {raw_evidence.trusted}"
+    result.repair_decision, result.repair_path = "kept", "remapped"
+    result.seconds = round(time.perf_counter() - started, 3)
+    return result, removed
+
+
+def judged(database: Path, raw: pycolmap.Reconstruction, repaired: pycolmap.Reconstruction | None,
+           options: RegistrationOptions, order: CaptureOrder) -> tuple[str, RunEvidence, RunEvidence]:
+    """Why ``repaired`` is not better than ``raw`` on ``database`` ("" when it is), and the evidence of each."""
+    raw_evidence = RunEvidence.of(database, raw, options, order)
+    evidence = RunEvidence.of(database, repaired, options, order)
+    return repair_verdict(raw_evidence, evidence), raw_evidence, evidence
+
+
+def _without(database: Path, out: Path, pairs: pd.DataFrame, threads: int) -> Path:
+    """A copy of ``database`` at ``out`` without ``pairs`` (image_id1, image_id2)."""
+    edit_database(database, out, pairs, lambda copy: [], threads)
+    return out
+
+
+def refuted_rows(refuted: pd.DataFrame, verdict: Verdict) -> pd.DataFrame:
+    """repair.parquet rows of the pairs the refined model's triangulation contradicted."""
+    raw = verdict.pairs.set_index(["image_id1", "image_id2"])["agree"]
+    group = verdict.images.set_index("image_name")["group"]
+    rows = [(r.image_id1, r.image_id2, r.image_name1, r.image_name2, int(r.inliers),
+             float(raw.get((r.image_id1, r.image_id2), np.nan)), float(r.agree),
+             bool(group[r.image_name1] == group[r.image_name2]),
+             f"contradicted by the refined model (agree {r.agree:.2f}, transfer {r.transfer:.2f})")
+            for r in refuted.itertuples()]
+    return pd.DataFrame(rows, columns=list(REPAIR_COLUMNS))
 
 
 def copy_database(database: Path, output: Path) -> None:

@@ -44,7 +44,8 @@ class RunResult:
     registered_images: int = 0
     seconds: float = 0.0
     repair: str = ""  # a repaired run: what was done (pairs removed and re-mapped, or copied)
-    repair_decision: str = ""  # a repaired run: kept (re-mapped and better), rejected (raw copied) or copied
+    repair_decision: str = ""  # a repaired run: kept (refined or re-mapped, and better), rejected (raw copied) or copied
+    repair_path: str = ""  # a repaired run: refined, remapped, or none (the raw model copied)
     retry: str = ""  # the incremental mapper's second try, or the global mapper's other seeds, if made
     model_seed: int | None = None  # the seed whose mapping is the model (a global retry's may differ)
 
@@ -80,7 +81,7 @@ def run_id(mapper: str, seed: int, gating: str | None = None) -> str:
     return f"{mapper}-seed{seed}" + (f"-{gating}" if gating and gating != "none" else "")
 
 
-def _incremental_options(seed: int, threads: int, relaxed: MappingOptions | None = None
+def incremental_options(seed: int, threads: int, relaxed: MappingOptions | None = None
                          ) -> pycolmap.IncrementalPipelineOptions:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.random_seed = seed
@@ -144,14 +145,14 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
     result = RunResult(mapper=mapper, seed=seed, status="failed")
     _remove_killed_scratch(output.parent)
     with tempfile.TemporaryDirectory(prefix=SCRATCH_PREFIX, dir=output.parent) as scratch:
-        total = _image_count(database)
-        opts = _incremental_options(seed, threads) if mapper == "incremental" else _global_options(seed, threads)
+        total = image_count(database)
+        opts = incremental_options(seed, threads) if mapper == "incremental" else _global_options(seed, threads)
         ranked, reason = _map(database, image_dir, Path(scratch) / "first", mapper, seed, opts, total)
         needed = options.min_registered_fraction * total
         result.model_seed = seed
         if mapper == "incremental" and _registered(ranked) < needed:
             retried, retry_reason = _map(database, image_dir, Path(scratch) / "retry", mapper, seed,
-                                         _incremental_options(seed, threads, options), total)
+                                         incremental_options(seed, threads, options), total)
             result.retry = (f"the default initialisation registered {_registered(ranked)} of {total} images; "
                             f"retried with {options.relaxed()}: {_registered(retried)}")
             logger.warning("%s seed %d: %s", mapper, seed, result.retry)
@@ -164,10 +165,7 @@ def reconstruct(database: Path, image_dir: Path, output: Path, mapper: str, seed
             best = ranked[0]
             write_model(best, output)
             result.registered_images = int(best.num_reg_images())
-            result.status = "ok" if result.registered_images >= needed else "partial"
-            if result.status == "partial":
-                result.reason = (f"registered {result.registered_images} of {total} images (fewer than "
-                                 f"mapping.min_registered_fraction {options.min_registered_fraction:g})")
+            result.status, result.reason = registered_status(result.registered_images, total, options)
         else:
             with atomic_directory(output):
                 pass
@@ -227,7 +225,15 @@ def _map(database: Path, image_dir: Path, folder: Path, mapper: str, seed: int, 
     return ranked, reason
 
 
-def _image_count(database: Path) -> int:
+def registered_status(registered: int, total: int, options: MappingOptions) -> tuple[str, str]:
+    """A model's status (ok, or partial below ``min_registered_fraction`` of the images) and why."""
+    if registered >= options.min_registered_fraction * total:
+        return "ok", ""
+    return "partial", (f"registered {registered} of {total} images (fewer than "
+                       f"mapping.min_registered_fraction {options.min_registered_fraction:g})")
+
+
+def image_count(database: Path) -> int:
     """Images in the scene's database, read with SQLite read-only (COLMAP writes to what it opens)."""
     with contextlib.closing(sqlite3.connect(f"file:{Path(database).resolve()}?mode=ro", uri=True)) as db:
         return int(db.execute("SELECT COUNT(*) FROM images").fetchone()[0])

@@ -1,5 +1,6 @@
 # The registration verdict of every run (which images a fold mis-registered) and, with
-# runs.repair, the repaired run {run}-repaired mapped without the pairs the verdict blames.
+# runs.repair, the repaired run {run}-repaired: refined (or else re-mapped) without the pairs
+# the verdict blames.
 
 
 # the registration keys the capture order reads (semval.registration.order.OrderOptions)
@@ -90,6 +91,7 @@ rule repair:
     params:
         options=block_json("registration"),
         mapping=lambda wc: block_json("mapping", MAPPER_KEYS[RUNS[wc.base]["mapper"]]),
+        repair=block_json("repair"),
     log:
         "results/{scene}/logs/repair-{base}.log",
     benchmark:
@@ -107,3 +109,4 @@ rule repair:
         " --options {params.options:q}"
         " --output {output.model} --output-result {output.result} --table {output.table}"
         " --output-database {output.database} --threads {threads} --mapping {params.mapping:q}"
+        " --repair {params.repair:q}"

@@ -362,6 +362,46 @@ properties:
         exclusiveMinimum: 0
         maximum: 1
         default: 0.9
+  repair:
+    description: >
+      how a folded run is repaired (README, Folds): the raw model refined under the verdict's
+      corrections (each group moved by its own, the points triangulated again from the kept
+      matches, bundle adjustment), and a mapping from scratch only where the refined model is
+      not better by the verdict. On the synthetic squares and streets the refinement placed
+      every camera where a re-mapping left the streets folded, at a fraction of its time
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      refine:
+        description: >
+          try the refinement before a re-mapping; false: re-map every folded run from scratch
+          (the repair before refinement existed)
+        type: boolean
+        default: true
+      refine_rounds:
+        description: >
+          at most this many rounds of bundle adjustment, each followed by re-triangulation
+          (tracks completed and merged) while the cameras still move: COLMAP's own global
+          refinement count (ba_global_max_refinements). The synthetic square settled after 3
+        type: integer
+        minimum: 1
+        default: 5
+      refine_iterations:
+        description: >
+          solver iterations of each bundle adjustment: the rounds converge together, so each
+          need not (the mapper's global adjustment takes 50; 25 per round reached the same
+          0.6 cm on the synthetic square in half the time)
+        type: integer
+        minimum: 1
+        default: 25
+      settle_tolerance:
+        description: >
+          the cameras have settled when none moved more than this share of the robust camera
+          extent in a round (1e-4: 1.6 mm on the 16 m square, a tenth of its remaining error)
+        type: number
+        exclusiveMinimum: 0
+        default: 0.0001
   evaluation:
     description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
     type: object
