@@ -1,5 +1,7 @@
 """Unit tests of the fold verdict's pieces (no mapping)."""
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -114,7 +116,8 @@ def _judge_and_repair(scene, database, run, tmp, refine=True):
 def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_path):
     """A half-symmetric square (one pair of opposite facades copied, no distinguishing object,
     not the demo's seed): the incremental run folds; the verdict names exactly the folded
-    images and the run re-mapped without the blamed pairs places every camera."""
+    images, and the run refined without the blamed pairs places every camera, as does the
+    run re-mapped without them."""
     scene, database, run = _mapped_scene(
         tmp_path, {"num_images": 36, "duplicate_facades": "pair", "distinguishing_objects": 0, "seed": 5}, 640)
     verdict, result, within, removed = _judge_and_repair(scene, database, run, tmp_path)
@@ -123,7 +126,12 @@ def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_pat
     scores = gt_scores(verdict.images)
     assert scores["precision"] == 1.0 and scores["recall"] == 1.0 and scores["gt_misregistered"] > 10
     assert len(removed) > 0 and "removed" in result.repair and result.status == "ok"
-    assert result.repair_decision == "kept"
+    assert result.repair_decision == "kept" and result.repair_path == "refined"
+    assert within["repaired"] >= 0.95
+    # the repair before refinement, re-mapping from scratch, is there as the fallback
+    (tmp_path / "remap").mkdir()
+    _, remapped, within, _ = _judge_and_repair(scene, database, run, tmp_path / "remap", refine=False)
+    assert remapped.repair_decision == "kept" and remapped.repair_path == "remapped"
     assert within["repaired"] >= 0.95
 
 
@@ -310,6 +318,76 @@ def test_the_folded_group_gets_the_fold_back_as_its_correction(tmp_path):
     turn = np.eye(4)
     turn[:3, :3] = np.diag([-1.0, -1.0, 1.0])
     np.testing.assert_allclose(other["correction"], turn, atol=1e-3)
+
+
+def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_the_rest(tmp_path):
+    """The hand fold refined under the verdict's corrections: every camera back on the ring
+    (the unfolded ring as GT), the points made again from the matches (exact keypoints:
+    reprojected within a hundredth of a pixel), and frame 15, which
+    the raw run left unregistered, registered by the mapper continuing from the refined model."""
+    from semval.evaluation.cameras import camera_errors
+    from semval.registration.refine import RefineOptions, refine
+    from semval.registration.repair import corrected_poses, sequence_neighbours
+    from semval.registration.verdict import RegistrationOptions, judge
+
+    database, rec = _hand_fold(tmp_path, set(range(4, 10)))
+    (tmp_path / "gt").mkdir()
+    _, gt = _hand_fold(tmp_path / "gt", set())
+    rec.deregister_frame(rec.image(16).frame_id)
+    options = RegistrationOptions.from_config()
+    verdict = judge(database, rec, options)
+    assert len(verdict.groups) == 2
+    refined, used = refine(rec, corrected_poses(rec, verdict), database, tmp_path, tmp_path,
+                           lambda pairs: pytest.fail("no pair is contradicted once the fold is undone"),
+                           sequence_neighbours(verdict, options), 0, 1, options, RefineOptions.from_config())
+    assert used == database and refined.refuted.empty and refined.added == 1 and refined.rounds >= 1
+    assert camera_errors(rec, gt, 0.05)[1]["fraction_within"] < 0.7
+    errors = camera_errors(refined.model, gt, 0.05)[1]
+    assert errors["images"] == 16 and errors["max_centre_error"] < 1e-3 and errors["max_rotation_error_deg"] < 0.05
+    assert refined.model.num_points3D() > 300 and refined.model.compute_mean_reprojection_error() < 0.01
+
+
+def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(tmp_path, monkeypatch):
+    """Where the refinement gives nothing better (here: the raw fold back), the repair maps
+    the run again from scratch; the hand fold's outward ring, matched to two neighbours only,
+    does not map from scratch (5 of 16 images), so that is rejected too: the raw model is
+    copied, and reconstruction.json and repair.parquet say which paths were tried."""
+    import pycolmap
+
+    from semval.registration import repair
+    from semval.registration.refine import Refinement, RefineOptions
+    from semval.registration.verdict import RegistrationOptions, judge, write_verdict
+    from semval.sfm.mapping import MappingOptions, RunResult, read_run_result, write_run_result
+
+    folded = set(range(4, 10))
+    database, rec = _hand_fold(tmp_path, folded)
+    options = RegistrationOptions.from_config()
+    run, out, images = tmp_path / "run", tmp_path / "repaired", tmp_path / "images"
+    images.mkdir()
+    (run / "sparse").mkdir(parents=True)
+    rec.write(str(run / "sparse"))
+    write_run_result(RunResult(mapper="incremental", seed=0, status="ok", registered_images=16),
+                     run / "reconstruction.json")
+    order = tmp_path / "capture_order.json"
+    order.write_text(json.dumps({"order": "names", "sequence": [f"frame_{i:04d}.jpg" for i in range(16)]}))
+    files = [tmp_path / "registration.parquet", tmp_path / "pairs.parquet", tmp_path / "registration.json"]
+    write_verdict(judge(database, rec, options), *files)
+    # The hand fold has no doppelganger pair to blame: one pair of neighbours stands in for it.
+    blamed = pd.DataFrame([(1, 3, "frame_0000.jpg", "frame_0002.jpg", 100, 1.0, 0.0, True, "stand-in")],
+                          columns=list(repair.REPAIR_COLUMNS))
+    monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
+    monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (
+        Refinement(pycolmap.Reconstruction(rec), pd.DataFrame(), 1, 0), args[1]))
+    result = repair.repair_stage(database, images, run / "sparse", run / "reconstruction.json", *files, order,
+                                 out / "sparse", out / "reconstruction.json", out / "repair.parquet",
+                                 out / "database.db", 1, options, MappingOptions.from_config(),
+                                 RefineOptions.from_config())
+    assert result.repair_decision == "rejected" and result.repair_path == "none"
+    assert "the refined model was not better" in result.repair and "re-mapped" in result.repair
+    assert read_run_result(out / "reconstruction.json").repair.startswith("repair rejected")
+    assert set(pd.read_parquet(out / "repair.parquet")["repair_path"]) == {"none"}
+    for name in ("cameras.bin", "images.bin", "points3D.bin"):
+        assert (run / "sparse" / name).read_bytes() == (out / "sparse" / name).read_bytes()
 
 
 def test_scale_and_translation_under_a_fixed_rotation_ignore_outliers():
