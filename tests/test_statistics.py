@@ -107,7 +107,7 @@ def test_run_level_values_are_on_every_stage_row(tmp_path):
                            [tmp_path / "validation.parquet"], "none", tmp_path / "reg.parquet",
                            tmp_path / "scoring.parquet")
     assert frame.stage.tolist()[0] == "raw" and len(frame) == 6
-    run_level = ["other_models", "mapping_seconds", "repair", "gating", "suspected_misregistered_images",
+    run_level = ["other_models", "mapping_seconds", "repair", "repair_path", "gating", "suspected_misregistered_images",
                  "registration_groups", "ambiguous_images", "outside_image", "unknown_label", *CAMERA_ERROR_COLUMNS]
     assert frame[run_level].notna().all().all(), frame[run_level].isna().sum()
     assert (frame[run_level].nunique() == 1).all()

@@ -189,7 +189,7 @@ def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[s
         if model_seed is not None and seed is not None and int(model_seed) != int(seed):
             state = f"{state}; the model is from retry seed {int(model_seed)} (seed {int(seed)} registered too few)"
         if str(_value(raw, "repair") or "").startswith("repair rejected"):
-            state = f"{state}; repair rejected: the re-mapped run was not better, the raw model kept"
+            state = f"{state}; repair rejected: no repaired model was better, the raw model kept"
             css = "bad" if css == "bad" else "warn"
         row["verdict"] = state
         row["registered"] = f"{registered} of {images}"

@@ -36,7 +36,7 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
     rec = load_model(model_dir)
     stage_rows = [r for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
     run_level = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
-                 "mapping_seconds": result.seconds, "repair": result.repair,
+                 "mapping_seconds": result.seconds, "repair": result.repair, "repair_path": result.repair_path,
                  "model_seed": result.seed if result.model_seed is None else result.model_seed,
                  **registration_columns(pd.read_parquet(registration)),
                  **{c: stage_rows[0][c] for c in OBSERVATION_TABLE_COLUMNS
