@@ -383,7 +383,8 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
                                  out / "database.db", 1, options, MappingOptions.from_config(),
                                  RefineOptions.from_config())
     assert result.repair_decision == "rejected" and result.repair_path == "none"
-    assert "the refined model was not better" in result.repair and "re-mapped" in result.repair
+    assert "refined: the groups moved" in result.repair and "remapped: re-mapped" in result.repair
+    assert result.repair.count("not better") == 2
     assert read_run_result(out / "reconstruction.json").repair.startswith("repair rejected")
     assert set(pd.read_parquet(out / "repair.parquet")["repair_path"]) == {"none"}
     for name in ("cameras.bin", "images.bin", "points3D.bin"):

@@ -235,12 +235,29 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     return result
 
 
+@dataclass
+class Candidate:
+    """A repaired model waiting to be kept or rejected: which path made it, from which database."""
+
+    path: str  # refined | remapped
+    model: pycolmap.Reconstruction | None
+    database: Path  # the edited database it was made from, and judged on
+    steps: str  # what was done, for reconstruction.json
+    removed: pd.DataFrame  # every pair removed for it (repair.parquet)
+    why: str  # why it is not better than the raw run ("" when it is)
+    trusted: int  # registered and not suspected by its own verdict
+    suspected: int
+    raw_trusted: int  # the raw run's, on the same database
+
+
 def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.DataFrame, order: CaptureOrder,
             output_model: Path, output_database: Path, base: RunResult, threads: int, options: RegistrationOptions,
             mapping: MappingOptions, refinement: RefineOptions) -> tuple[RunResult, pd.DataFrame]:
-    """The repaired run and every pair removed for it: refined, else re-mapped, written to
-    ``output_model`` and ``output_database`` when the verdict keeps it; a rejected one leaves
-    them to the caller and says why (``repair_decision``)."""
+    """The repaired run and every pair removed for it, written to ``output_model`` and
+    ``output_database`` when the verdict keeps it; a rejected one leaves them to the caller
+    and says why (``repair_decision``). The refinement goes first; a re-mapping is tried
+    where it is not kept or its own verdict still suspects images, and of two kept models the
+    one with more trusted images wins (the refined one on a tie)."""
     started = time.perf_counter()
     poses = corrected_poses(rec, verdict)
     Path(output_model).parent.mkdir(parents=True, exist_ok=True)
@@ -251,48 +268,55 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.
                                       lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
         done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
                 f"places together matched ({left} verified pairs in all)")
-        dropped = ""
+        candidates = []
         if refinement.refine:
             refined, refined_database = refine(
                 rec, poses, edited, image_dir, scratch,
                 lambda pairs: _without(edited, scratch / "refined.db", pairs, threads),
                 sequence_neighbours(verdict, options), base.seed, threads, options, refinement)
-            why, raw_evidence, evidence = judged(refined_database, rec, refined.model, options, order)
-            if not why:
-                write_model(refined.model, output_model)
-                shutil.move(refined_database, output_database)
-                status, reason = registered_status(int(refined.model.num_reg_images()), image_count(database),
-                                                   mapping)
-                steps = (f"{done}, the groups moved by their corrections, {len(refined.refuted)} more pairs the "
-                         f"triangulated model contradicts removed, bundle-adjusted in {refined.rounds} round(s)"
-                         + (f", {refined.added} image(s) registered after" if refined.added else ""))
-                result = replace(base, status=status, reason=reason, models=1, other_models=0, other_model_sizes=[],
-                                 registered_images=int(refined.model.num_reg_images()), retry="",
-                                 seconds=round(time.perf_counter() - started, 3),
-                                 repair=f"refined ({steps}); kept: {evidence.trusted} trusted images against the "
-                                        f"raw run's {raw_evidence.trusted}",
-                                 repair_decision="kept", repair_path="refined")
-                return result, pd.concat([removed, refuted_rows(refined.refuted, verdict)], ignore_index=True)
-            dropped = f"; the refined model was not better ({why}), so re-mapped"
-            logger.info("%s: refined model not kept (%s): re-mapping", Path(output_model).parent.name, why)
-        candidate = scratch / "sparse"
-        result = reconstruct(edited, image_dir, candidate, base.mapper, base.seed, threads, mapping)
-        done = f"{done}{dropped}, re-mapped with the {base.mapper} mapper and seed {base.seed}"
-        why, raw_evidence, evidence = judged(edited, rec, load_model(candidate), options, order)
-        why = why if result.status != "failed" else result.reason
-        if why:
-            logger.warning("%s: repair rejected: the repaired run is not better than the raw one (%s)",
-                           Path(output_model).parent.name, why)
-            return replace(base, repair=f"repair rejected ({done}): {why}; raw model copied",
+            steps = (f"the groups moved by their corrections, {len(refined.refuted)} more pairs the triangulated "
+                     f"model contradicts removed, bundle-adjusted in {refined.rounds} round(s)"
+                     + (f", {refined.added} image(s) registered after" if refined.added else ""))
+            candidates.append(_judged_candidate("refined", refined.model, refined_database, steps,
+                                                pd.concat([removed, refuted_rows(refined.refuted, verdict)],
+                                                          ignore_index=True), rec, options, order))
+        remapped = None
+        if not candidates or candidates[0].why or candidates[0].suspected:
+            remapped = reconstruct(edited, image_dir, scratch / "sparse", base.mapper, base.seed, threads, mapping)
+            steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
+            candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
+                                          options, order)
+            if remapped.status == "failed":
+                candidate.why = remapped.reason
+            candidates.append(candidate)
+        tried = "; ".join(f"{c.path}: {c.steps}" + (f", not better ({c.why})" if c.why else "") for c in candidates)
+        kept = [c for c in candidates if not c.why]
+        if not kept:
+            logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
+                           Path(output_model).parent.name, tried)
+            return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
                            repair_decision="rejected", repair_path="none"), removed
-        shutil.move(edited, output_database)
-        with atomic_directory(Path(output_model)) as tmp:
-            for source in sorted(candidate.iterdir()):
-                shutil.copy2(source, tmp / source.name)
-    result.repair = f"{done}; kept: {evidence.trusted} trusted images against the raw run's {raw_evidence.trusted}"
-    result.repair_decision, result.repair_path = "kept", "remapped"
-    result.seconds = round(time.perf_counter() - started, 3)
-    return result, removed
+        best = max(kept, key=lambda c: c.trusted)  # the first, the refined one, on a tie
+        write_model(best.model, output_model)
+        shutil.move(best.database, output_database)
+    registered = int(best.model.num_reg_images())
+    status, reason = registered_status(registered, image_count(database), mapping)
+    result = remapped if best.path == "remapped" else replace(base, models=1, other_models=0, other_model_sizes=[],
+                                                              retry="")
+    result = replace(result, status=status, reason=reason, registered_images=registered,
+                     seconds=round(time.perf_counter() - started, 3),
+                     repair=f"{best.path} ({done}; {tried}); kept: {best.trusted} trusted images against the raw "
+                            f"run's {best.raw_trusted}",
+                     repair_decision="kept", repair_path=best.path)
+    return result, best.removed
+
+
+def _judged_candidate(path: str, model, database: Path, steps: str, removed: pd.DataFrame, rec,
+                      options: RegistrationOptions, order: CaptureOrder) -> Candidate:
+    """A candidate with the verdict's judgement of it against the raw model, both on its database."""
+    why, raw_evidence, evidence = judged(database, rec, model, options, order)
+    return Candidate(path, model, database, steps, removed, why, evidence.trusted, evidence.suspected,
+                     raw_evidence.trusted)
 
 
 def judged(database: Path, raw: pycolmap.Reconstruction, repaired: pycolmap.Reconstruction | None,
