@@ -10,7 +10,9 @@ repaired run (`runs.repair`, the default), the scene's GT labels as masks. Print
    RSS from Snakemake's benchmark files, per size, with the growth exponent between sizes
    (log-log slope) and each stage's share of the run (synthesize, the data generator, is
    shown but left out of the total: a user has frames already);
-2. the validation stages' share (validate, and validate + registration; target <= 10%);
+2. the validation stages' share (validate, and validate + registration; target <= 10%), and
+   per repaired run the path its repair took (refined, remapped, none), its time against the
+   raw run's mapping and both runs' GT cameras within the threshold;
 3. where the largest size did not finish (``--stop-at``), each stage extrapolated to it
    from the exponent between the two largest finished sizes, marked as extrapolated;
 4. with ``--mapping-threads-at N``: the finished run's mapping repeated outside Snakemake
@@ -165,6 +167,26 @@ def compare_mapping_threads(workdir: Path) -> pd.DataFrame:
     return pd.DataFrame(rows).set_index("threads")
 
 
+def repair_outcomes(results: Path) -> pd.DataFrame:
+    """Per repaired run: the path its repair took (refined, remapped, none), whether it was
+    kept, the repair's time against its raw run's mapping, and both runs' GT cameras within
+    the threshold."""
+    rows = []
+    for repaired in sorted((results / SCENE / "runs").glob("*-repaired")):
+        base = repaired.with_name(repaired.name.removesuffix("-repaired"))
+        result = json.loads((repaired / "reconstruction.json").read_text())
+        mapping_s = json.loads((base / "reconstruction.json").read_text())["seconds"]
+        within = {}
+        for name, run in (("raw", base), ("repaired", repaired)):
+            table = run / "statistics.parquet"
+            within[name] = float(pd.read_parquet(table)["gt_fraction_within"].iloc[0]) if table.exists() else None
+        rows.append({"run": base.name, "repair_path": result.get("repair_path", ""),
+                     "repair_decision": result.get("repair_decision", ""), "repair_s": result["seconds"],
+                     "mapping_s": mapping_s, "repair/mapping": result["seconds"] / max(mapping_s, 1e-9),
+                     "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]})
+    return pd.DataFrame(rows).set_index("run") if rows else pd.DataFrame()
+
+
 def print_table(title: str, table: pd.DataFrame, digits: int = 2) -> None:
     print(f"\n{title}\n{table.to_string(float_format=lambda v: f'{v:.{digits}f}')}")
 
@@ -223,6 +245,11 @@ def main() -> None:
             print(f"EXTRAPOLATED N = {largest}: " + ", ".join(
                 f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in shares(estimate).items()))
             report["extrapolated"] = {"size": largest, "stages": estimate.to_dict(), "shares": shares(estimate)}
+    for n in finished:
+        outcomes = repair_outcomes(args.workdir / f"n{n}" / "results")
+        if len(outcomes):
+            print_table(f"N = {n}: the repair (path, time against the raw run's mapping, GT within)", outcomes, 3)
+            report.setdefault("repair", {})[n] = outcomes.reset_index().to_dict("records")
     if args.mapping_threads_at in finished:
         threads = compare_mapping_threads(args.workdir / f"n{args.mapping_threads_at}")
         print_table(f"mapping at N = {args.mapping_threads_at}, 1 vs 2 threads (centre differences in "
