@@ -103,7 +103,8 @@ def test_cli_gives_no_setting_a_default():
     for name, sub in subparsers.items():
         for action in sub._actions:
             flag = action.dest
-            if flag in ("help", "options", "evaluation", "mapping", "repair", "scene_config", "segmentation", "config", "results", "log"):
+            if flag in ("help", "options", "evaluation", "mapping", "repair", "scene_config", "segmentation", "config",
+                        "results", "log"):
                 continue
             assert action.default in (None, [], False) or action.required or isinstance(action.default, Path), \
                 f"semval {name} --{flag} has a default {action.default!r}"

@@ -340,7 +340,7 @@ def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_th
     refined, used = refine(rec, corrected_poses(rec, verdict), database, tmp_path, tmp_path,
                            lambda pairs: pytest.fail("no pair is contradicted once the fold is undone"),
                            sequence_neighbours(verdict, options), 0, 1, options, RefineOptions.from_config())
-    assert used == database and refined.refuted.empty and refined.added == 1 and refined.rounds >= 1
+    assert used == database and refined.refuted.empty and refined.added == 1
     assert camera_errors(rec, gt, 0.05)[1]["fraction_within"] < 0.7
     errors = camera_errors(refined.model, gt, 0.05)[1]
     assert errors["images"] == 16 and errors["max_centre_error"] < 1e-3 and errors["max_rotation_error_deg"] < 0.05
@@ -377,7 +377,7 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
                           columns=list(repair.REPAIR_COLUMNS))
     monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
     monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (
-        Refinement(pycolmap.Reconstruction(rec), pd.DataFrame(), 1, 0), args[1]))
+        Refinement(pycolmap.Reconstruction(rec), pd.DataFrame(), 0), args[1]))
     result = repair.repair_stage(database, images, run / "sparse", run / "reconstruction.json", *files, order,
                                  out / "sparse", out / "reconstruction.json", out / "repair.parquet",
                                  out / "database.db", 1, options, MappingOptions.from_config(),

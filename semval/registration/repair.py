@@ -275,7 +275,7 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.
                 lambda pairs: _without(edited, scratch / "refined.db", pairs, threads),
                 sequence_neighbours(verdict, options), base.seed, threads, options, refinement)
             steps = (f"the groups moved by their corrections, {len(refined.refuted)} more pairs the triangulated "
-                     f"model contradicts removed, bundle-adjusted in {refined.rounds} round(s)"
+                     f"model contradicts removed, bundle-adjusted"
                      + (f", {refined.added} image(s) registered after" if refined.added else ""))
             candidates.append(_judged_candidate("refined", refined.model, refined_database, steps,
                                                 pd.concat([removed, refuted_rows(refined.refuted, verdict)],

@@ -381,27 +381,26 @@ properties:
         default: true
       refine_rounds:
         description: >
-          at most this many rounds of bundle adjustment, each followed by re-triangulation
-          (tracks completed and merged) while the cameras still move: COLMAP's own global
-          refinement count (ba_global_max_refinements). The synthetic square settled after 3
+          at most this many rounds of COLMAP's global refinement (bundle adjustment, tracks
+          completed and merged, points filtered): its own count (ba_global_max_refinements)
         type: integer
         minimum: 1
         default: 5
       refine_iterations:
         description: >
-          solver iterations of each bundle adjustment: the rounds converge together, so each
-          need not (the mapper's global adjustment takes 50; 25 per round reached the same
-          0.6 cm on the synthetic square in half the time)
+          solver iterations of each round's bundle adjustment: the rounds converge together,
+          so each need not (the mapper's global adjustment takes 50; 25 per round reached the
+          same 0.6 cm on the synthetic square as a mapping from scratch)
         type: integer
         minimum: 1
         default: 25
-      settle_tolerance:
+      max_refinement_change:
         description: >
-          the cameras have settled when none moved more than this share of the robust camera
-          extent in a round (1e-4: 1.6 mm on the 16 m square, a tenth of its remaining error)
+          the refinement stops when fewer than this share of the observations changed in a
+          round (COLMAP's ba_global_max_refinement_change)
         type: number
         exclusiveMinimum: 0
-        default: 0.0001
+        default: 0.0005
   evaluation:
     description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
     type: object
