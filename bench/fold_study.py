@@ -25,7 +25,7 @@ import pycolmap  # noqa: E402
 from semval.evaluation.cameras import camera_errors  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
 from semval.registration.order import CaptureOrder, capture_order_stage  # noqa: E402
-from semval.registration.refine import RefineOptions  # noqa: E402
+from semval.registration.refine import RepairOptions  # noqa: E402
 from semval.registration.repair import repair_stage  # noqa: E402
 from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
@@ -35,7 +35,7 @@ from semval.synthetic.scene import SyntheticOptions  # noqa: E402
 
 THRESHOLD = EvaluationOptions.from_config().threshold_fraction
 REGISTRATION = RegistrationOptions.from_config()
-REFINE = RefineOptions.from_config()
+REFINE = RepairOptions.from_config()
 SENSITIVITY = False
 # Each registration threshold at half and double its default (or a plausible range).
 VARIANTS = {"min_agree": [0.3, 0.7], "min_inliers": [15, 60], "epipolar_px": [2.0, 8.0],

@@ -34,7 +34,7 @@ import pycolmap
 from semval.evaluation.cameras import camera_errors
 from semval.evaluation.ground_truth import load_ground_truth
 from semval.registration.order import CaptureOrder, capture_order_stage
-from semval.registration.refine import RefineOptions
+from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
 from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
 from semval.sfm.features import FeatureOptions, build_database
@@ -53,7 +53,7 @@ SETS = {
 }
 THRESHOLD = 0.05
 REGISTRATION = RegistrationOptions.from_config()
-REFINE = RefineOptions.from_config()
+REFINE = RepairOptions.from_config()
 SHUFFLE_SEED = 7
 
 

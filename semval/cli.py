@@ -137,7 +137,7 @@ def cmd_registration(args) -> None:
 
 
 def cmd_repair(args) -> None:
-    from semval.registration.refine import RefineOptions
+    from semval.registration.refine import RepairOptions
     from semval.registration.repair import repair_stage
     from semval.registration.verdict import RegistrationOptions
     from semval.sfm.mapping import MappingOptions
@@ -145,7 +145,7 @@ def cmd_repair(args) -> None:
     repair_stage(args.database, args.images, args.model, args.result, args.registration, args.pairs, args.groups,
                  args.capture_order, args.output, args.output_result, args.table, args.output_database, args.threads,
                  RegistrationOptions.from_config(_json(args.options)), MappingOptions.from_config(_json(args.mapping)),
-                 RefineOptions.from_config(_json(args.repair)))
+                 RepairOptions.from_config(_json(args.repair)))
 
 
 def cmd_statistics(args) -> None:

@@ -88,7 +88,7 @@ def _judge_and_repair(scene, database, run, tmp, refine=True):
 
     from semval.evaluation.cameras import camera_errors
     from semval.registration.order import CaptureOrder, capture_order_stage
-    from semval.registration.refine import RefineOptions
+    from semval.registration.refine import RepairOptions
     from semval.registration.repair import repair_stage
     from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
     from semval.sfm.mapping import MappingOptions, load_model
@@ -106,7 +106,7 @@ def _judge_and_repair(scene, database, run, tmp, refine=True):
     result = repair_stage(database, scene / "images", run / "sparse", run / "reconstruction.json", *files, order,
                           repaired / "sparse", repaired / "reconstruction.json", repaired / "repair.parquet",
                           repaired / "database.db", 1, options, MappingOptions.from_config(),
-                          RefineOptions.from_config({"refine": refine}))
+                          RepairOptions.from_config({"refine": refine}))
     within = {name: camera_errors(load_model(path), gt, 0.05)[1]["fraction_within"]
               for name, path in (("raw", run / "sparse"), ("repaired", repaired / "sparse"))}
     return verdict, result, within, pd.read_parquet(repaired / "repair.parquet")
@@ -326,7 +326,7 @@ def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_th
     reprojected within a hundredth of a pixel), and frame 15, which
     the raw run left unregistered, registered by the mapper continuing from the refined model."""
     from semval.evaluation.cameras import camera_errors
-    from semval.registration.refine import RefineOptions, refine
+    from semval.registration.refine import RepairOptions, refine
     from semval.registration.repair import corrected_poses, sequence_neighbours
     from semval.registration.verdict import RegistrationOptions, judge
 
@@ -337,9 +337,9 @@ def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_th
     options = RegistrationOptions.from_config()
     verdict = judge(database, rec, options)
     assert len(verdict.groups) == 2
-    refined, used = refine(rec, corrected_poses(rec, verdict), database, tmp_path, tmp_path,
+    refined, used = refine(rec, corrected_poses(rec, verdict, 2.0), database, tmp_path, tmp_path,
                            lambda pairs: pytest.fail("no pair is contradicted once the fold is undone"),
-                           sequence_neighbours(verdict, options), 0, 1, options, RefineOptions.from_config())
+                           sequence_neighbours(verdict, options), 0, 1, options, RepairOptions.from_config())
     assert used == database and refined.refuted.empty and refined.added == 1
     assert camera_errors(rec, gt, 0.05)[1]["fraction_within"] < 0.7
     errors = camera_errors(refined.model, gt, 0.05)[1]
@@ -355,7 +355,7 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     import pycolmap
 
     from semval.registration import repair
-    from semval.registration.refine import Refinement, RefineOptions
+    from semval.registration.refine import Refinement, RepairOptions
     from semval.registration.verdict import RegistrationOptions, judge, write_verdict
     from semval.sfm.mapping import MappingOptions, RunResult, read_run_result, write_run_result
 
@@ -381,7 +381,7 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     result = repair.repair_stage(database, images, run / "sparse", run / "reconstruction.json", *files, order,
                                  out / "sparse", out / "reconstruction.json", out / "repair.parquet",
                                  out / "database.db", 1, options, MappingOptions.from_config(),
-                                 RefineOptions.from_config())
+                                 RepairOptions.from_config())
     assert result.repair_decision == "rejected" and result.repair_path == "none"
     assert "refined: the groups moved" in result.repair and "remapped: re-mapped" in result.repair
     assert result.repair.count("not better") == 2

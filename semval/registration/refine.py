@@ -32,16 +32,17 @@ from semval.sfm.mapping import image_count, incremental_options
 
 
 @dataclass(frozen=True)
-class RefineOptions:
+class RepairOptions:
     """The config's ``repair:`` block (defaults and why: the schema)."""
 
+    max_correction_scale: float  # a group's correction scaling it more than this either way is not used
     refine: bool  # try the refinement before a re-mapping
     refine_rounds: int  # at most this many rounds of global refinement ...
     refine_iterations: int  # ... each bundle adjustment at most this many solver iterations ...
     max_refinement_change: float  # ... until fewer than this share of the observations change in a round
 
     @classmethod
-    def from_config(cls, block: dict | None = None) -> RefineOptions:
+    def from_config(cls, block: dict | None = None) -> RepairOptions:
         return options_from_config(cls, "repair", block)
 
 
@@ -119,7 +120,7 @@ def register_rest(model: pycolmap.Reconstruction, database: Path, image_dir: Pat
 
 def refine(rec: pycolmap.Reconstruction, poses: dict[str, Pose], database: Path, image_dir: Path, scratch: Path,
            remove: Callable[[pd.DataFrame], Path], neighbours: Callable[[str, str], bool], seed: int, threads: int,
-           registration: RegistrationOptions, opts: RefineOptions) -> tuple[Refinement, Path]:
+           registration: RegistrationOptions, opts: RepairOptions) -> tuple[Refinement, Path]:
     """The refined model of ``rec`` with its groups at ``poses`` (module docstring), from the
     repair's edited ``database``; ``remove(pairs)`` writes a copy of that database without
     ``pairs`` and returns it; ``neighbours`` are the pairs never removed (the sequence prior).

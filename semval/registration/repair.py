@@ -33,7 +33,7 @@ from semval import logger
 from semval.io import atomic_directory, atomic_file, write_model, write_table
 from semval.registration.order import CaptureOrder
 from semval.registration.pairs import Pose, epipolar_agreement, model_poses, normalised, read_pairs
-from semval.registration.refine import RefineOptions, refine
+from semval.registration.refine import RepairOptions, refine
 from semval.registration.verdict import RegistrationOptions, Verdict, judge, read_verdict
 from semval.sfm.features import match_listed_pairs
 from semval.sfm.mapping import (
@@ -51,11 +51,15 @@ REPAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inlie
                   "agree_corrected", "same_group", "reason")
 
 
-def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict) -> dict[str, Pose]:
-    """Model poses with every group moved by its correction; images of groups without one are left out."""
+def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict, max_scale: float) -> dict[str, Pose]:
+    """Model poses with every group moved by its correction. Images of groups without one, or
+    with one that scales the group by more than ``max_scale`` either way, are left out: a fold
+    moves a group rigidly, and a group the mapper collapsed (a synthetic street's global run
+    needed a scale of 4,421) has no geometry left to move."""
     poses = model_poses(rec)
-    return {n: poses[n].moved(d["correction"]) for d in verdict.groups.values() if d["correction"] is not None
-            for n in d["images"]}
+    usable = {g: d["correction"] for g, d in verdict.groups.items() if d["correction"] is not None
+              and 1 / max_scale <= np.cbrt(np.linalg.det(d["correction"][:3, :3])) <= max_scale}
+    return {n: poses[n].moved(usable[g]) for g, d in verdict.groups.items() if g in usable for n in d["images"]}
 
 
 def sequence_neighbours(verdict: Verdict, opts: RegistrationOptions) -> Callable[[str, str], bool]:
@@ -71,14 +75,13 @@ def sequence_neighbours(verdict: Verdict, opts: RegistrationOptions) -> Callable
     return near
 
 
-def blamed_pairs(database: Path, rec: pycolmap.Reconstruction, verdict: Verdict,
+def blamed_pairs(database: Path, poses: dict[str, Pose], verdict: Verdict,
                  opts: RegistrationOptions) -> pd.DataFrame:
-    """Verified pairs contradicted by the corrected model (empty when the run has one group)."""
+    """Verified pairs contradicted by the corrected model ``poses`` (empty when the run has one group)."""
     cols = list(REPAIR_COLUMNS)
     if len(verdict.groups) < 2:
         return pd.DataFrame(columns=cols)
     names, pairs, keypoints, matches = read_pairs(database)
-    poses = corrected_poses(rec, verdict)
     raw = verdict.pairs.set_index(["image_id1", "image_id2"])["agree"]
     group = verdict.images.set_index("image_name")["group"]
     near = sequence_neighbours(verdict, opts)
@@ -207,7 +210,7 @@ def repair_verdict(raw: RunEvidence, repaired: RunEvidence) -> str:
 def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
                  registration_pairs: Path, registration_groups: Path, capture_order: Path, output_model: Path,
                  output_result: Path, output_table: Path, output_database: Path, threads: int,
-                 options: RegistrationOptions, mapping: MappingOptions, refinement: RefineOptions):
+                 options: RegistrationOptions, mapping: MappingOptions, repair: RepairOptions):
     """The repair stage: ``{run}-repaired``, the raw model refined with its groups moved by
     their corrections (:mod:`semval.registration.refine`), or else mapped again with the run's
     mapper and seed, each from a copy of the database without the pairs the verdict blames and
@@ -217,13 +220,14 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     base = read_run_result(base_result)
     rec = load_model(model_dir)
     verdict = read_verdict(registration, registration_pairs, registration_groups)
-    removed = blamed_pairs(database, rec, verdict, options)  # a failed run has one (empty) group: none
+    poses = corrected_poses(rec, verdict, repair.max_correction_scale) if rec is not None else {}
+    removed = blamed_pairs(database, poses, verdict, options)  # a failed run has one (empty) group: none
     if removed.empty:
         result = replace(base, repair="nothing to repair (one consistent image group): raw model copied",
                          repair_decision="copied", repair_path="none")
     else:
-        result, removed = _repair(database, image_dir, rec, verdict, removed, CaptureOrder.read(capture_order),
-                                  output_model, output_database, base, threads, options, mapping, refinement)
+        result, removed = _repair(database, image_dir, rec, verdict, poses, removed, CaptureOrder.read(capture_order),
+                                  output_model, output_database, base, threads, options, mapping, repair)
     write_table(removed.assign(repair_path=result.repair_path), output_table)
     if result.repair_decision != "kept":
         copy_database(database, output_database)
@@ -246,20 +250,20 @@ class Candidate:
     removed: pd.DataFrame  # every pair removed for it (repair.parquet)
     why: str  # why it is not better than the raw run ("" when it is)
     trusted: int  # registered and not suspected by its own verdict
-    suspected: int
     raw_trusted: int  # the raw run's, on the same database
 
 
-def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.DataFrame, order: CaptureOrder,
-            output_model: Path, output_database: Path, base: RunResult, threads: int, options: RegistrationOptions,
-            mapping: MappingOptions, refinement: RefineOptions) -> tuple[RunResult, pd.DataFrame]:
+def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
+            order: CaptureOrder, output_model: Path, output_database: Path, base: RunResult, threads: int,
+            options: RegistrationOptions, mapping: MappingOptions, repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
     """The repaired run and every pair removed for it, written to ``output_model`` and
     ``output_database`` when the verdict keeps it; a rejected one leaves them to the caller
     and says why (``repair_decision``). The refinement goes first; a re-mapping is tried
-    where it is not kept or its own verdict still suspects images, and of two kept models the
-    one with more trusted images wins (the refined one on a tie)."""
+    only where the refined model is not kept. Where both were tried on the synthetic street,
+    the re-mapped model folded again while its own verdict trusted more of its images than
+    the refined model's did: the verdict misses a fold the mapper repeats, so a passing
+    refinement is not second-guessed by it."""
     started = time.perf_counter()
-    poses = corrected_poses(rec, verdict)
     Path(output_model).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(output_model).parent) as folder:
         scratch = Path(folder)
@@ -269,11 +273,11 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.
         done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
                 f"places together matched ({left} verified pairs in all)")
         candidates = []
-        if refinement.refine:
+        if repair.refine:
             refined, refined_database = refine(
                 rec, poses, edited, image_dir, scratch,
                 lambda pairs: _without(edited, scratch / "refined.db", pairs, threads),
-                sequence_neighbours(verdict, options), base.seed, threads, options, refinement)
+                sequence_neighbours(verdict, options), base.seed, threads, options, repair)
             steps = (f"the groups moved by their corrections, {len(refined.refuted)} more pairs the triangulated "
                      f"model contradicts removed, bundle-adjusted"
                      + (f", {refined.added} image(s) registered after" if refined.added else ""))
@@ -281,7 +285,7 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.
                                                 pd.concat([removed, refuted_rows(refined.refuted, verdict)],
                                                           ignore_index=True), rec, options, order))
         remapped = None
-        if not candidates or candidates[0].why or candidates[0].suspected:
+        if not candidates or candidates[0].why:
             remapped = reconstruct(edited, image_dir, scratch / "sparse", base.mapper, base.seed, threads, mapping)
             steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
             candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
@@ -290,33 +294,31 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, removed: pd.
                 candidate.why = remapped.reason
             candidates.append(candidate)
         tried = "; ".join(f"{c.path}: {c.steps}" + (f", not better ({c.why})" if c.why else "") for c in candidates)
-        kept = [c for c in candidates if not c.why]
-        if not kept:
+        kept = next((c for c in candidates if not c.why), None)
+        if kept is None:
             logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
                            Path(output_model).parent.name, tried)
             return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
                            repair_decision="rejected", repair_path="none"), removed
-        best = max(kept, key=lambda c: c.trusted)  # the first, the refined one, on a tie
-        write_model(best.model, output_model)
-        shutil.move(best.database, output_database)
-    registered = int(best.model.num_reg_images())
+        write_model(kept.model, output_model)
+        shutil.move(kept.database, output_database)
+    registered = int(kept.model.num_reg_images())
     status, reason = registered_status(registered, image_count(database), mapping)
-    result = remapped if best.path == "remapped" else replace(base, models=1, other_models=0, other_model_sizes=[],
+    result = remapped if kept.path == "remapped" else replace(base, models=1, other_models=0, other_model_sizes=[],
                                                               retry="")
     result = replace(result, status=status, reason=reason, registered_images=registered,
                      seconds=round(time.perf_counter() - started, 3),
-                     repair=f"{best.path} ({done}; {tried}); kept: {best.trusted} trusted images against the raw "
-                            f"run's {best.raw_trusted}",
-                     repair_decision="kept", repair_path=best.path)
-    return result, best.removed
+                     repair=f"{kept.path} ({done}; {tried}); kept: {kept.trusted} trusted images against the raw "
+                            f"run's {kept.raw_trusted}",
+                     repair_decision="kept", repair_path=kept.path)
+    return result, kept.removed
 
 
 def _judged_candidate(path: str, model, database: Path, steps: str, removed: pd.DataFrame, rec,
                       options: RegistrationOptions, order: CaptureOrder) -> Candidate:
     """A candidate with the verdict's judgement of it against the raw model, both on its database."""
     why, raw_evidence, evidence = judged(database, rec, model, options, order)
-    return Candidate(path, model, database, steps, removed, why, evidence.trusted, evidence.suspected,
-                     raw_evidence.trusted)
+    return Candidate(path, model, database, steps, removed, why, evidence.trusted, raw_evidence.trusted)
 
 
 def judged(database: Path, raw: pycolmap.Reconstruction, repaired: pycolmap.Reconstruction | None,

@@ -373,6 +373,15 @@ properties:
     additionalProperties: false
     default: {}
     properties:
+      max_correction_scale:
+        description: >
+          a group whose correction scales it by more than this either way is not moved but
+          registered again from the rest: a fold moves a group rigidly (every correction of a
+          fold here scaled by 0.90-1.01), and a group the mapper collapsed (a synthetic street's
+          global run needed 4,421) has no geometry left to move
+        type: number
+        minimum: 1
+        default: 2.0
       refine:
         description: >
           try the refinement before a re-mapping; false: re-map every folded run from scratch
