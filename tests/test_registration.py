@@ -391,6 +391,20 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
         assert (run / "sparse" / name).read_bytes() == (out / "sparse" / name).read_bytes()
 
 
+def test_segments_either_side_of_a_lone_wrong_frame_join_but_not_across_a_fold():
+    """Direct joins of segments whose neighbour pairs the model places right: across a lone
+    wrong frame (segment 1, contradicted by both sides) yes; across a fold, no: on a street
+    folded by one repeat, frames 0-7 (segment 0) agree with 10-17 (segment 2) through a
+    doppelganger pair, while frame 8 (segment 1) agrees with 10-17 and contradicts 0-7."""
+    from semval.registration.verdict import direct_joins
+
+    lone_frame = {(0, 1): [0, 1500], (1, 2): [0, 900], (0, 2): [600, 0]}
+    assert direct_joins(lone_frame) == [(0, 2)]
+    fold = {(0, 1): [0, 1521], (0, 2): [441, 0], (1, 2): [1005, 0], (2, 3): [324, 1840]}
+    assert direct_joins(fold) == []
+    assert direct_joins({}) == []
+
+
 def test_scale_and_translation_under_a_fixed_rotation_ignore_outliers():
     from semval.registration.verdict import _fit_scale_translation
 

@@ -404,7 +404,10 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     doppelganger pair (a fold satisfies those by definition), not a loop closure; neighbour
     pairs the model places right, though, join them directly."""
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
-    extent = robust_extent(np.stack([ev.poses[n].centre for seg in segments for n in seg]))
+    # The extent of the segments of several frames: frames the mapper threw kilometres away are
+    # segments of their own, and three of a 36-frame street's set the 95th percentile alone.
+    framed = [n for seg in segments if len(seg) > 1 for n in seg] or [n for seg in segments for n in seg]
+    extent = robust_extent(np.stack([ev.poses[n].centre for n in framed]))
     consistent, near_mass = set(), {}  # near_mass: segment pair -> [consistent, contradicted] inliers
     for r in ev.table.itertuples():
         a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)
@@ -417,12 +420,8 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     sets = DisjointSets(range(len(segments)))
     find = sets.find
 
-    # Neighbour pairs the model places right, outweighing those it contradicts, join two
-    # segments directly: a lone wrong frame cuts the sequence twice, and the segments on
-    # either side of it agree with each other whatever the corrections chained through it say.
-    for (a, b), (agreeing, contradicting) in near_mass.items():
-        if agreeing > contradicting:
-            sets.union(b, a)
+    for a, b in direct_joins(near_mass):
+        sets.union(b, a)
 
     for s_ in range(len(segments)):
         for r_ in range(s_):
@@ -443,6 +442,27 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
         root = find(s_)
         groups.setdefault(gid_of_root[root], {"images": [], "correction": chained[root]})["images"].extend(seg)
     return groups
+
+
+def direct_joins(near_mass: dict[tuple[int, int], list[int]]) -> list[tuple[int, int]]:
+    """Segment pairs whose neighbour pairs the model places right, outweighing those it
+    contradicts (``near_mass``: [consistent, contradicted] inliers), joined directly: a lone
+    wrong frame cuts the sequence twice, and the segments on either side of it agree with each
+    other whatever the corrections chained through it say. Not where a third segment agrees
+    that way with one of the two and is contradicted by the other: then the two hold different
+    placements, and the pairs that agree between them are the fold's own (a street folded by
+    one repeat of its facades: frames 0-7 and 10-17 agree through the doppelganger pair 7-10,
+    while frame 8 agrees with 10-17 and contradicts 0-7); the chained corrections decide."""
+    agree = {pair for pair, (agreeing, contradicting) in near_mass.items() if agreeing > contradicting}
+    disagree = set(near_mass) - agree
+
+    def key(x, y):
+        return (min(x, y), max(x, y))
+
+    segments = {s for pair in near_mass for s in pair}
+    return [(a, b) for a, b in sorted(agree)
+            if not any((key(c, a) in agree and key(c, b) in disagree) or (key(c, b) in agree and key(c, a) in disagree)
+                       for c in segments - {a, b})]
 
 
 def image_cues(ev: Evidence, link_far: dict, semantic: pd.DataFrame | None, observations: pd.DataFrame | None,
