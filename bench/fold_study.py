@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 import time
@@ -89,7 +90,9 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
 
 def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[int], mappers: list[str],
           threads: int, width: int, height: int, unordered: bool = False, layout: str = "square",
-          size: float | None = None) -> list[dict]:
+          size: float | None = None, keep: Path | None = None) -> list[dict]:
+    """``keep``: a folder to copy each case into (scene, database, runs) whose repaired run
+    places fewer than 0.95 of the cameras, for study (global mapping differs between sessions)."""
     rows = []
     cases = [(False, 0)] + [(True, k) for k in objects] + [("pair", k) for k in pair_objects]
     for duplicate, k in cases:
@@ -124,6 +127,10 @@ def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[
                            **judge_and_repair(db, scene / "images", run, gt, threads)}
                     rows.append(row)
                     print(json.dumps(row), flush=True)
+                    if keep is not None and (row["repaired_fraction_within"] or 0) < 0.95:
+                        case = keep / f"{layout}-{duplicate}-{k}-{mapper}-{seed}"
+                        shutil.rmtree(case, ignore_errors=True)
+                        shutil.copytree(tmp, case)
     return rows
 
 
@@ -139,6 +146,7 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--out", type=Path, default=Path("bench/out/fold_study.json"))
+    parser.add_argument("--keep", type=Path, help="copy cases whose repaired run is under 0.95 within here")
     parser.add_argument("--remap", action="store_true",
                         help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
     parser.add_argument("--order-free", action="store_true",
@@ -157,7 +165,7 @@ def main() -> None:
     global SENSITIVITY
     SENSITIVITY = args.sensitivity
     rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,
-                 args.width, args.height, args.unordered, args.layout, args.size)
+                 args.width, args.height, args.unordered, args.layout, args.size, args.keep)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
     print(f"\n{'facades':>10} {'objects':>7} {'mapper':>11} {'seed':>4} {'reg':>7} {'median m':>8} {'max m':>8} "

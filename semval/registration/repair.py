@@ -250,6 +250,7 @@ class Candidate:
     removed: pd.DataFrame  # every pair removed for it (repair.parquet)
     why: str  # why it is not better than the raw run ("" when it is)
     trusted: int  # registered and not suspected by its own verdict
+    suspected: int
     raw_trusted: int  # the raw run's, on the same database
 
 
@@ -259,10 +260,8 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
     """The repaired run and every pair removed for it, written to ``output_model`` and
     ``output_database`` when the verdict keeps it; a rejected one leaves them to the caller
     and says why (``repair_decision``). The refinement goes first; a re-mapping is tried
-    only where the refined model is not kept. Where both were tried on the synthetic street,
-    the re-mapped model folded again while its own verdict trusted more of its images than
-    the refined model's did: the verdict misses a fold the mapper repeats, so a passing
-    refinement is not second-guessed by it."""
+    where the refined model fails the check or its own verdict still suspects images, and of
+    two passing models the one trusting more images is kept (the refined one on a tie)."""
     started = time.perf_counter()
     Path(output_model).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(output_model).parent) as folder:
@@ -285,7 +284,7 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
                                                 pd.concat([removed, refuted_rows(refined.refuted, verdict)],
                                                           ignore_index=True), rec, options, order))
         remapped = None
-        if not candidates or candidates[0].why:
+        if not candidates or candidates[0].why or candidates[0].suspected:
             remapped = reconstruct(edited, image_dir, scratch / "sparse", base.mapper, base.seed, threads, mapping)
             steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
             candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
@@ -294,12 +293,13 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
                 candidate.why = remapped.reason
             candidates.append(candidate)
         tried = "; ".join(f"{c.path}: {c.steps}" + (f", not better ({c.why})" if c.why else "") for c in candidates)
-        kept = next((c for c in candidates if not c.why), None)
-        if kept is None:
+        passing = [c for c in candidates if not c.why]
+        if not passing:
             logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
                            Path(output_model).parent.name, tried)
             return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
                            repair_decision="rejected", repair_path="none"), removed
+        kept = max(passing, key=lambda c: c.trusted)  # the first, the refined one, on a tie
         write_model(kept.model, output_model)
         shutil.move(kept.database, output_database)
     registered = int(kept.model.num_reg_images())
@@ -318,7 +318,8 @@ def _judged_candidate(path: str, model, database: Path, steps: str, removed: pd.
                       options: RegistrationOptions, order: CaptureOrder) -> Candidate:
     """A candidate with the verdict's judgement of it against the raw model, both on its database."""
     why, raw_evidence, evidence = judged(database, rec, model, options, order)
-    return Candidate(path, model, database, steps, removed, why, evidence.trusted, raw_evidence.trusted)
+    return Candidate(path, model, database, steps, removed, why, evidence.trusted, evidence.suspected,
+                     raw_evidence.trusted)
 
 
 def judged(database: Path, raw: pycolmap.Reconstruction, repaired: pycolmap.Reconstruction | None,

@@ -310,7 +310,7 @@ class Backbone:
     """The order-free stand-in for capture order: a maximum spanning tree of the strong pairs
     between registered images, by inliers (ties in database order). Its edges are taken as
     true neighbours, as consecutive frames are in a sequence: an image's strongest partners
-    are its neighbours in capture order in every ordered set here (README, Folds)."""
+    are its neighbours in capture order in every ordered set here (docs/folds.md)."""
 
     def __init__(self, reg: list[str], ev: Evidence, opts: RegistrationOptions):
         registered = set(reg)

@@ -44,9 +44,10 @@ properties:
         default: [none]
       repair:
         description: >
-          also map, for every run, a run {run}-repaired from a copy of its database without the
-          verified pairs its registration verdict blames (same mapper and seed); a run whose
-          verdict finds one consistent image group is copied, not re-mapped (README, Folds)
+          also make, for every run, a run {run}-repaired from a copy of its database without the
+          verified pairs its registration verdict blames: the raw model refined under the
+          verdict's corrections, or else mapped again with the same mapper and seed (the repair:
+          block); a run whose verdict finds one consistent image group is copied (docs/folds.md)
         type: boolean
         default: true
   mapping:
@@ -222,7 +223,7 @@ properties:
   registration:
     description: >
       the per-image registration verdict of every run (folds) and the repair it drives
-      (README, Folds). Measured on 26 folded and correct synthetic runs, the pooled verdict did
+      (docs/folds.md). Measured on 26 folded and correct synthetic runs, the pooled verdict did
       not change for any of min_agree 0.3-0.7, min_inliers 15-60, epipolar_px 2-8,
       sequence_window 2-5, group_tolerance 0.05-0.2, group_rotation_deg 10-20
       (bench/fold_verdict_sensitivity.py); group_rotation_deg 5 lost precision and recall
@@ -267,7 +268,7 @@ properties:
           synthetic squares its pooled precision was 0.73 and recall 0.41, and one repaired run
           came out worse than its raw one (0.64 -> 0.50 of the cameras within) while the
           keep-or-reject check kept it; on the shuffled real sets it found cereal's fold and did
-          no harm (README, Folds). false: one group, no verdict
+          no harm (docs/folds.md). false: one group, no verdict
         type: boolean
         default: false
       order_window:
@@ -364,7 +365,7 @@ properties:
         default: 0.9
   repair:
     description: >
-      how a folded run is repaired (README, Folds): the raw model refined under the verdict's
+      how a folded run is repaired (docs/folds.md): the raw model refined under the verdict's
       corrections (each group moved by its own, the points triangulated again from the kept
       matches, bundle adjustment), and a mapping from scratch only where the refined model is
       not better by the verdict. On the synthetic squares and streets the refinement placed
