@@ -223,8 +223,12 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
     poses = corrected_poses(rec, verdict, repair.max_correction_scale) if rec is not None else {}
     removed = blamed_pairs(database, poses, verdict, options)  # a failed run has one (empty) group: none
     if removed.empty:
-        result = replace(base, repair="nothing to repair (one consistent image group): raw model copied",
-                         repair_decision="copied", repair_path="none")
+        why = ("one consistent image group" if len(verdict.groups) < 2 else
+               f"{len(verdict.groups)} groups, but no pair to remove: no group besides the reference has a usable "
+               f"correction (none, or one scaling it more than repair.max_correction_scale "
+               f"{repair.max_correction_scale:g}) and, without capture order, nothing marks its pairs")
+        result = replace(base, repair=f"nothing to repair ({why}): raw model copied", repair_decision="copied",
+                         repair_path="none")
     else:
         result, removed = _repair(database, image_dir, rec, verdict, poses, removed, CaptureOrder.read(capture_order),
                                   output_model, output_database, base, threads, options, mapping, repair)
