@@ -9,8 +9,10 @@ are the doppelganger pairs the epipolar test alone could not see (a sideways wal
 repeats): they are removed and the points made again without them. Then COLMAP's own global
 refinement runs (bundle adjustment with the poses free, tracks completed and merged, points
 filtered, until few observations change), under a robust loss against the tracks the fold
-left. An image left unplaced (its group had no correction, or the raw run did not register
-it) is registered by the incremental mapper continuing from that model with its frames held.
+left. Images not linked to the largest connected part of the refined model are deregistered.
+An image left unplaced (its group had no correction, it lost its links, or the raw run did
+not register it) is registered by the incremental mapper continuing from that model with its
+frames held.
 """
 
 from __future__ import annotations
@@ -99,6 +101,29 @@ def adjustment_options(threads: int, iterations: int) -> pycolmap.BundleAdjustme
     return options
 
 
+def connected_images(model: pycolmap.Reconstruction, min_shared: int) -> set[int]:
+    """The registered images of the largest component of the graph linking two images that
+    share at least ``min_shared`` 3D points. The repair removes the pairs across a fold, so a
+    group may keep no strong link to the rest; bundle adjustment then moves it freely (a 60 m
+    street's refined model put its first 8 frames 4.8 km from the others)."""
+    from semval.registration.verdict import DisjointSets
+
+    shared: dict[tuple[int, int], int] = {}
+    for point in model.points3D.values():
+        images = sorted({element.image_id for element in point.track.elements})
+        for k, a in enumerate(images):
+            for b in images[k + 1:]:
+                shared[(a, b)] = shared.get((a, b), 0) + 1
+    registered = list(model.reg_image_ids())
+    sets = DisjointSets(registered)
+    for (a, b), count in shared.items():
+        if count >= min_shared:
+            sets.union(a, b)
+    roots = [sets.find(i) for i in registered]
+    largest = max(set(roots), key=lambda r: (roots.count(r), -r), default=None)
+    return {i for i, r in zip(registered, roots) if r == largest}
+
+
 def register_rest(model: pycolmap.Reconstruction, database: Path, image_dir: Path, scratch: Path, seed: int,
                   threads: int) -> tuple[pycolmap.Reconstruction, int]:
     """The images of ``database`` that ``model`` leaves unregistered, registered by the
@@ -140,6 +165,9 @@ def refine(rec: pycolmap.Reconstruction, poses: dict[str, Pose], database: Path,
                                        adjustment_options(threads, opts.refine_iterations),
                                        options.get_triangulation(), False)
     mapper.end_reconstruction(False)
+    connected = connected_images(model, registration.min_correspondences)
+    for image_id in [i for i in model.reg_image_ids() if i not in connected]:
+        model.deregister_frame(model.image(image_id).frame_id)
     model, added = register_rest(model, database, image_dir, scratch, seed, threads)
     logger.info("refined: %d images, %d points; %d more pairs the triangulated model contradicts removed; "
                 "%d image(s) registered after", model.num_reg_images(), model.num_points3D(), len(refuted), added)
