@@ -18,6 +18,7 @@ frames held.
 from __future__ import annotations
 
 import tempfile
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +30,7 @@ import pycolmap
 from semval import logger
 from semval.config import options_from_config
 from semval.registration.pairs import Pose
-from semval.registration.verdict import RegistrationOptions, gather_evidence
+from semval.registration.verdict import DisjointSets, RegistrationOptions, gather_evidence
 from semval.sfm.mapping import image_count, incremental_options
 
 
@@ -106,8 +107,6 @@ def connected_images(model: pycolmap.Reconstruction, min_shared: int) -> set[int
     share at least ``min_shared`` 3D points. The repair removes the pairs across a fold, so a
     group may keep no strong link to the rest; bundle adjustment then moves it freely (a 60 m
     street's refined model put its first 8 frames 4.8 km from the others)."""
-    from semval.registration.verdict import DisjointSets
-
     shared: dict[tuple[int, int], int] = {}
     for point in model.points3D.values():
         images = sorted({element.image_id for element in point.track.elements})
@@ -120,7 +119,8 @@ def connected_images(model: pycolmap.Reconstruction, min_shared: int) -> set[int
         if count >= min_shared:
             sets.union(a, b)
     roots = [sets.find(i) for i in registered]
-    largest = max(set(roots), key=lambda r: (roots.count(r), -r), default=None)
+    sizes = Counter(roots)
+    largest = max(sizes, key=lambda r: (sizes[r], -r), default=None)
     return {i for i, r in zip(registered, roots) if r == largest}
 
 

@@ -275,7 +275,7 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
                                       lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
         done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
                 f"places together matched ({left} verified pairs in all)")
-        candidates = []
+        candidates, raw_evidence = [], {}
         if repair.refine:
             refined, refined_database = refine(
                 rec, poses, edited, image_dir, scratch,
@@ -286,13 +286,14 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
                      + (f", {refined.added} image(s) registered after" if refined.added else ""))
             candidates.append(_judged_candidate("refined", refined.model, refined_database, steps,
                                                 pd.concat([removed, refuted_rows(refined.refuted, verdict)],
-                                                          ignore_index=True), rec, options, order))
+                                                          ignore_index=True), rec, options, order,
+                                                raw_evidence))
         remapped = None
         if not candidates or candidates[0].why or candidates[0].suspected:
             remapped = reconstruct(edited, image_dir, scratch / "sparse", base.mapper, base.seed, threads, mapping)
             steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
             candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
-                                          options, order)
+                                          options, order, raw_evidence)
             if remapped.status == "failed":
                 candidate.why = remapped.reason
             candidates.append(candidate)
@@ -319,19 +320,16 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
 
 
 def _judged_candidate(path: str, model, database: Path, steps: str, removed: pd.DataFrame, rec,
-                      options: RegistrationOptions, order: CaptureOrder) -> Candidate:
-    """A candidate with the verdict's judgement of it against the raw model, both on its database."""
-    why, raw_evidence, evidence = judged(database, rec, model, options, order)
-    return Candidate(path, model, database, steps, removed, why, evidence.trusted, evidence.suspected,
-                     raw_evidence.trusted)
-
-
-def judged(database: Path, raw: pycolmap.Reconstruction, repaired: pycolmap.Reconstruction | None,
-           options: RegistrationOptions, order: CaptureOrder) -> tuple[str, RunEvidence, RunEvidence]:
-    """Why ``repaired`` is not better than ``raw`` on ``database`` ("" when it is), and the evidence of each."""
-    raw_evidence = RunEvidence.of(database, raw, options, order)
-    evidence = RunEvidence.of(database, repaired, options, order)
-    return repair_verdict(raw_evidence, evidence), raw_evidence, evidence
+                      options: RegistrationOptions, order: CaptureOrder,
+                      raw_evidence: dict[Path, RunEvidence]) -> Candidate:
+    """A candidate with the verdict's judgement of it against the raw model, both on its
+    database (``raw_evidence``: the raw model's, by database, judged once per database)."""
+    if database not in raw_evidence:
+        raw_evidence[database] = RunEvidence.of(database, rec, options, order)
+    raw = raw_evidence[database]
+    evidence = RunEvidence.of(database, model, options, order)
+    return Candidate(path, model, database, steps, removed, repair_verdict(raw, evidence), evidence.trusted,
+                     evidence.suspected, raw.trusted)
 
 
 def _without(database: Path, out: Path, pairs: pd.DataFrame, threads: int) -> Path:
