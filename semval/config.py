@@ -186,6 +186,23 @@ def block_defaults(block: str, values: Mapping[str, Any] | None = None) -> dict:
     return with_defaults({"scenes": {"scene": dict(_PLACEHOLDER_SCENE)}, block: values})[block]
 
 
+@functools.cache
+def _defaults(block: str) -> dict:
+    return block_defaults(block, {})
+
+
+def stage_settings(block: str, values: Mapping[str, Any] | None, keys) -> dict:
+    """The settings among ``keys`` of config block ``block`` that differ from the schema's
+    defaults: what a rule hands its stage (which fills the defaults back). A rule's params
+    name only what its stage reads, so that neither another key nor a default written out
+    reruns it."""
+    values = dict(values or {})
+    defaults = _defaults(block)
+    missing = object()
+    return {key: values[key] for key in keys
+            if key in values and values[key] != defaults.get(key, missing)}
+
+
 def options_from_config(cls: type, block: str, values: Mapping[str, Any] | None = None):
     """An options dataclass from config block ``block``: the given ``values``, the schema's
     defaults for the rest; keys the class has no field for are left to other stages."""

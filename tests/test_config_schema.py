@@ -143,3 +143,19 @@ def test_a_scene_needs_exactly_one_source():
         validate({"scenes": {"a": {"images": "x", "video": "y.mp4"}}}, str(SCHEMA))
     with pytest.raises(WorkflowError):
         validate({"scenes": {"a": {"camera_model": "PINHOLE"}}}, str(SCHEMA))
+
+
+def test_the_configuration_reference_is_generated_from_the_schema_as_it_is():
+    from semval.config_reference import REFERENCE, render
+
+    assert REFERENCE.read_text() == render(), "docs/configuration.md is stale: run python -m semval.config_reference"
+    assert "`validation.outlier_z`" in render() and "`scenes.NAME.segmentation.groups`" in render()
+
+
+def test_a_stage_is_handed_only_the_settings_it_reads_that_differ_from_the_defaults():
+    from semval.config import stage_settings
+
+    scene = {"images": "photos", "max_image_size": 1600, "camera_model": "PINHOLE", "order": "none"}
+    assert stage_settings("scene", scene, ("camera_model", "max_image_size", "fps")) == {"camera_model": "PINHOLE"}
+    segmentation = {"strategy": "tile", "groups": {"dynamic": ["person"]}, "flip": True}
+    assert stage_settings("segmentation", segmentation, ("strategy", "flip")) == {"flip": True}

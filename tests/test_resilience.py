@@ -228,12 +228,12 @@ def test_killed_run_resumes_to_identical_results_without_recomputing(finished, t
     workdir.mkdir()
     config = _write_config(workdir, {"tiny": SCENE})
     logs = workdir / "results" / "tiny" / "logs"
-    first = _kill_during(workdir, config, logs / "extract_features-0000.log", 1.0)
+    first = _kill_during(workdir, config, logs / "extract_features-0000-of-0001.log", 1.0)
     finished_before = {line.split("(Rule: ")[1].rstrip(")") for line in first.splitlines()
                        if line.startswith("Finished jobid") and "(Rule: " in line}
     assert not {"extract_features", "features"} & finished_before and "ingest" in finished_before
     # A killed job leaves no valid-looking output: the databases are written under a temp name.
-    assert not (workdir / "results" / "tiny" / "features" / "chunk-0000.db").exists()
+    assert not list((workdir / "results" / "tiny" / "features").glob("chunk-*.db"))
     assert not (workdir / "results" / "tiny" / "database.db").exists()
     assert not (workdir / "results" / "tiny" / "features.json").exists()
     # Snakemake's lock outlives a SIGKILL; `--unlock` is the documented way to clear it.

@@ -16,6 +16,10 @@ from .errors import SegmentationError
 from .inference import InferenceOptions
 from .presets import model_entry_from_config, preset, validate_groups
 
+# The keys of the block the label space (class names and groups) rests on: all that
+# validation and gating read, so that regrouping the classes reruns no segmentation and a
+# labelling setting reruns those stages only through the label maps it changes.
+LABEL_SPACE_KEYS = ("model", "masks", "classes", "groups")
 
 @dataclass(frozen=True)
 class SegmentationConfig:
@@ -93,3 +97,5 @@ def resolve_path(path: str | Path, project_root: Path) -> Path:
     return path if path.is_absolute() else project_root / path
 
 
+# The keys the label maps rest on: all but the grouping (the segment stage reads these).
+LABELLING_KEYS = tuple(field.name for field in dataclasses.fields(SegmentationConfig) if field.name != "groups")

@@ -28,6 +28,24 @@ CHUNK_TABLE = "semval_extraction"
 _FORK = multiprocessing.get_context("fork")
 
 
+# The keys of a scene's block each stage reads (its rule passes only these): extraction's
+# camera and SIFT settings (a synthetic scene's camera comes from its render settings), and
+# the merge's and matching's.
+EXTRACTION_KEYS = ("camera_model", "camera_params", "max_image_size", "max_num_features", "single_camera",
+                   "synthetic")
+MATCHING_KEYS = ("matching", "overlap", "single_camera")
+
+
+def features_keys(scene_cfg: dict) -> tuple[str, ...]:
+    """The keys of ``scene_cfg`` the features job's rule passes: the matching settings
+    (``overlap`` only where matching is sequential) and the extraction settings too, because
+    the chunk databases are temporary: only the features job's own params still say what the
+    chunks were extracted with."""
+    sequential = scene_cfg.get("matching") == "sequential"
+    matching = tuple(key for key in MATCHING_KEYS if key != "overlap" or sequential)
+    return tuple(dict.fromkeys(EXTRACTION_KEYS + matching))
+
+
 @dataclass(frozen=True)
 class FeatureOptions:
     """Per-scene feature and matching settings (config keys of a scene; defaults in the schema)."""

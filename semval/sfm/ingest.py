@@ -11,11 +11,15 @@ import numpy as np
 import pandas as pd
 
 from semval import logger
+from semval.config import block_defaults
 from semval.io import InputError, atomic_directory, write_bytes
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 MANIFEST_COLUMNS = ("name", "width", "height", "sha1")
 JPEG_QUALITY = 95
+# The keys of a scene's block the ingest stage reads, by source (its rule passes only these).
+SOURCE_KEYS = {"images": ("images", "on_corrupt", "single_camera"), "video": ("video", "fps", "max_frames"),
+               "synthetic": ("synthetic",)}
 ORIENTATION_TAG = 0x0112  # EXIF orientation, in the first directory (IFD0) of the TIFF structure
 
 
@@ -273,9 +277,15 @@ def image_count_hint(scene_cfg: dict) -> int:
     return len(folder_images(Path(scene_cfg.get("images", ""))))
 
 
+def source_keys(scene_cfg: dict) -> tuple[str, ...]:
+    """The keys of ``scene_cfg`` its ingest reads: those of its one source."""
+    return next(keys for source, keys in SOURCE_KEYS.items() if source in scene_cfg)
+
+
 def ingest_scene(scene: str, scene_cfg: dict, images_out: Path, manifest_path: Path,
                  synthetic_dir: Path | None = None) -> pd.DataFrame:
     """The ingest stage: one scene's source into ``images_out`` plus its manifest."""
+    scene_cfg = block_defaults("scene", scene_cfg)
     if "synthetic" in scene_cfg:
         if synthetic_dir is None:
             raise InputError(f"scenes.{scene}.synthetic: the rendered scene folder is missing")
@@ -285,8 +295,7 @@ def ingest_scene(scene: str, scene_cfg: dict, images_out: Path, manifest_path: P
                                 scene_cfg.get("max_frames"))
     elif "images" in scene_cfg:
         manifest = ingest_folder(Path(scene_cfg["images"]), images_out,
-                                 single_camera=scene_cfg.get("single_camera", True),
-                                 on_corrupt=scene_cfg.get("on_corrupt", "fail"))
+                                 single_camera=scene_cfg["single_camera"], on_corrupt=scene_cfg["on_corrupt"])
     else:
         raise InputError(f"scenes.{scene}: give one source, `images:`, `video:` or `synthetic:`")
     write_manifest(manifest, manifest_path)

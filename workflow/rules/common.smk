@@ -10,10 +10,13 @@ from pathlib import Path
 
 from snakemake_interface_executor_plugins.settings import DeploymentMethod
 
+from semval.config import stage_settings
 from semval.io import source_fingerprint, source_files
 from semval.meshing import mesh_file_names
 from semval.registration.order import OrderOptions
-from semval.sfm.ingest import image_count_hint
+from semval.semantics.config import LABEL_SPACE_KEYS, LABELLING_KEYS
+from semval.sfm.features import EXTRACTION_KEYS, features_keys
+from semval.sfm.ingest import image_count_hint, source_keys
 from semval.sfm.mapping import MAPPER_KEYS, run_id
 
 SCENES = sorted(config["scenes"])
@@ -72,8 +75,13 @@ def scene_config(scene):
     return config["scenes"][scene]
 
 
-def scene_json(wildcards):
-    return json.dumps(scene_config(wildcards.scene), sort_keys=True)
+def scene_settings(keys):
+    """A param: the scene's settings among ``keys`` (those its stage reads; a function of the
+    scene's block where that depends on it), as JSON."""
+    def settings(wildcards):
+        scene = scene_config(wildcards.scene)
+        return json.dumps(stage_settings("scene", scene, keys(scene) if callable(keys) else keys), sort_keys=True)
+    return settings
 
 
 def is_synthetic(scene):
@@ -152,8 +160,9 @@ def label_source_files(scene):
         return []
 
 
-def segmentation_json(wildcards):
-    return json.dumps(segmentation_config(wildcards.scene), sort_keys=True)
+def segmentation_settings(keys):
+    """A param: the scene's segmentation settings among ``keys``, as JSON."""
+    return lambda wc: json.dumps(stage_settings("segmentation", segmentation_config(wc.scene), keys), sort_keys=True)
 
 
 def planned_chunks(scene):
@@ -183,8 +192,8 @@ def planned_feature_chunks(scene):
 
 def feature_chunks(wildcards):
     """Every extraction chunk's database (the merge orders the images by name)."""
-    return [f"results/{wildcards.scene}/features/chunk-{i:04d}.db"
-            for i in range(planned_feature_chunks(wildcards.scene))]
+    chunks = planned_feature_chunks(wildcards.scene)
+    return [f"results/{wildcards.scene}/features/chunk-{i:04d}-of-{chunks:04d}.db" for i in range(chunks)]
 
 
 def block_json(name, keys=None):
@@ -198,6 +207,14 @@ def scored_ground_truth(wildcards):
     if not has_ground_truth(wildcards.scene):
         raise WorkflowError(f"scene '{wildcards.scene}' has no ground truth: nothing to score")
     return ground_truth_input(wildcards)
+
+
+def input_set(inputs):
+    """A param: the paths of a rule's inputs (name -> path or paths), for the rules that gather
+    many runs' files, so that a run or scene taken out of the config reruns them (the workflow
+    profile leaves Snakemake's input trigger off: the features job's chunk files change with
+    features.chunk_size while its database does not)."""
+    return sorted(str(path) for paths in inputs.values() for path in ([paths] if isinstance(paths, str) else paths))
 
 
 def run_files(scene, name):

@@ -18,7 +18,7 @@ rule score_run:
     params:
         ground_truth=ground_truth_model,
         ground_truth_files=lambda wc: source_fingerprint(user_sources(scored_ground_truth(wc))),
-        options=block_json("evaluation"),
+        options=block_json("evaluation", ["threshold_fraction", "max_reprojection_error"]),
     log:
         "results/{scene}/logs/score-{run}.log",
     benchmark:
@@ -63,29 +63,35 @@ rule compare_runs:
         " --options {params.options:q} {input.statistics}"
 
 
+# What the report reads: every scene's and run's tables, models and figures' sources.
+REPORT_INPUTS = dict(
+    statistics=rules.aggregate.output.table,
+    provenance=rules.provenance.output,
+    rankings=expand("results/{scene}/comparison/ranking.parquet", scene=SCENES),
+    pairs=expand("results/{scene}/comparison/pairs.parquet", scene=SCENES),
+    scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
+    gt_points=[f for scene in GT_SCENES for f in run_files(scene, "gt_points.parquet")],
+    observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
+    models=[f for scene in SCENES for f in run_files(scene, "sparse")],
+    registration=[f for scene in SCENES for f in run_files(scene, "registration.parquet")],
+    alignments=[f for scene in SCENES for f in run_files(scene, "registration.json")],
+    classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
+    images=expand("results/{scene}/images", scene=SCENES),
+    labels=expand("results/{scene}/labels", scene=SCENES),
+    databases=expand("results/{scene}/database.db", scene=SCENES),
+    capture_orders=expand("results/{scene}/capture_order.json", scene=SCENES),
+    meshes=[f for scene in SCENES for f in mesh_tables(scene)],
+    mesh_files=[f.format(scene=scene, run=run) for scene in SCENES for run in sorted(RUNS)
+                for f in MESH_FILES.values()] if config["meshing"]["enabled"] else [],
+    synthetic=[f"results/{scene}/synthetic" for scene in SCENES if is_synthetic(scene)],
+    gating=gated_files("gating.parquet"),
+    gating_pairs=gated_files("gating_pairs.parquet"),
+)
+
+
 rule report:
     input:
-        statistics=rules.aggregate.output.table,
-        provenance=rules.provenance.output,
-        rankings=expand("results/{scene}/comparison/ranking.parquet", scene=SCENES),
-        pairs=expand("results/{scene}/comparison/pairs.parquet", scene=SCENES),
-        scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
-        gt_points=[f for scene in GT_SCENES for f in run_files(scene, "gt_points.parquet")],
-        observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
-        models=[f for scene in SCENES for f in run_files(scene, "sparse")],
-        registration=[f for scene in SCENES for f in run_files(scene, "registration.parquet")],
-        alignments=[f for scene in SCENES for f in run_files(scene, "registration.json")],
-        classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
-        images=expand("results/{scene}/images", scene=SCENES),
-        labels=expand("results/{scene}/labels", scene=SCENES),
-        databases=expand("results/{scene}/database.db", scene=SCENES),
-        capture_orders=expand("results/{scene}/capture_order.json", scene=SCENES),
-        meshes=[f for scene in SCENES for f in mesh_tables(scene)],
-        mesh_files=[f.format(scene=scene, run=run) for scene in SCENES for run in sorted(RUNS)
-                    for f in MESH_FILES.values()] if config["meshing"]["enabled"] else [],
-        synthetic=[f"results/{scene}/synthetic" for scene in SCENES if is_synthetic(scene)],
-        gating=gated_files("gating.parquet"),
-        gating_pairs=gated_files("gating_pairs.parquet"),
+        **REPORT_INPUTS,
     output:
         html="results/report/index.html",
         figures=report(
@@ -98,6 +104,7 @@ rule report:
         ),
     params:
         scenes=" ".join(f"--scene {scene}" for scene in SCENES),
+        inputs=input_set(REPORT_INPUTS),
     log:
         "results/logs/report.log",
     benchmark:

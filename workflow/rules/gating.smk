@@ -11,7 +11,7 @@ rule gate:
         stats="results/{scene}/gating.parquet",
         pairs="results/{scene}/gating_pairs.parquet",
     params:
-        segmentation=segmentation_json,
+        segmentation=segmentation_settings(LABEL_SPACE_KEYS),
         options=block_json("gating"),
     log:
         "results/{scene}/logs/gate.log",

@@ -41,7 +41,7 @@ rule mesh:
     params:
         output_dir=lambda wc, output: str(Path(output.table).parent / "mesh"),
         ground_truth=mesh_ground_truth,
-        fused=lambda wc, input: f"--fused {input.fused}" if input.fused else "",
+        fused=lambda wc: f"--fused {expand(rules.dense.output.fused, scene=wc.scene, run=wc.run)[0]}" if DENSE else "",
         options=block_json("meshing"),
         evaluation=block_json("evaluation", ["threshold_fraction"]),
     log:

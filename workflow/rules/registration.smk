@@ -49,7 +49,7 @@ rule registration:
         groups="results/{scene}/runs/{run}/registration.json",
     params:
         options=block_json("registration"),
-        evaluation=block_json("evaluation"),
+        evaluation=block_json("evaluation", ["threshold_fraction"]),
         ground_truth=registration_ground_truth,
         ground_truth_files=lambda wc: source_fingerprint(user_sources(ground_truth_input(wc))),
     log:

@@ -12,8 +12,10 @@ rule statistics:
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
     params:
-        scoring=lambda wc, input: f"--scoring {input.scoring}" if input.scoring else "",
-        mesh=lambda wc, input: f"--mesh {input.mesh}" if input.mesh else "",
+        # functions of the wildcards, not of the input: Snakemake records only those, and a
+        # table taken away (ground truth removed, meshing off) must rerun the job
+        scoring=lambda wc: f"--scoring results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else "",
+        mesh=lambda wc: f"--mesh {expand(rules.mesh.output.table, scene=wc.scene, run=wc.run)[0]}" if config["meshing"]["enabled"] else "",
         gating=lambda wc: RUNS[wc.run]["gating"],
     log:
         "results/{scene}/logs/statistics-{run}.log",
@@ -53,14 +55,19 @@ rule provenance:
         "semval --log {log} provenance --config {params.config:q} --results results --output {output}"
 
 
+STATISTICS_TABLES = expand("results/{scene}/runs/{run}/statistics.parquet", scene=SCENES, run=sorted(RUNS))
+
+
 rule aggregate:
     input:
-        tables=expand("results/{scene}/runs/{run}/statistics.parquet", scene=SCENES, run=sorted(RUNS)),
+        tables=STATISTICS_TABLES,
         provenance=rules.provenance.output,
     output:
         table="results/statistics.parquet",
         markdown="results/report/statistics.md",
         html="results/report/statistics.html",
+    params:
+        inputs=input_set({"tables": STATISTICS_TABLES}),
     log:
         "results/logs/aggregate.log",
     benchmark:

@@ -15,7 +15,7 @@ rule segment:
         chunk=r"\d{4}",
     params:
         label_source=lambda wc: source_fingerprint(user_sources(label_source_files(wc.scene))),
-        segmentation=segmentation_json,
+        segmentation=segmentation_settings(LABELLING_KEYS),
         chunk=lambda wc: int(wc.chunk),
         chunks=lambda wc: planned_chunks(wc.scene),
     log:
@@ -76,7 +76,7 @@ rule validate:
         ply_raw="results/{scene}/runs/{run}/points_raw.ply",
         ply_validated="results/{scene}/runs/{run}/points_validated.ply",
     params:
-        segmentation=segmentation_json,
+        segmentation=segmentation_settings(LABEL_SPACE_KEYS),
         options=block_json("validation"),
         outputs=lambda wc, output: " ".join(
             f"--{name.replace('_', '-')} {path}" for name, path in output.items()),
@@ -106,7 +106,8 @@ rule points_all:
     output:
         "results/{scene}/runs/{run}/points_all.ply",
     params:
-        gt_points=lambda wc, input: f"--gt-points {input.gt_points}" if input.gt_points else "",
+        gt_points=lambda wc: f"--gt-points {expand(rules.score_run.output.points, scene=wc.scene, run=wc.run)[0]}"
+        if has_ground_truth(wc.scene) else "",
     log:
         "results/{scene}/logs/points_all-{run}.log",
     benchmark:

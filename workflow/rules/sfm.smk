@@ -30,7 +30,7 @@ rule ingest:
     params:
         # names, sizes and mtimes of the source files: a file replaced by an older copy reruns too
         sources=lambda wc: source_fingerprint(scene_sources(wc)),
-        scene_config=scene_json,
+        scene_config=scene_settings(source_keys),
         synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
     log:
         "results/{scene}/logs/ingest.log",
@@ -52,18 +52,20 @@ rule extract_features:
         images=rules.ingest.output.images,
         manifest=rules.ingest.output.manifest,
     output:
-        # merged into database.db by the features job, then removed
-        database=temp("results/{scene}/features/chunk-{chunk}.db"),
+        # merged into database.db by the features job, then removed; named by the chunking,
+        # so that another features.chunk_size plans chunks of its own, not a rerun of these
+        database=temp("results/{scene}/features/chunk-{chunk}-of-{chunks}.db"),
     wildcard_constraints:
         chunk=r"\d{4}",
+        chunks=r"\d{4}",
     params:
-        scene_config=scene_json,
+        scene_config=scene_settings(EXTRACTION_KEYS),
         chunk=lambda wc: int(wc.chunk),
-        chunks=lambda wc: planned_feature_chunks(wc.scene),
+        chunks=lambda wc: int(wc.chunks),
     log:
-        "results/{scene}/logs/extract_features-{chunk}.log",
+        "results/{scene}/logs/extract_features-{chunk}-of-{chunks}.log",
     benchmark:
-        "results/{scene}/benchmarks/extract_features-{chunk}.tsv"
+        "results/{scene}/benchmarks/extract_features-{chunk}-of-{chunks}.tsv"
     threads: 1
     resources:
         mem_mb=lambda wc, attempt: 2000 * attempt,
@@ -82,7 +84,7 @@ rule features:
         database="results/{scene}/database.db",
         summary="results/{scene}/features.json",
     params:
-        scene_config=scene_json,
+        scene_config=scene_settings(features_keys),
     log:
         "results/{scene}/logs/features.log",
     benchmark:

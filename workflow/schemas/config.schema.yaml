@@ -2,6 +2,9 @@ $schema: "https://json-schema.org/draft/2020-12/schema"
 description: >
   Configuration of the semval workflow (config/config.yaml). Validated at start; defaults
   live here. A typo or a wrong type stops the run with a message naming the key.
+  `x-feeds` names the rules whose params carry a key (a key without it takes its block's):
+  changing it reruns those rules and what follows them, and nothing else but the provenance
+  record and the two tables that embed it (tests/test_reruns.py checks each key).
 type: object
 additionalProperties: false
 required: [scenes]
@@ -16,6 +19,7 @@ properties:
       not: {pattern: "\\.\\."}
     additionalProperties: {$ref: "#/$defs/scene"}
   runs:
+    x-feeds: [compare_runs]
     type: object
     additionalProperties: false
     default: {}
@@ -28,6 +32,7 @@ properties:
         uniqueItems: true
         default: [0, 1]
       mappers:
+        description: COLMAP's incremental mapper, its global mapper, or both (one run each per seed)
         type: array
         items: {type: string, enum: [incremental, global]}
         minItems: 1
@@ -51,6 +56,7 @@ properties:
         type: boolean
         default: true
   mapping:
+    x-feeds: [reconstruct, repair]
     description: >
       when a run counts as partial, the incremental mapper's second try and the global
       mapper's further seeds. Measured on CamVid
@@ -103,6 +109,7 @@ properties:
         minimum: 0
         default: 2
   gating:
+    x-feeds: [gate]
     description: semantic match gating before mapping (runs.gating semantic)
     type: object
     additionalProperties: false
@@ -121,6 +128,7 @@ properties:
         minimum: 1
         default: null
   validation:
+    x-feeds: [validate]
     type: object
     additionalProperties: false
     default: {}
@@ -221,6 +229,7 @@ properties:
         maximum: 1
         default: 0.025
   registration:
+    x-feeds: [registration, repair]
     description: >
       the per-image registration verdict of every run (folds) and the repair it drives
       (docs/folds.md). Measured on 26 folded and correct synthetic runs, the pooled verdict did
@@ -247,11 +256,13 @@ properties:
         exclusiveMaximum: 1
         default: 0.5
       min_inliers:
+        x-feeds: [capture_order, registration, repair]
         description: pairs with fewer verified inliers are not judged (twice COLMAP's minimum of 15)
         type: integer
         minimum: 1
         default: 30
       ordered_fraction:
+        x-feeds: [capture_order, registration, repair]
         description: >
           a capture order (video, sequential matching, EXIF times or names; the scene's
           `order:`) is used only when at least this share of consecutive names are strong
@@ -272,6 +283,7 @@ properties:
         type: boolean
         default: false
       order_window:
+        x-feeds: [capture_order, registration, repair]
         description: >
           capture order from the names: an image's strongest verified partners (by inliers)
           count as name neighbours when they lie within this many names of it. 1 (the next
@@ -281,11 +293,13 @@ properties:
         minimum: 1
         default: 1
       order_partners:
+        x-feeds: [capture_order, registration, repair]
         description: ... asked of each image's this many strongest partners
         type: integer
         minimum: 1
         default: 2
       order_permutations:
+        x-feeds: [capture_order, registration, repair]
         description: >
           ... and the share that do is compared with the same share under this many random
           name orders of the same match graph (seeded, so the decision is reproducible)
@@ -293,6 +307,7 @@ properties:
         minimum: 10
         default: 1000
       order_significance:
+        x-feeds: [capture_order, registration, repair]
         description: >
           ... and the names are in capture order when at most this share of the random orders
           reach it (a permutation test's p). With exhaustive matching on a small set nearly
@@ -364,6 +379,7 @@ properties:
         maximum: 1
         default: 0.9
   repair:
+    x-feeds: [repair]
     description: >
       how a folded run is repaired (docs/folds.md): the raw model refined under the verdict's
       corrections (each group moved by its own, the points triangulated again from the kept
@@ -412,12 +428,14 @@ properties:
         exclusiveMinimum: 0
         default: 0.0005
   evaluation:
+    x-feeds: [compare_runs]
     description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
     type: object
     additionalProperties: false
     default: {}
     properties:
       threshold_fraction:
+        x-feeds: [score_run, registration, mesh, compare_runs]
         description: >
           an image is within the threshold when its camera centre, after a RANSAC similarity
           alignment to GT, is closer to its GT centre than this fraction of the GT camera
@@ -427,6 +445,7 @@ properties:
         maximum: 1
         default: 0.05
       max_reprojection_error:
+        x-feeds: [score_run]
         description: >
           a 3D point is GT-erroneous when its track, triangulated with the GT cameras, has a
           larger reprojection error than this (pixels) in one of its GT images
@@ -451,6 +470,7 @@ properties:
         maximum: 1
         default: 0.01
   meshing:
+    x-feeds: [mesh]
     description: >
       the `mesh` rule: a Poisson and a Delaunay surface of every run's raw and validated points
       (runs/{run}/mesh/{stage}-{mesher}.ply), scored in runs/{run}/mesh.parquet against the
@@ -461,6 +481,7 @@ properties:
     default: {}
     properties:
       enabled:
+        x-feeds: [statistics]
         description: >
           mesh every run (adds the mesh rule and its table to the statistics and report). Off
           unless asked for: on make demo it added 36% to the wall time (docs/meshing.md, Cost);
@@ -503,6 +524,7 @@ properties:
         minimum: 1000
         default: 50000
   dense:
+    x-feeds: [dense]
     description: >
       the `dense` rule: COLMAP's dense MVS of every run (undistortion, PatchMatch stereo,
       fusion) into runs/{run}/fused/, which the mesh rule meshes as a third stage, `fused`.
@@ -530,6 +552,7 @@ properties:
         type: boolean
         default: true
   features:
+    x-feeds: []
     description: >
       feature extraction in `extract_features` jobs of one thread each (in parallel across
       --cores, or as separate SLURM jobs), merged into the scene's database in image order:
@@ -547,6 +570,7 @@ properties:
         minimum: 1
         default: 25
   threads:
+    x-feeds: []
     description: threads of the heavy stages (Snakemake caps them at --cores)
     type: object
     additionalProperties: false
@@ -568,8 +592,8 @@ properties:
         type: integer
         minimum: 1
         default: 1
-      segmentation: {type: integer, minimum: 1, default: 2}
-      validation: {type: integer, minimum: 1, default: 1}
+      segmentation: {type: integer, minimum: 1, default: 2, description: onnxruntime threads of a segment job}
+      validation: {type: integer, minimum: 1, default: 1, description: "threads of a validate job (Open3D ray casting)"}
 $defs:
   scene:
     type: object
@@ -579,38 +603,44 @@ $defs:
       - required: [video]
       - required: [synthetic]
     properties:
-      images: {type: string, description: folder of images}
-      video: {type: string, description: video file; frames are extracted with OpenCV}
-      fps: {type: number, exclusiveMinimum: 0, description: frames per second taken from the video}
-      max_frames: {type: integer, minimum: 1}
+      images: {x-feeds: [ingest], type: string, description: folder of images}
+      video: {x-feeds: [ingest], type: string, description: video file; frames are extracted with OpenCV}
+      fps: {x-feeds: [ingest], type: number, exclusiveMinimum: 0, description: frames per second taken from the video}
+      max_frames: {x-feeds: [ingest], type: integer, minimum: 1, description: at most this many frames taken from the video}
       on_corrupt:
+        x-feeds: [ingest]
         description: what to do with an image that cannot be decoded
         type: string
         enum: [fail, skip]
         default: fail
       single_camera:
+        x-feeds: [ingest, extract_features, features]
         description: >
           all images share one camera (they must then share one size); false: a camera per
           image size (COLMAP starts one wherever the size or EXIF focal length changes)
         type: boolean
         default: true
-      synthetic: {$ref: "#/$defs/synthetic"}
+      synthetic: {x-feeds: [synthesize], $ref: "#/$defs/synthetic"}
       camera_model:
+        x-feeds: [extract_features, features]
         type: string
         enum: [SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV]
         default: SIMPLE_RADIAL
       camera_params:
+        x-feeds: [extract_features, features]
         description: known intrinsics in the camera model's parameter order, comma separated
         type: string
         default: ""
-      max_image_size: {type: integer, minimum: 64, default: 1600}
-      max_num_features: {type: integer, minimum: 64, default: 8192}
+      max_image_size: {x-feeds: [extract_features, features], type: integer, minimum: 64, default: 1600, description: "SIFT runs on images scaled down to at most this many pixels on the long side"}
+      max_num_features: {x-feeds: [extract_features, features], type: integer, minimum: 64, default: 8192, description: SIFT features kept per image}
       matching:
+        x-feeds: [capture_order, features]
         type: string
         enum: [exhaustive, sequential]
         default: exhaustive
-      overlap: {type: integer, minimum: 1, default: 10, description: sequential matching neighbours}
+      overlap: {x-feeds: [features], type: integer, minimum: 1, default: 10, description: sequential matching neighbours}
       order:
+        x-feeds: [capture_order]
         description: >
           the capture order the fold verdict may rest on; auto decides from evidence (a video,
           sequential matching, EXIF capture times that never decrease in name order, or
@@ -620,6 +650,7 @@ $defs:
         enum: [auto, video, sequential, exif, names, none]
         default: auto
       ground_truth:
+        x-feeds: [registration, score_run, points_all, statistics]
         description: >
           a COLMAP model folder, or a folder of Strecha *.camera files, with the scene's image
           names; read when the config is loaded (not for synthetic scenes, which have their own)
@@ -631,8 +662,8 @@ $defs:
     additionalProperties: false
     default: {}
     properties:
-      size: {type: number, exclusiveMinimum: 4, default: 20.0}
-      floors: {type: integer, minimum: 1, maximum: 8, default: 3}
+      size: {type: number, exclusiveMinimum: 4, default: 20.0, description: "side of the square (a street: its length), metres"}
+      floors: {type: integer, minimum: 1, maximum: 8, default: 3, description: floors of every facade}
       duplicate_facades:
         description: >
           true: opposite facades (and the ground, and mirrored parked cars) are 180-degree
@@ -640,12 +671,12 @@ $defs:
           Brunswick Square, one side open); false: every facade its own
         enum: [true, false, pair]
         default: true
-      distinguishing_objects: {type: integer, minimum: 0, maximum: 16, default: 2}
-      num_images: {type: integer, minimum: 2, default: 36}
-      width: {type: integer, minimum: 32, default: 640}
-      height: {type: integer, minimum: 32, default: 480}
-      fov_degrees: {type: number, exclusiveMinimum: 10, exclusiveMaximum: 150, default: 65.0}
-      ring_radius: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 0.4, default: 0.2}
+      distinguishing_objects: {type: integer, minimum: 0, maximum: 16, default: 2, description: "objects on one side only (tree, shop sign, parked car, graffiti): what tells duplicated facades apart"}
+      num_images: {type: integer, minimum: 2, default: 36, description: frames rendered along the walk}
+      width: {type: integer, minimum: 32, default: 640, description: "image width, pixels"}
+      height: {type: integer, minimum: 32, default: 480, description: "image height, pixels"}
+      fov_degrees: {type: number, exclusiveMinimum: 10, exclusiveMaximum: 150, default: 65.0, description: horizontal field of view of the camera}
+      ring_radius: {type: number, exclusiveMinimum: 0, exclusiveMaximum: 0.4, default: 0.2, description: "radius of the camera ring, as a fraction of the square's size"}
       path_degrees:
         description: >
           how far round the ring the camera walks, spread evenly over num_images; over 360 it
@@ -655,8 +686,8 @@ $defs:
         type: number
         exclusiveMinimum: 0
         default: 360.0
-      parked_cars: {type: integer, minimum: 0, default: 1}
-      people: {type: integer, minimum: 0, default: 4}
+      parked_cars: {type: integer, minimum: 0, default: 1, description: "parked cars per pair of opposite sides (180-degree symmetric where the facades are copies)"}
+      people: {type: integer, minimum: 0, default: 4, description: "people walking through the scene (a dynamic class: motion removal's case)"}
       people_turn_back:
         description: >
           true: the walking people turn back 0.5 m before the facades, so a long walk keeps
@@ -681,6 +712,6 @@ $defs:
       street_houses: {type: integer, minimum: 2, default: 8, description: "street: houses in the row"}
       street_styles: {type: integer, minimum: 1, default: 2, description: "street: facade styles repeated along the row"}
       street_distance: {type: number, exclusiveMinimum: 0, default: 9.0, description: "street: metres from the walk to the facades"}
-      seed: {type: integer, minimum: 0, default: 0}
-      supersample: {type: integer, minimum: 1, maximum: 4, default: 2}
-      texture_px_per_m: {type: integer, minimum: 16, default: 96}
+      seed: {type: integer, minimum: 0, default: 0, description: "seed of textures, placements, walkers and camera jitter: one seed, one scene"}
+      supersample: {type: integer, minimum: 1, maximum: 4, default: 2, description: "rays per pixel along each axis (anti-aliasing)"}
+      texture_px_per_m: {type: integer, minimum: 16, default: 96, description: texture resolution of the facades and the ground}

@@ -5,8 +5,10 @@ description: >
   `masks` imports label PNGs the user already has.
 type: object
 additionalProperties: false
+x-feeds: [segment]
 properties:
   model:
+    x-feeds: [segment, validate, gate]
     description: >
       A preset name, or a mapping with `preset` plus any field to override (without
       `preset`, every required field). Relative paths are relative to the project root;
@@ -80,10 +82,12 @@ properties:
     minimum: 1
     default: 50
   masks:
+    x-feeds: [segment, validate, gate]
     description: directory of label PNGs named like the images (switches off inference; not with `model`)
     type: [string, "null"]
     default: null
   classes:
+    x-feeds: [segment, validate, gate]
     description: class names of the imported masks, a preset name or a list in id order
     oneOf:
       - type: string
@@ -99,6 +103,7 @@ properties:
     additionalProperties: {type: integer, minimum: 0, maximum: 255}
     default: null
   groups:
+    x-feeds: [validate, gate]
     description: replaces the named class groups of the preset
     type: [object, "null"]
     additionalProperties: false
