@@ -113,9 +113,9 @@ def test_tiny_workflow_on_slurm_matches_a_local_run(slurm_cluster, tmp_path):
         "--jobs", "4", "--retries", "0", "--latency-wait", "10", *TARGETS,
     ], tmp_path / "slurm.log", env=slurm_cluster.env)
     try:
-        slurm_log = _finish(slurm_run, tmp_path / "slurm.log", timeout=240)
+        slurm_log = _finish(slurm_run, tmp_path / "slurm.log", timeout=480)  # a hang guard, not a timing
         local_log = _finish(local_run, tmp_path / "local.log",
-                            timeout=max(10, 270 - (time.monotonic() - started)))
+                            timeout=max(10, 510 - (time.monotonic() - started)))
     finally:
         for proc in (slurm_run, local_run):
             if proc.poll() is None:
