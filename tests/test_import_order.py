@@ -2,6 +2,9 @@
 
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 SNIPPET = """
 import {first}
@@ -31,7 +34,27 @@ def test_every_module_is_inside_the_package_whose_init_imports_cv2_first():
     imports = [node for node in body if isinstance(node, (ast.Import, ast.ImportFrom))]
     names = [alias.name for node in imports for alias in node.names]
     assert "cv2" in names and "pycolmap" not in names
-    third_party = [n for n in names if n not in ("logging",)]
+    third_party = [n for n in names if n not in sys.stdlib_module_names]
     assert third_party[0] == "cv2"
     for module in package.rglob("*.py"):
         assert (module.parent / "__init__.py").exists(), f"{module} is outside a package"
+
+
+def test_the_openblas_kernels_are_pinned_before_numpy_loads_and_a_users_choice_is_kept():
+    """pycolmap's and numpy's OpenBLAS choose kernels by the CPU: pinned, hosts with and
+    without AVX-512 map the same seed to the same model (semval.pin_blas_kernels)."""
+    import os
+
+    if not Path("/proc/cpuinfo").exists():
+        pytest.skip("the pin reads the CPU's flags from /proc/cpuinfo (Linux)")
+    code = "import semval, os, sys; print(os.environ.get('OPENBLAS_CORETYPE')); print('numpy' in sys.modules)"
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_CORETYPE"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    pinned, numpy_loaded = out.stdout.split()
+    flags = next((line.split(":", 1)[1].split() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("flags")), [])
+    assert pinned == ("Haswell" if {"avx2", "fma"} <= set(flags) else "None")
+    assert numpy_loaded == "True"  # loaded by cv2, after the pin
+    kept = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**env, "OPENBLAS_CORETYPE": "Sandybridge"})
+    assert kept.stdout.split()[0] == "Sandybridge"

@@ -19,6 +19,7 @@ import platform
 import subprocess
 from pathlib import Path
 
+from semval import BLAS_CORETYPE
 from semval.io import write_text
 
 PACKAGES = ("pycolmap", "onnxruntime", "open3d", "snakemake", "numpy", "pandas", "opencv-python-headless")
@@ -46,6 +47,8 @@ def software_versions() -> dict:
     versions["python"] = platform.python_version()
     versions["COLMAP_version"] = getattr(pycolmap, "COLMAP_version", None)
     versions["COLMAP_build"] = getattr(pycolmap, "COLMAP_build", None)
+    # the linear-algebra kernels the mappers ran with (semval.pin_blas_kernels)
+    versions["openblas_coretype"] = os.environ.get(BLAS_CORETYPE, "the CPU's own")
     return {k: v for k, v in versions.items() if v is not None}
 
 
