@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from semval.model_files import broken_model_file
+from semval.model_files import binary_model_counts
 
 
 class InputError(ValueError):
@@ -71,17 +71,18 @@ def source_fingerprint(paths) -> str:
 
 
 def write_model(rec: pycolmap.Reconstruction, model_dir: Path) -> None:
-    """Write ``rec`` as a COLMAP binary model to ``model_dir`` atomically, read back first.
+    """Write ``rec`` as a COLMAP binary model to ``model_dir`` atomically, checked first.
 
     pycolmap reports no write error: on a full disk it leaves empty or truncated files. A
-    model that does not read back with the same images, points and observations is a disk
-    error naming ``model_dir``, and the previous model (or none) stays in place.
+    model whose files are not whole, or do not hold the images, points and observations
+    written (counted by a walk over their records, not a second read), is a disk error
+    naming ``model_dir``, and the previous model (or none) stays in place.
     """
     model_dir = Path(model_dir)
     with atomic_directory(model_dir) as tmp:
         rec.write_binary(str(tmp))
-        if _model_counts(tmp) != _counts(rec):
-            raise failed_write(model_dir, tmp.parent, "the COLMAP model written there does not read back")
+        if binary_model_counts(tmp) != _counts(rec):
+            raise failed_write(model_dir, tmp.parent, "the COLMAP model written there is not whole or lost records")
 
 
 def failed_write(output: Path, disk: Path, what: str) -> OSError:
@@ -94,17 +95,6 @@ def failed_write(output: Path, disk: Path, what: str) -> OSError:
 
 def _counts(rec: pycolmap.Reconstruction) -> tuple[int, int, int]:
     return rec.num_reg_images(), rec.num_points3D(), rec.compute_num_observations()
-
-
-def _model_counts(folder: Path) -> tuple[int, int, int] | None:
-    """Images, points and observations of the model in ``folder``; None if it does not read
-    (its files are checked whole first: pycolmap can loop for ever on a truncated one)."""
-    if broken_model_file(folder) is not None:
-        return None
-    try:
-        return _counts(pycolmap.Reconstruction(str(folder)))
-    except Exception:  # a truncated file: pycolmap raises whatever its reader hits
-        return None
 
 
 def write_image(path: Path, image: np.ndarray, jpeg_quality: int = 95) -> None:

@@ -9,8 +9,10 @@ reads only the counts and the variable-length parts.
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pycolmap
 
 # rigs.bin and frames.bin are absent from models older than COLMAP 3.12
@@ -49,14 +51,32 @@ def _count(header: str, noun: str) -> int | None:
 
 def broken_model_file(folder: Path) -> Path | None:
     """The first file of the binary model in ``folder`` that is missing or not whole, or None."""
-    folder = Path(folder)
+    return _walk(Path(folder))[0]
+
+
+def binary_model_counts(folder: Path) -> tuple[int, int, int] | None:
+    """Registered images, points and observations (track elements) of the binary model in
+    ``folder``, from the walk over its records; None when a file is missing or not whole.
+    What a write can get wrong (a file cut short, records lost) shows here without a read."""
+    broken, counts = _walk(Path(folder))
+    if broken is not None:
+        return None
+    (images, _), (points, observations) = counts["images.bin"], counts["points3D.bin"]
+    return images, points, observations
+
+
+def _walk(folder: Path) -> tuple[Path | None, dict[str, tuple[int, int]]]:
+    """The first missing or broken file (or None) and each whole file's records and elements."""
     for name in REQUIRED_BINARY_FILES:
         if not (folder / name).is_file():
-            return folder / name
+            return folder / name, {}
+    counts = {}
     for name, (read, min_record) in _BINARY_RECORDS.items():
-        if (folder / name).is_file() and not _whole(folder / name, read, min_record):
-            return folder / name
-    return None
+        if (folder / name).is_file():
+            counts[name] = _records(folder / name, read, min_record)
+            if counts[name] is None:
+                return folder / name, counts
+    return None, counts
 
 
 class _Cursor:
@@ -81,16 +101,17 @@ class _Cursor:
         return n
 
 
-def _whole(path: Path, read, min_record: int) -> bool:
-    """The counts in the file add up to its length. ``read`` steps over one record of at least
-    ``min_record`` bytes."""
+def _records(path: Path, read, min_record: int) -> tuple[int, int] | None:
+    """The file's record count and the elements its records hold (``read`` steps over one
+    record of at least ``min_record`` bytes and returns its elements), or None when the counts
+    do not add up to the file's length."""
     cursor = _Cursor(path.read_bytes())
     try:
-        for _ in range(cursor.count(min_record)):
-            read(cursor)
-        return cursor.at == len(cursor.data)
+        records = cursor.count(min_record)
+        elements = sum(read(cursor) or 0 for _ in range(records))
+        return (records, elements) if cursor.at == len(cursor.data) else None
     except (struct.error, ValueError):  # past the end, a name without its end, no such camera model
-        return False
+        return None
 
 
 def _camera(c: _Cursor) -> None:
@@ -118,11 +139,97 @@ def _image(c: _Cursor) -> None:
     c.skip(24 * c.count(24))  # points2D: x, y, point3D id
 
 
-def _point(c: _Cursor) -> None:
+def _point(c: _Cursor) -> int:
     c.skip(8 + 24 + 3 + 8)  # id, xyz, rgb, error
-    c.skip(8 * c.count(8))  # track: image id, point2D index
+    track = c.count(8)
+    c.skip(8 * track)  # track: image id, point2D index
+    return track
 
 
 # Each file's record reader and least record size, in the order pycolmap reads them.
 _BINARY_RECORDS = {"cameras.bin": (_camera, 24), "rigs.bin": (_rig, 8), "frames.bin": (_frame, 68),
                    "images.bin": (_image, 73), "points3D.bin": (_point, 51)}
+
+
+# A keypoint in images.bin: position and its 3D point's id (all ones: none).
+_POINT2D = np.dtype([("x", "<f8"), ("y", "<f8"), ("point3D_id", "<u8")])
+_NO_POINT3D = np.uint64(2**64 - 1)
+
+
+@dataclass(frozen=True)
+class BinaryObservations:
+    """A whole binary model's observations and points as arrays, read in bulk from its files
+    (:func:`read_binary_observations`)."""
+
+    image_ids: np.ndarray  # (images,) uint32, ascending
+    image_names: list[str]
+    image_sizes: np.ndarray  # (images, 2) width, height of each image's camera
+    counts: np.ndarray  # (images,) observations per image
+    point2D_idx: np.ndarray  # (observations,) uint32
+    xy: np.ndarray  # (observations, 2) float64
+    point3D_id: np.ndarray  # (observations,) int64
+    points3D_id: np.ndarray  # (points,) int64, as points3D.bin lists them
+    points_xyz: np.ndarray  # (points, 3) float64
+
+
+def read_binary_observations(folder: Path) -> BinaryObservations | None:
+    """The observations of the binary model in ``folder``, each image's keypoints read as one
+    array (one Python step per image and per point, none per observation); None where the
+    model is not a whole binary one (read it with pycolmap instead)."""
+    folder = Path(folder)
+    try:
+        return _read_observations(folder)
+    except (OSError, struct.error, ValueError, KeyError):  # not there, cut short, garbled
+        return None
+
+
+def _read_observations(folder: Path) -> BinaryObservations:
+    sizes = {}
+    cameras = _Cursor((folder / "cameras.bin").read_bytes())
+    for _ in range(cameras.count(24)):
+        camera_id, model_id, width, height = cameras.take("iiQQ")
+        sizes[camera_id] = (width, height)
+        cameras.skip(8 * len(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId(model_id), 1.0, 1, 1).params))
+    images = _Cursor((folder / "images.bin").read_bytes())
+    ids, names, image_sizes, counts, idx, xy, point3D = [], [], [], [], [], [], []
+    _ended(cameras)
+    for _ in range(images.count(73)):
+        (image_id,) = images.take("I")
+        images.skip(56)
+        (camera_id,) = images.take("I")
+        end = images.data.index(b"\0", images.at)
+        names.append(images.data[images.at:end].decode())
+        images.at = end + 1
+        (keypoints,) = images.take("Q")
+        records = np.frombuffer(images.data, _POINT2D, keypoints, images.at)
+        images.skip(_POINT2D.itemsize * keypoints)
+        observed = np.flatnonzero(records["point3D_id"] != _NO_POINT3D)
+        ids.append(image_id)
+        image_sizes.append(sizes[camera_id])
+        counts.append(len(observed))
+        idx.append(observed.astype(np.uint32))
+        xy.append(np.column_stack([records["x"][observed], records["y"][observed]]))
+        point3D.append(records["point3D_id"][observed].astype(np.int64))
+    points = _Cursor((folder / "points3D.bin").read_bytes())
+    n_points = points.count(51)
+    point_ids, point_xyz = np.empty(n_points, np.int64), np.empty((n_points, 3), np.float64)
+    for k in range(n_points):
+        point_ids[k], *point_xyz[k] = points.take("Q3d")
+        points.skip(3 + 8)  # rgb, error
+        points.skip(8 * points.count(8))  # track
+    _ended(images)
+    _ended(points)
+    order = np.argsort(ids, kind="stable")  # ascending image id, as pycolmap lists a read model's images
+    return BinaryObservations(
+        image_ids=np.array(ids, dtype=np.uint32)[order], image_names=[names[i] for i in order],
+        image_sizes=np.array(image_sizes, dtype=np.int64).reshape(-1, 2)[order],
+        counts=np.array(counts, dtype=np.int64)[order],
+        point2D_idx=np.concatenate([idx[i] for i in order]) if ids else np.empty(0, np.uint32),
+        xy=np.concatenate([xy[i] for i in order]) if ids else np.empty((0, 2)),
+        point3D_id=np.concatenate([point3D[i] for i in order]) if ids else np.empty(0, np.int64),
+        points3D_id=point_ids, points_xyz=point_xyz)
+
+
+def _ended(cursor: _Cursor) -> None:
+    if cursor.at != len(cursor.data):
+        raise ValueError("records do not end with the file")

@@ -1,7 +1,8 @@
 """Outputs a failed, killed or disk-starved job leaves: nothing partial, and a rerun that works.
 
 pycolmap reports no error when a COLMAP model cannot be written (a full disk leaves empty
-files), so every model is read back before it replaces the previous one.
+files), so every model's files are walked, and their records counted, before it replaces
+the previous one.
 """
 
 from __future__ import annotations
@@ -45,11 +46,62 @@ def test_a_model_that_does_not_read_back_is_an_error_and_the_old_model_stays(tmp
                                                     params=[5, 5, 4, 3], camera_id=1))
     write_model(rec, tmp_path / "sparse")
     before = {p.name: p.read_bytes() for p in (tmp_path / "sparse").iterdir()}
-    with pytest.raises(OSError, match="does not read back") as err:
+    with pytest.raises(OSError, match="not whole or lost records") as err:
         write_model(EmptyWriter(), tmp_path / "sparse")
     assert err.value.filename == str(tmp_path / "sparse")
     assert {p.name: p.read_bytes() for p in (tmp_path / "sparse").iterdir()} == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sparse"]  # no temporary left
+
+
+class LosingWriter:
+    """Writes whole files that lack one point: records lost, every file's counts consistent."""
+
+    def __init__(self, rec: pycolmap.Reconstruction):
+        self.rec = rec
+
+    def write_binary(self, folder: str) -> None:
+        fewer = pycolmap.Reconstruction(self.rec)
+        fewer.delete_point3D(next(iter(fewer.point3D_ids())))
+        fewer.write_binary(folder)
+
+    def num_reg_images(self) -> int:
+        return self.rec.num_reg_images()
+
+    def num_points3D(self) -> int:
+        return self.rec.num_points3D()
+
+    def compute_num_observations(self) -> int:
+        return self.rec.compute_num_observations()
+
+
+@pytest.mark.slow
+def test_the_write_check_and_the_bulk_read_count_what_pycolmap_reads(tiny_scene, tiny_database, tmp_path):
+    """The guard counts a written model's registered images, points and observations by
+    walking its files (no second read); the counts are pycolmap's own, with a frame
+    deregistered too, and a model that lost a point is refused."""
+    from semval.model_files import binary_model_counts
+
+    database = tmp_path / "database.db"
+    shutil.copy(tiny_database, database)
+    reconstruct(database, tiny_scene / "images", tmp_path / "run" / "sparse", "incremental", 0, 1)
+    rec = pycolmap.Reconstruction(str(tmp_path / "run" / "sparse"))
+    rec.deregister_frame(next(iter(rec.frames)))
+    write_model(rec, tmp_path / "model")
+    back = pycolmap.Reconstruction(str(tmp_path / "model"))
+    assert binary_model_counts(tmp_path / "model") == (back.num_reg_images(), back.num_points3D(),
+                                                      back.compute_num_observations())
+    assert back.num_reg_images() == rec.num_reg_images() and back.num_points3D() == rec.num_points3D()
+    with pytest.raises(OSError, match="lost records"):
+        write_model(LosingWriter(back), tmp_path / "other")
+    assert not (tmp_path / "other").exists()
+    # the observations read in bulk from the files are pycolmap's, array for array
+    from semval.validation.observations import read_model_observations
+
+    bulk, objects = read_model_observations(tmp_path / "model"), read_model_observations(back)
+    for name in ("image_ids", "image_sizes", "image_index", "point2D_idx", "xy", "point3D_id", "points3D_id",
+                 "points_xyz"):
+        assert np.array_equal(getattr(bulk, name), getattr(objects, name)), name
+    assert bulk.image_names == objects.image_names and bulk.num_observations == back.compute_num_observations()
 
 
 def _mount_tmpfs(where: Path, size: str) -> str | None:

@@ -1,15 +1,10 @@
 """The observation table: one row per observation (track element) of every 3D point, labelled.
 
-Observations are read from a ``pycolmap.Reconstruction`` (a model directory is opened with
-pycolmap first): per registered image, its triangulated keypoints
-(``get_observation_points2D``) and their indices, then the position of every 3D point.
-pycolmap 4 exposes keypoints and points only object by object, so this costs a few Python
-calls per observation, mapped over each image's keypoints; the only Python loop is one per
-image. Measured on the Brighton-sized bench (1,100 images, 340k points, 1.9M observations,
-``bench/bench_validation.py``, a shared 2-core machine): about 3.1 s CPU (0.6 M
-observations/s; 4.5 s wall) from a loaded Reconstruction, about 0.8 s of it for the 3D
-points; opening a model directory adds about 0.6-0.8 s CPU. Everything after the read is
-array work.
+Observations are read in bulk from a binary model's files (``semval.model_files``: each
+image's keypoints as one array, a Python step per image and per 3D point, none per
+observation); a ``pycolmap.Reconstruction`` in memory, or a model that is not whole binary
+files, is read through pycolmap, which exposes keypoints and points only object by object.
+Both give the same arrays. Everything after the read is array work.
 
 Pixel convention (COLMAP): the centre of the top-left pixel is at (0.5, 0.5), so a keypoint
 at (x, y) lies in pixel column ``floor(x)``, row ``floor(y)``, and is inside an image of
@@ -35,6 +30,7 @@ import pycolmap
 
 from semval.classes import UNLABELLED_ID
 from semval.io import InputError, atomic_file, write_table
+from semval.model_files import read_binary_observations
 
 UNLABELLED = "unlabelled"
 
@@ -63,7 +59,7 @@ _point3D_xyz = pycolmap.Point3D.xyz.fget
 class ModelObservations:
     """The observations and 3D points of a model, as flat arrays."""
 
-    image_ids: np.ndarray  # (images,) uint32, registration order (COLMAP's images.bin order)
+    image_ids: np.ndarray  # (images,) uint32, as the model lists them (ascending when read from files)
     image_names: list[str]  # (images,)
     image_sizes: np.ndarray  # (images, 2) width, height from the image's camera
     image_index: np.ndarray  # (observations,) row into the per-image arrays
@@ -90,7 +86,16 @@ class ObservationTable:
 
 
 def read_model_observations(model: pycolmap.Reconstruction | Path | str) -> ModelObservations:
-    """All observations of a model (a Reconstruction, or a directory pycolmap can read)."""
+    """All observations of a model: a Reconstruction, or a directory (a whole binary model is
+    read in bulk from its files, anything else through pycolmap)."""
+    bulk = None if isinstance(model, pycolmap.Reconstruction) else read_binary_observations(Path(model))
+    if bulk is not None:
+        order = np.argsort(bulk.points3D_id)
+        return ModelObservations(
+            image_ids=bulk.image_ids, image_names=bulk.image_names, image_sizes=bulk.image_sizes,
+            image_index=np.repeat(np.arange(len(bulk.image_ids), dtype=np.int32), bulk.counts),
+            point2D_idx=bulk.point2D_idx, xy=bulk.xy, point3D_id=bulk.point3D_id,
+            points3D_id=bulk.points3D_id[order], points_xyz=bulk.points_xyz[order])
     rec = model if isinstance(model, pycolmap.Reconstruction) else pycolmap.Reconstruction(str(model))
     images = [rec.image(image_id) for image_id in rec.reg_image_ids()]
     counts = [image.num_points3D for image in images]

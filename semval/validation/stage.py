@@ -123,7 +123,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     labels = label_loader(Path(labels_dir))
     partition = group_partition(classes, groups)
     evidence = options.evidence(partition)
-    table = build_observations(rec, labels, classes, partition=partition)
+    table = build_observations(model_dir, labels, classes, partition=partition)  # read in bulk from its files
     obs = table.frame
     dynamic = group_label_ids(classes, groups, "dynamic")
     sky = sky_ids(classes, dynamic)
