@@ -3,7 +3,8 @@
 Builds a synthetic model with the pycolmap Reconstruction API and writes it as the run's raw
 binary model (setup, timed apart) at the Brighton statistics (1,100 images, 340k points,
 mean track 5.6, so about 1.9M observations) with blocky random label PNGs, then times:
-loading the raw model, reading its observations from the loaded pycolmap.Reconstruction,
+loading the raw model, reading its observations (in bulk from the model's files, as the
+validate stage does),
 labelling them (PNG decoding included),
 semantic consistency, motion removal, the validated sequence, writing the three stage models
 and their statistics rows; the Parquet, CSV and PLY outputs are timed as extras. Repeats at
@@ -151,7 +152,7 @@ def validate_run(raw_dir: Path, run_dir: Path, label_of_image: Callable[[str], n
     with timer.step("load_raw_model"):
         rec = pycolmap.Reconstruction(raw_dir)
     with timer.step("read_observations"):
-        arrays = read_model_observations(rec)  # from the loaded model, as the workflow does
+        arrays = read_model_observations(raw_dir)  # in bulk from the model's files, as the workflow does
     with timer.step("label"):
         table = build_observations(arrays, label_of_image, CITYSCAPES_CLASSES)
     obs = table.frame

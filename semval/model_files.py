@@ -56,13 +56,32 @@ def broken_model_file(folder: Path) -> Path | None:
 
 def binary_model_counts(folder: Path) -> tuple[int, int, int] | None:
     """Registered images, points and observations (track elements) of the binary model in
-    ``folder``, from the walk over its records; None when a file is missing or not whole.
-    What a write can get wrong (a file cut short, records lost) shows here without a read."""
-    broken, counts = _walk(Path(folder))
-    if broken is not None:
+    ``folder``; None when a file is missing or its records do not end with it. What a write
+    can get wrong (a file cut short, records lost) shows here without a second read: the small
+    files are walked record by record, points3D.bin is counted by its header and its size (a
+    point takes 51 bytes, each of its observations 8 more), the one file too large to walk fast."""
+    folder = Path(folder)
+    counts = {}
+    for name, (read, min_record) in _BINARY_RECORDS.items():
+        path = folder / name
+        if name == "points3D.bin" or not path.is_file():
+            continue
+        counts[name] = _records(path, read, min_record)
+        if counts[name] is None:
+            return None
+    points_file = folder / "points3D.bin"
+    if "images.bin" not in counts or "cameras.bin" not in counts or not points_file.is_file():
         return None
-    (images, _), (points, observations) = counts["images.bin"], counts["points3D.bin"]
-    return images, points, observations
+    size = points_file.stat().st_size
+    with points_file.open("rb") as head:
+        header = head.read(8)
+    if len(header) < 8:
+        return None
+    (points,) = struct.unpack("<Q", header)
+    observations, rest = divmod(size - 8 - 51 * points, 8)
+    if observations < 0 or rest:
+        return None
+    return counts["images.bin"][0], points, observations
 
 
 def _walk(folder: Path) -> tuple[Path | None, dict[str, tuple[int, int]]]:

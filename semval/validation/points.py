@@ -27,23 +27,28 @@ def triangulation_angles(obs: pd.DataFrame, centres: np.ndarray) -> np.ndarray:
     (the ray farthest from the rays' mean direction, then the ray farthest from that one):
     exact for two rays, and never more than the true widest angle."""
     codes, ids = point_codes(obs)
+    if not len(ids):
+        return np.zeros(0)
     towards = centres - obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
     towards /= np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-300)
-    mean = np.zeros((len(ids), 3))
-    np.add.at(mean, codes, towards)
+    mean = np.column_stack([np.bincount(codes, weights=towards[:, k], minlength=len(ids)) for k in range(3)])
     mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-300)
-    extreme = _argmin_per_point(np.einsum("ij,ij->i", towards, mean[codes]), codes, len(ids))
+    by_point = np.argsort(codes, kind="stable")
+    starts = np.searchsorted(codes[by_point], np.arange(len(ids)))  # every point has an observation
+    extreme = _argmin_per_point(np.einsum("ij,ij->i", towards, mean[codes]), by_point, starts)
     cosine = np.einsum("ij,ij->i", towards, towards[extreme[codes]])
-    widest = np.ones(len(ids))
-    np.minimum.at(widest, codes, cosine)
+    widest = np.minimum.reduceat(cosine[by_point], starts)
     return np.degrees(np.arccos(np.clip(widest, -1.0, 1.0)))
 
 
-def _argmin_per_point(values: np.ndarray, codes: np.ndarray, num_points: int) -> np.ndarray:
-    """Per point, the observation row with the smallest value."""
-    order = np.lexsort((values, codes))
-    first = np.searchsorted(codes[order], np.arange(num_points))
-    return order[np.minimum(first, len(order) - 1)]
+def _argmin_per_point(values: np.ndarray, by_point: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per point, the observation row with the smallest value (``by_point``: the rows ordered
+    by point, ``starts``: where each point's rows begin)."""
+    smallest = np.minimum.reduceat(values[by_point], starts)
+    point_of_row = np.repeat(np.arange(len(starts)), np.diff(np.append(starts, len(by_point))))
+    at_min = np.flatnonzero(values[by_point] == smallest[point_of_row])  # ascending, so by point
+    first = at_min[np.r_[True, point_of_row[at_min[1:]] != point_of_row[at_min[:-1]]]]
+    return by_point[first]
 
 
 def first_rows(codes: np.ndarray) -> np.ndarray:
