@@ -100,13 +100,14 @@ def _dry_run(argv: list[str]) -> tuple[int, str]:
     with tempfile.TemporaryFile(mode="w+") as out:
         os.dup2(out.fileno(), 1)
         os.dup2(out.fileno(), 2)
+        # pytest's capture replaces sys.stdout and sys.stderr; Snakemake writes to those
+        sys.stdout = sys.stderr = open(out.fileno(), "w", closefd=False)  # noqa: SIM115
         try:
             snakemake.cli.main(argv)
             code = 0
         except SystemExit as stop:
             code = stop.code or 0
         sys.stdout.flush()
-        sys.stderr.flush()
         out.seek(0)
         return code, out.read()
 
@@ -275,7 +276,9 @@ def test_a_changed_key_reruns_what_it_feeds_and_nothing_else(tiny_workflow, vide
         raise
     finally:
         pool.join()
-    failed = {key: output[-1500:] for (key, _, _), (code, output) in zip(cases, runs) if code}
+    # a dry run that failed, or whose output did not reach us, plans nothing: say so
+    failed = {key: output[-1500:] for (key, _, _), (code, output) in zip(cases, runs)
+              if code or "Building DAG of jobs" not in output}
     assert not failed, failed
     results = [(key, _planned_rules(output), expected) for (key, _, expected), (_, output) in zip(cases, runs)]
     wrong = {key: {"planned but not fed": sorted(planned - expected), "fed but not planned": sorted(expected - planned)}
