@@ -51,7 +51,14 @@ def _count(header: str, noun: str) -> int | None:
 
 def broken_model_file(folder: Path) -> Path | None:
     """The first file of the binary model in ``folder`` that is missing or not whole, or None."""
-    return _walk(Path(folder))[0]
+    folder = Path(folder)
+    for name in REQUIRED_BINARY_FILES:
+        if not (folder / name).is_file():
+            return folder / name
+    for name, (read, min_record) in _BINARY_RECORDS.items():
+        if (folder / name).is_file() and _records(folder / name, read, min_record) is None:
+            return folder / name
+    return None
 
 
 def binary_model_counts(folder: Path) -> tuple[int, int, int] | None:
@@ -61,41 +68,23 @@ def binary_model_counts(folder: Path) -> tuple[int, int, int] | None:
     files are walked record by record, points3D.bin is counted by its header and its size (a
     point takes 51 bytes, each of its observations 8 more), the one file too large to walk fast."""
     folder = Path(folder)
-    counts = {}
-    for name, (read, min_record) in _BINARY_RECORDS.items():
-        path = folder / name
-        if name == "points3D.bin" or not path.is_file():
-            continue
-        counts[name] = _records(path, read, min_record)
-        if counts[name] is None:
-            return None
-    points_file = folder / "points3D.bin"
-    if "images.bin" not in counts or "cameras.bin" not in counts or not points_file.is_file():
+    if any(not (folder / name).is_file() for name in REQUIRED_BINARY_FILES):
         return None
-    size = points_file.stat().st_size
+    records = {name: _records(folder / name, read, min_record)
+               for name, (read, min_record) in _BINARY_RECORDS.items()
+               if name != "points3D.bin" and (folder / name).is_file()}
+    if None in records.values():
+        return None
+    points_file = folder / "points3D.bin"
     with points_file.open("rb") as head:
         header = head.read(8)
     if len(header) < 8:
         return None
     (points,) = struct.unpack("<Q", header)
-    observations, rest = divmod(size - 8 - 51 * points, 8)
+    observations, rest = divmod(points_file.stat().st_size - 8 - 51 * points, 8)
     if observations < 0 or rest:
         return None
-    return counts["images.bin"][0], points, observations
-
-
-def _walk(folder: Path) -> tuple[Path | None, dict[str, tuple[int, int]]]:
-    """The first missing or broken file (or None) and each whole file's records and elements."""
-    for name in REQUIRED_BINARY_FILES:
-        if not (folder / name).is_file():
-            return folder / name, {}
-    counts = {}
-    for name, (read, min_record) in _BINARY_RECORDS.items():
-        if (folder / name).is_file():
-            counts[name] = _records(folder / name, read, min_record)
-            if counts[name] is None:
-                return folder / name, counts
-    return None, counts
+    return records["images.bin"], points, observations
 
 
 class _Cursor:
@@ -120,22 +109,24 @@ class _Cursor:
         return n
 
 
-def _records(path: Path, read, min_record: int) -> tuple[int, int] | None:
-    """The file's record count and the elements its records hold (``read`` steps over one
-    record of at least ``min_record`` bytes and returns its elements), or None when the counts
-    do not add up to the file's length."""
+def _records(path: Path, read, min_record: int) -> int | None:
+    """The file's record count, or None when the counts do not add up to its length
+    (``read`` steps over one record of at least ``min_record`` bytes)."""
     cursor = _Cursor(path.read_bytes())
     try:
         records = cursor.count(min_record)
-        elements = sum(read(cursor) or 0 for _ in range(records))
-        return (records, elements) if cursor.at == len(cursor.data) else None
+        for _ in range(records):
+            read(cursor)
+        return records if cursor.at == len(cursor.data) else None
     except (struct.error, ValueError):  # past the end, a name without its end, no such camera model
         return None
 
 
-def _camera(c: _Cursor) -> None:
-    _, model_id, _, _ = c.take("iiQQ")
+def _camera(c: _Cursor) -> tuple[int, int, int]:
+    """Steps over one camera; its id, width and height."""
+    camera_id, model_id, width, height = c.take("iiQQ")
     c.skip(8 * len(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId(model_id), 1.0, 1, 1).params))
+    return camera_id, width, height
 
 
 def _rig(c: _Cursor) -> None:
@@ -158,11 +149,9 @@ def _image(c: _Cursor) -> None:
     c.skip(24 * c.count(24))  # points2D: x, y, point3D id
 
 
-def _point(c: _Cursor) -> int:
+def _point(c: _Cursor) -> None:
     c.skip(8 + 24 + 3 + 8)  # id, xyz, rgb, error
-    track = c.count(8)
-    c.skip(8 * track)  # track: image id, point2D index
-    return track
+    c.skip(8 * c.count(8))  # track: image id, point2D index
 
 
 # Each file's record reader and least record size, in the order pycolmap reads them.
@@ -187,7 +176,7 @@ class BinaryObservations:
     point2D_idx: np.ndarray  # (observations,) uint32
     xy: np.ndarray  # (observations, 2) float64
     point3D_id: np.ndarray  # (observations,) int64
-    points3D_id: np.ndarray  # (points,) int64, as points3D.bin lists them
+    points3D_id: np.ndarray  # (points,) int64, ascending
     points_xyz: np.ndarray  # (points, 3) float64
 
 
@@ -203,15 +192,12 @@ def read_binary_observations(folder: Path) -> BinaryObservations | None:
 
 
 def _read_observations(folder: Path) -> BinaryObservations:
-    sizes = {}
     cameras = _Cursor((folder / "cameras.bin").read_bytes())
-    for _ in range(cameras.count(24)):
-        camera_id, model_id, width, height = cameras.take("iiQQ")
-        sizes[camera_id] = (width, height)
-        cameras.skip(8 * len(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId(model_id), 1.0, 1, 1).params))
+    sizes = {camera_id: (width, height) for camera_id, width, height in
+             (_camera(cameras) for _ in range(cameras.count(24)))}
+    _ended(cameras)
     images = _Cursor((folder / "images.bin").read_bytes())
     ids, names, image_sizes, counts, idx, xy, point3D = [], [], [], [], [], [], []
-    _ended(cameras)
     for _ in range(images.count(73)):
         (image_id,) = images.take("I")
         images.skip(56)
@@ -239,6 +225,7 @@ def _read_observations(folder: Path) -> BinaryObservations:
     _ended(images)
     _ended(points)
     order = np.argsort(ids, kind="stable")  # ascending image id, as pycolmap lists a read model's images
+    by_id = np.argsort(point_ids)
     return BinaryObservations(
         image_ids=np.array(ids, dtype=np.uint32)[order], image_names=[names[i] for i in order],
         image_sizes=np.array(image_sizes, dtype=np.int64).reshape(-1, 2)[order],
@@ -246,7 +233,7 @@ def _read_observations(folder: Path) -> BinaryObservations:
         point2D_idx=np.concatenate([idx[i] for i in order]) if ids else np.empty(0, np.uint32),
         xy=np.concatenate([xy[i] for i in order]) if ids else np.empty((0, 2)),
         point3D_id=np.concatenate([point3D[i] for i in order]) if ids else np.empty(0, np.int64),
-        points3D_id=point_ids, points_xyz=point_xyz)
+        points3D_id=point_ids[by_id], points_xyz=point_xyz[by_id])
 
 
 def _ended(cursor: _Cursor) -> None:

@@ -90,12 +90,11 @@ def read_model_observations(model: pycolmap.Reconstruction | Path | str) -> Mode
     read in bulk from its files, anything else through pycolmap)."""
     bulk = None if isinstance(model, pycolmap.Reconstruction) else read_binary_observations(Path(model))
     if bulk is not None:
-        order = np.argsort(bulk.points3D_id)
         return ModelObservations(
             image_ids=bulk.image_ids, image_names=bulk.image_names, image_sizes=bulk.image_sizes,
             image_index=np.repeat(np.arange(len(bulk.image_ids), dtype=np.int32), bulk.counts),
             point2D_idx=bulk.point2D_idx, xy=bulk.xy, point3D_id=bulk.point3D_id,
-            points3D_id=bulk.points3D_id[order], points_xyz=bulk.points_xyz[order])
+            points3D_id=bulk.points3D_id, points_xyz=bulk.points_xyz)
     rec = model if isinstance(model, pycolmap.Reconstruction) else pycolmap.Reconstruction(str(model))
     images = [rec.image(image_id) for image_id in rec.reg_image_ids()]
     counts = [image.num_points3D for image in images]

@@ -70,7 +70,6 @@ def database_of(scene, run):
     return f"results/{scene}/database{'-semantic' if gated else ''}.db"
 
 
-
 def scene_config(scene):
     return config["scenes"][scene]
 
@@ -207,6 +206,40 @@ def scored_ground_truth(wildcards):
     if not has_ground_truth(wildcards.scene):
         raise WorkflowError(f"scene '{wildcards.scene}' has no ground truth: nothing to score")
     return ground_truth_input(wildcards)
+
+
+def run_gt_points(wildcards):
+    """The run's GT points table, where the scene has ground truth (the rules' outputs are
+    looked up when the DAG is built)."""
+    if not has_ground_truth(wildcards.scene):
+        return []
+    return expand(rules.score_run.output.points, scene=wildcards.scene, run=wildcards.run)
+
+
+def run_fused(wildcards):
+    """The run's fused dense cloud, where the dense rule runs."""
+    return expand(rules.dense.output.fused, scene=wildcards.scene, run=wildcards.run) if DENSE else []
+
+
+def statistics_scoring(wildcards):
+    """The run's GT scoring table, where the scene has ground truth."""
+    return [f"results/{wildcards.scene}/runs/{wildcards.run}/scoring.parquet"] if has_ground_truth(wildcards.scene) else []
+
+
+def statistics_mesh(wildcards):
+    """The run's mesh table, with meshing.enabled."""
+    return expand(rules.mesh.output.table, scene=wildcards.scene, run=wildcards.run) if config["meshing"]["enabled"] else []
+
+
+def option_of(flag, files):
+    """A param: ``FLAG PATH`` for each path the input function ``files`` gives a job. Made from
+    the wildcards, not from the input: Snakemake records only such params, and with the input
+    trigger off (the workflow profile) an input taken away (ground truth removed, meshing off)
+    must still rerun the job."""
+    def option(wildcards):
+        paths = files(wildcards)
+        return " ".join(f"{flag} {path}" for path in ([paths] if isinstance(paths, str) else paths))
+    return option
 
 
 def input_set(inputs):

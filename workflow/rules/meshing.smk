@@ -34,14 +34,14 @@ rule mesh:
         model="results/{scene}/runs/{run}/sparse",
         observations=rules.validate.output.observations,
         synthetic=synthetic_dir,
-        fused=lambda wc: expand(rules.dense.output.fused, scene=wc.scene, run=wc.run) if DENSE else [],
+        fused=run_fused,
     output:
         **MESH_FILES,
         table="results/{scene}/runs/{run}/mesh.parquet",
     params:
         output_dir=lambda wc, output: str(Path(output.table).parent / "mesh"),
         ground_truth=mesh_ground_truth,
-        fused=lambda wc: f"--fused {expand(rules.dense.output.fused, scene=wc.scene, run=wc.run)[0]}" if DENSE else "",
+        fused=option_of("--fused", run_fused),
         options=block_json("meshing"),
         evaluation=block_json("evaluation", ["threshold_fraction"]),
     log:

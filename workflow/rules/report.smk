@@ -7,15 +7,13 @@ rule statistics:
         result="results/{scene}/runs/{run}/reconstruction.json",
         stages=rules.validate.output.rows,
         registration=rules.registration.output.table,
-        scoring=lambda wc: f"results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else [],
-        mesh=lambda wc: expand(rules.mesh.output.table, scene=wc.scene, run=wc.run) if config["meshing"]["enabled"] else [],
+        scoring=statistics_scoring,
+        mesh=statistics_mesh,
     output:
         "results/{scene}/runs/{run}/statistics.parquet",
     params:
-        # functions of the wildcards, not of the input: Snakemake records only those, and a
-        # table taken away (ground truth removed, meshing off) must rerun the job
-        scoring=lambda wc: f"--scoring results/{wc.scene}/runs/{wc.run}/scoring.parquet" if has_ground_truth(wc.scene) else "",
-        mesh=lambda wc: f"--mesh {expand(rules.mesh.output.table, scene=wc.scene, run=wc.run)[0]}" if config["meshing"]["enabled"] else "",
+        scoring=option_of("--scoring", statistics_scoring),
+        mesh=option_of("--mesh", statistics_mesh),
         gating=lambda wc: RUNS[wc.run]["gating"],
     log:
         "results/{scene}/logs/statistics-{run}.log",
@@ -67,7 +65,7 @@ rule aggregate:
         markdown="results/report/statistics.md",
         html="results/report/statistics.html",
     params:
-        inputs=input_set({"tables": STATISTICS_TABLES}),
+        inputs=STATISTICS_TABLES,  # a run or scene taken out reruns it (input_set)
     log:
         "results/logs/aggregate.log",
     benchmark:

@@ -100,14 +100,11 @@ rule points_all:
     input:
         model="results/{scene}/runs/{run}/sparse",
         observations=rules.validate.output.observations,
-        # score_run is defined later (evaluation.smk): its output is looked up when the DAG is built
-        gt_points=lambda wc: expand(rules.score_run.output.points, scene=wc.scene, run=wc.run)
-        if has_ground_truth(wc.scene) else [],
+        gt_points=run_gt_points,
     output:
         "results/{scene}/runs/{run}/points_all.ply",
     params:
-        gt_points=lambda wc: f"--gt-points {expand(rules.score_run.output.points, scene=wc.scene, run=wc.run)[0]}"
-        if has_ground_truth(wc.scene) else "",
+        gt_points=option_of("--gt-points", run_gt_points),
     log:
         "results/{scene}/logs/points_all-{run}.log",
     benchmark:

@@ -31,7 +31,7 @@ rule ingest:
         # names, sizes and mtimes of the source files: a file replaced by an older copy reruns too
         sources=lambda wc: source_fingerprint(scene_sources(wc)),
         scene_config=scene_settings(source_keys),
-        synthetic=lambda wc, input: f"--synthetic {input.synthetic}" if input.synthetic else "",
+        synthetic=option_of("--synthetic", synthetic_dir),
     log:
         "results/{scene}/logs/ingest.log",
     benchmark:
