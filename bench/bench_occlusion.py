@@ -303,8 +303,7 @@ def tolerance_part(args) -> dict:
     import yaml
 
     from semval.evaluation.ground_truth import load_ground_truth
-    from semval.semantics import SegmentationConfig
-    from semval.semantics.chunks import scene_segmentation
+    from semval.semantics.config import SegmentationConfig, scene_segmentation
     from semval.sfm.mapping import load_model
 
     config = yaml.safe_load(args.config.read_text())

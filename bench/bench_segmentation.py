@@ -24,9 +24,9 @@ sys.path.insert(0, str(ROOT))
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from semval.semantics import SegmentationConfig, label_source, segment_images  # noqa: E402
+from semval.semantics.config import SegmentationConfig  # noqa: E402
 from semval.semantics.inference import resize_image  # noqa: E402
-from semval.semantics.stage import LabelSource, read_image_rgb  # noqa: E402
+from semval.semantics.stage import LabelSource, label_source, read_image_rgb, segment_images  # noqa: E402
 
 CAMVID = ROOT.parent / "shared" / "data" / "camvid-0016E5"
 CAMVID_CLASSES = ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "SignSymbol", "Fence",
@@ -161,7 +161,7 @@ def main() -> None:
         row |= {"seconds_per_image": best[name], "x_plain_time": best[name] / anchor}
         print(f"{name:28s} {row['miou']:5.1f} {best[name]:6.3f} {best[name] / anchor:6.2f}x")
 
-    from semval.semantics import PRESETS
+    from semval.semantics.presets import PRESETS
     ade_lut = np.full(len(PRESETS["ade20k"].classes), CAMVID_IGNORE, np.uint8)
     for class_name, camvid_id in ADE20K_TO_CAMVID_BY_NAME.items():
         ade_lut[PRESETS["ade20k"].classes.index(class_name)] = camvid_id

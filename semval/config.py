@@ -28,10 +28,14 @@ _LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 SEGMENTATION_SCHEMA = SCHEMA_DIR / "segmentation.schema.yaml"
 
 
+@functools.cache
 def _load_yaml(path: Path):
+    """A schema file, parsed once per process (a job fills several blocks' defaults); callers
+    only read it."""
     return yaml.load(Path(path).read_text(), Loader=_LOADER)
 
 
+@functools.cache
 def _registry(schema_dir: Path) -> Registry:
     """The schema files beside the main one, so relative ``$ref``s resolve."""
     resources = []
@@ -50,9 +54,7 @@ def config_error(config: dict, schema_path: Path = CONFIG_SCHEMA) -> str | None:
     """One line naming the first (most relevant) violation of ``config``, or None: of the
     schema, then of the scene rules it cannot express."""
     schema_path = Path(schema_path)
-    schema = _load_yaml(schema_path)
-    validator = jsonschema.Draft202012Validator(schema, registry=_registry(schema_path.parent))
-    error = jsonschema.exceptions.best_match(validator.iter_errors(config))
+    error = jsonschema.exceptions.best_match(_checking_validator(schema_path).iter_errors(config))
     if error is None:
         return next(filter(None, (_scene_error(name, scene) for name, scene in sorted(config["scenes"].items()))),
                     None)
@@ -135,6 +137,11 @@ def _folder_images(folder: str | None) -> list[str]:
     from semval.sfm.ingest import folder_images
 
     return [] if folder is None else [p.name for p in folder_images(Path(folder))]
+
+
+@functools.cache
+def _checking_validator(schema_path: Path) -> jsonschema.protocols.Validator:
+    return jsonschema.Draft202012Validator(_load_yaml(schema_path), registry=_registry(schema_path.parent))
 
 
 @functools.cache

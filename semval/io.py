@@ -1,4 +1,9 @@
-"""Atomic file and directory writes, so a killed job never leaves a valid-looking partial output."""
+"""Atomic file and directory writes, so a killed job never leaves a valid-looking partial output.
+
+Every stage imports this module, the light ones too: it loads no library beyond cv2 (loaded by
+the package first anyway), so a job that writes only text or tables pays nothing more at
+start-up.
+"""
 
 from __future__ import annotations
 
@@ -9,13 +14,16 @@ import hashlib
 import os
 import shutil
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
-import numpy as np
-import pandas as pd
-import pycolmap
 
 from semval.model_files import binary_model_counts
+
+if TYPE_CHECKING:
+    import numpy as np
+    import pandas as pd
+    import pycolmap
 
 
 class InputError(ValueError):
@@ -160,4 +168,6 @@ def write_table(frame: pd.DataFrame, path: Path) -> None:
 
 def read_manifest(path: Path) -> pd.DataFrame:
     """A scene's manifest.csv (the ingest stage's image list: name, width, height, sha1)."""
+    import pandas as pd
+
     return pd.read_csv(path, dtype={"name": str, "sha1": str})

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pycolmap
 
 # rigs.bin and frames.bin are absent from models older than COLMAP 3.12
 REQUIRED_BINARY_FILES = ("cameras.bin", "images.bin", "points3D.bin")
@@ -123,7 +122,10 @@ def _records(path: Path, read, min_record: int) -> int | None:
 
 
 def _camera(c: _Cursor) -> tuple[int, int, int]:
-    """Steps over one camera; its id, width and height."""
+    """Steps over one camera; its id, width and height (the parameter count is pycolmap's, loaded
+    here so that the modules every job imports do not load it)."""
+    import pycolmap
+
     camera_id, model_id, width, height = c.take("iiQQ")
     c.skip(8 * len(pycolmap.Camera.create_from_model_id(1, pycolmap.CameraModelId(model_id), 1.0, 1, 1).params))
     return camera_id, width, height

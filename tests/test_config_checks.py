@@ -21,7 +21,10 @@ from onnx import TensorProto, helper
 from semval.config import RESULTS_ENTRIES, block_defaults, config_error, ground_truth_errors
 from semval.evaluation.ground_truth import load_ground_truth
 from semval.io import InputError
-from semval.semantics import ModelEntry, OnnxSegmenter, SegmentationError, verify_model
+from semval.semantics.errors import SegmentationError
+from semval.semantics.inference import OnnxSegmenter
+from semval.semantics.model_file import verify_model
+from semval.semantics.presets import ModelEntry
 
 SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
 RUNS = {"seeds": [0], "mappers": ["incremental"]}

@@ -60,7 +60,7 @@ def test_defaults_live_only_in_the_schema():
     from semval.config import block_defaults
     from semval.evaluation.options import EvaluationOptions
     from semval.registration.verdict import RegistrationOptions
-    from semval.semantics import SegmentationConfig
+    from semval.semantics.config import SegmentationConfig
     from semval.sfm.features import FeatureOptions
     from semval.sfm.gating import GatingOptions
     from semval.synthetic.scene import SyntheticOptions

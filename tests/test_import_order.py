@@ -58,3 +58,27 @@ def test_the_openblas_kernels_are_pinned_before_numpy_loads_and_a_users_choice_i
     kept = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           env={**env, "OPENBLAS_CORETYPE": "Sandybridge"})
     assert kept.stdout.split()[0] == "Sandybridge"
+
+
+# Light stages (one job per run or per scene) and the libraries their modules must not load:
+# each costs a job a tenth to most of a second at start-up (bench/bench_startup.py).
+LIGHT_STAGE_MODULES = {
+    "semval.cli": ("pandas", "pycolmap", "open3d", "onnxruntime", "matplotlib"),
+    "semval.report.provenance": ("pandas", "open3d", "matplotlib"),
+    "semval.report.run_statistics": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.report.tables": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.report.point_cloud": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.evaluation.compare": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.evaluation.scoring": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.registration.order": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.registration.verdict": ("open3d", "onnxruntime", "matplotlib"),
+}
+
+
+@pytest.mark.parametrize("module", sorted(LIGHT_STAGE_MODULES))
+def test_light_stages_do_not_load_libraries_they_do_not_use(module):
+    code = f"import sys, {module}; print(' '.join(sorted(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    loaded = set(out.stdout.split()) & set(LIGHT_STAGE_MODULES[module])
+    assert not loaded, f"{module} loads {sorted(loaded)}"

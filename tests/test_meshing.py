@@ -11,7 +11,8 @@ import pytest
 from semval.meshing.delaunay import carved_surface
 from semval.meshing.poisson import median_spacing, oriented_cloud, poisson_surface
 from semval.meshing.scoring import free_space_share, gt_scores, sample_surface, triangle_areas
-from semval.meshing.stage import MESH_COLUMNS, MeshingOptions, StageCloud, mesh_statistics, write_mesh
+from semval.meshing.stage import MESH_COLUMNS, MeshingOptions, StageCloud, write_mesh
+from semval.report.run_statistics import mesh_statistics
 
 ROOM = 10.0  # a closed room [0, 10]^3 ... without its ceiling
 

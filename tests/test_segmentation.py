@@ -23,24 +23,15 @@ from onnx import TensorProto, helper
 import semval
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_PALETTE, class_palette
 from semval.io import write_bytes, write_table
-from semval.semantics import (
-    PRESETS,
-    InferenceOptions,
-    MaskImporter,
-    ModelEntry,
-    OnnxSegmenter,
-    SegmentationConfig,
-    SegmentationError,
-    chunk_items,
-    label_source,
-    merge_fraction_tables,
-    model_entry_from_config,
-    model_file,
-    segment_chunk,
-)
+from semval.semantics import model_file
+from semval.semantics.config import SegmentationConfig
+from semval.semantics.errors import SegmentationError
 from semval.semantics.geometry import AxisCover, canvas_size, cover_axis
-from semval.semantics.inference import winning_score
+from semval.semantics.inference import InferenceOptions, OnnxSegmenter, winning_score
+from semval.semantics.masks import MaskImporter
 from semval.semantics.outputs import blend_labels, write_outputs
+from semval.semantics.presets import PRESETS, ModelEntry, model_entry_from_config
+from semval.semantics.stage import chunk_items, label_source, merge_fraction_tables, segment_chunk
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_CLASSES = 4

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from semval.classes import CITYSCAPES_ID
-from semval.semantics import PRESETS, segment_chunk
+from semval.semantics.presets import PRESETS
+from semval.semantics.stage import segment_chunk
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 CAMVID = SHARED / "data" / "camvid-0016E5"

@@ -224,16 +224,3 @@ def mesh_run(scene: str, run: str, files: MeshFiles, options: MeshingOptions,
         logger.info(f"{scene}/{run} {row.stage} {row.mesher}: {row.triangles} triangles, area {row.area:.1f}, "
                     f"free space {row.free_space_share:.3f}, F {row.fscore:.2f}")
     return frame
-
-
-# mesh.parquet columns -> statistics columns {mesher}_{column} on the raw and validated rows.
-STATISTICS_COLUMNS: tuple[str, ...] = ("fscore", "area", "free_space_share")
-
-
-def mesh_statistics(table: pd.DataFrame | Path) -> dict[str, dict]:
-    """Stage -> the mesh columns of that stage's statistics row."""
-    frame = pd.read_parquet(table) if not isinstance(table, pd.DataFrame) else table
-    out: dict[str, dict] = {}
-    for row in frame.to_dict("records"):
-        out.setdefault(row["stage"], {}).update({f"{row['mesher']}_{c}": row[c] for c in STATISTICS_COLUMNS})
-    return out

@@ -337,8 +337,7 @@ def validator_sentences(config: dict, scene: str, results: Path) -> list[str]:
 
 def scene_groups(config: dict, scene: str, results: Path) -> dict[str, tuple[str, ...]]:
     """The class groups the scene's validators used (preset defaults or ``segmentation.groups``)."""
-    from semval.semantics import SegmentationConfig
-    from semval.semantics.chunks import scene_segmentation
+    from semval.semantics.config import SegmentationConfig, scene_segmentation
 
     scene_cfg = config.get("scenes", {}).get(scene)
     if scene_cfg is None:

@@ -104,10 +104,10 @@ def mask_folder_digest(folder: Path) -> dict:
 def model_checksums(config: dict, results: Path = Path("results")) -> dict:
     """Per scene: its label source, the model file or mask folder used (relative path) and its
     sha256 (a model's checked against the expected one)."""
-    from semval.semantics import SegmentationConfig, SegmentationError, locate_model, model_entry_from_config
-    from semval.semantics.chunks import scene_segmentation
-    from semval.semantics.config import resolve_path
-    from semval.semantics.model_file import PROJECT_ROOT, model_search_paths, sha256_of
+    from semval.semantics.config import SegmentationConfig, resolve_path, scene_segmentation
+    from semval.semantics.errors import SegmentationError
+    from semval.semantics.model_file import PROJECT_ROOT, locate_model, model_search_paths, sha256_of
+    from semval.semantics.presets import model_entry_from_config
 
     out = {}
     for scene, scene_cfg in sorted(config.get("scenes", {}).items()):

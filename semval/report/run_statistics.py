@@ -53,8 +53,6 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
         for stage, values in counts.rename(columns=SCORING_COUNTS).to_dict("index").items():
             by_stage.setdefault(stage, {}).update(values)
     if mesh is not None:
-        from semval.meshing.stage import mesh_statistics
-
         for stage, values in mesh_statistics(mesh).items():
             by_stage.setdefault(stage, {}).update(values)
     raw = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
@@ -78,3 +76,16 @@ def registration_columns(verdict: pd.DataFrame) -> dict:
         scores = gt_scores(verdict)
         columns.update(verdict_precision=scores["precision"], verdict_recall=scores["recall"])
     return columns
+
+
+# mesh.parquet columns -> statistics columns {mesher}_{column} on the raw and validated rows.
+MESH_STATISTICS_COLUMNS: tuple[str, ...] = ("fscore", "area", "free_space_share")
+
+
+def mesh_statistics(table: pd.DataFrame | Path) -> dict[str, dict]:
+    """Stage -> the mesh columns of that stage's statistics row."""
+    frame = pd.read_parquet(table) if not isinstance(table, pd.DataFrame) else table
+    out: dict[str, dict] = {}
+    for row in frame.to_dict("records"):
+        out.setdefault(row["stage"], {}).update({f"{row['mesher']}_{c}": row[c] for c in MESH_STATISTICS_COLUMNS})
+    return out

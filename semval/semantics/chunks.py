@@ -8,22 +8,8 @@ import pandas as pd
 
 from semval import logger
 from semval.io import InputError, atomic_directory, link_or_copy, read_manifest, write_table
-from semval.semantics import (
-    SegmentationConfig,
-    chunk_items,
-    merge_fraction_tables,
-    segment_chunk,
-)
-from semval.semantics.stage import OUTPUT_DIRS
-
-
-def scene_segmentation(scene_cfg: dict, synthetic_dir: Path | None = None) -> dict:
-    """The scene's ``segmentation:`` block; a synthetic scene that names no model imports its
-    own GT labels (Cityscapes trainIds) as masks."""
-    block = dict(scene_cfg.get("segmentation") or {})
-    if "synthetic" in scene_cfg and synthetic_dir is not None and not {"model", "masks"} & set(block):
-        block.update(masks=str(Path(synthetic_dir).resolve() / "labels"), classes="cityscapes")
-    return block
+from semval.semantics.config import SegmentationConfig
+from semval.semantics.stage import OUTPUT_DIRS, chunk_items, merge_fraction_tables, segment_chunk
 
 
 def chunk_count(image_count: int, seg_cfg: dict) -> int:

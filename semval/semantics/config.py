@@ -99,3 +99,12 @@ def resolve_path(path: str | Path, project_root: Path) -> Path:
 
 # The keys the label maps rest on: all but the grouping (the segment stage reads these).
 LABELLING_KEYS = tuple(field.name for field in dataclasses.fields(SegmentationConfig) if field.name != "groups")
+
+
+def scene_segmentation(scene_cfg: dict, synthetic_dir: Path | None = None) -> dict:
+    """The scene's ``segmentation:`` block; a synthetic scene that names no model imports its
+    own GT labels (Cityscapes trainIds) as masks."""
+    block = dict(scene_cfg.get("segmentation") or {})
+    if "synthetic" in scene_cfg and synthetic_dir is not None and not {"model", "masks"} & set(block):
+        block.update(masks=str(Path(synthetic_dir).resolve() / "labels"), classes="cityscapes")
+    return block

@@ -43,7 +43,7 @@ from semval import logger
 from semval.classes import UNLABELLED_ID
 from semval.config import options_from_config
 from semval.io import InputError, atomic_file, write_table
-from semval.semantics import SegmentationConfig
+from semval.semantics.config import SegmentationConfig
 from semval.semantics.outputs import label_loader
 from semval.sfm.database import verified_pair_counts
 

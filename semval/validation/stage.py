@@ -19,7 +19,7 @@ from semval import logger
 from semval.classes import class_palette, group_partition
 from semval.config import options_from_config
 from semval.io import atomic_directory, write_table
-from semval.semantics import SegmentationConfig
+from semval.semantics.config import SegmentationConfig
 from semval.semantics.outputs import label_loader
 from semval.sfm.mapping import load_model, read_run_result
 from semval.statistics import rows_to_frame, statistics_row

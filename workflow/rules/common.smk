@@ -138,7 +138,7 @@ def scaled_runtime(base_min, per_image_min):
 
 def segmentation_config(scene):
     """The scene's segmentation block (a synthetic scene defaults to importing its GT labels)."""
-    from semval.semantics.chunks import scene_segmentation
+    from semval.semantics.config import scene_segmentation
 
     synthetic = f"results/{scene}/synthetic" if is_synthetic(scene) else None
     return scene_segmentation(scene_config(scene), synthetic)
@@ -148,7 +148,10 @@ def label_source_files(scene):
     """The files a scene's labels come from, so a changed model or mask folder reruns segment:
     the network file (where it can be found; if not, the stage says so in one line) or the
     user's mask folder (a synthetic scene's masks are inside its rendered folder)."""
-    from semval.semantics import SegmentationConfig, SegmentationError, locate_model, model_entry_from_config
+    from semval.semantics.config import SegmentationConfig
+    from semval.semantics.errors import SegmentationError
+    from semval.semantics.model_file import locate_model
+    from semval.semantics.presets import model_entry_from_config
 
     seg = SegmentationConfig.from_mapping(segmentation_config(scene))
     if seg.masks is not None:
