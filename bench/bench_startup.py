@@ -3,7 +3,7 @@
 Every Snakemake job is a fresh interpreter. For each subcommand this times, in fresh
 processes, the import of the command line plus the modules that subcommand's function
 imports (read from semval/cli.py), i.e. the start-up of its job; ``--results`` adds each
-rule's job wall times from a finished run's benchmark files (``results/*/benchmarks``), so
+rule's job wall times from a finished run's benchmark files (``results/**/benchmarks``), so
 the share of start-up in a light job is visible. Each figure is the fastest and the median
 of ``--repeats`` runs (the machine may be shared).
 
@@ -52,7 +52,7 @@ def timed(code: str, repeats: int) -> tuple[float, float]:
 def job_times(results: Path) -> dict[str, list[float]]:
     """Rule -> wall seconds of its jobs, from the benchmark files Snakemake wrote."""
     out = defaultdict(list)
-    for tsv in sorted(results.glob("*/benchmarks/*.tsv")):
+    for tsv in sorted(results.glob("**/benchmarks/*.tsv")):
         rule = re.split(r"-(?=[a-z]+-seed|\d{4})", tsv.stem)[0]
         with tsv.open() as handle:
             rows = list(csv.DictReader(handle, delimiter="\t"))

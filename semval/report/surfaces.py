@@ -17,7 +17,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from matplotlib.collections import PolyCollection  # noqa: E402
 
 from semval.meshing import MESH_STAGES, MESHERS, mesh_file_names  # noqa: E402
 
@@ -66,12 +65,15 @@ def _panel(ax, surface: Surface | None, frame: np.ndarray, title: str, limits: n
     triangles = surface.triangles
     if len(triangles) > MAX_DRAWN_TRIANGLES:
         triangles = triangles[np.random.default_rng(0).choice(len(triangles), MAX_DRAWN_TRIANGLES, replace=False)]
-    corners = surface.vertices[triangles] @ frame.T  # (n, 3, 3): plot x, plot y, height
+    drawn = surface.vertices @ frame.T  # per vertex: plot x, plot y, height
+    corners = drawn[triangles]  # (n, 3, 3)
     height = corners[:, :, 2].mean(axis=1)
-    order = np.argsort(height)
     lo, hi = np.percentile(height, [2, 98]) if len(height) > 1 else (height.min(), height.max() + 1)
-    colours = plt.get_cmap("viridis")(np.clip((height[order] - lo) / max(hi - lo, 1e-9), 0, 1))
-    ax.add_collection(PolyCollection(corners[order, :, :2], facecolors=colours, edgecolors="none"))
+    # one Gouraud-shaded draw of every triangle, lowest first: Agg fills them in one call,
+    # where a polygon collection built a path per triangle (most of the report's time)
+    ax.tripcolor(drawn[:, 0], drawn[:, 1], triangles[np.argsort(height, kind="stable")],
+                 np.clip((drawn[:, 2] - lo) / max(hi - lo, 1e-9), 0, 1), shading="gouraud",
+                 cmap="viridis", vmin=0, vmax=1)
     low, high = limits if limits is not None else np.percentile(corners[:, :, :2].reshape(-1, 2), [1, 99], axis=0)
     margin = 0.05 * float((high - low).max())
     ax.set_xlim(low[0] - margin, high[0] + margin)
@@ -95,8 +97,12 @@ def surfaces_figure(surfaces: dict[str, dict[tuple[str, str], Surface | None]], 
     the GT mesh every panel spans its extent, so a missing wall is an empty side."""
     columns = [(stage, mesher) for mesher in MESHERS for stage in MESH_STAGES]
     rows = ([("GT mesh", None)] if truth is not None else []) + list(surfaces.items())
-    fig, axes = plt.subplots(len(rows), len(columns), figsize=(2.4 * len(columns), 2.3 * len(rows) + 0.4),
-                             layout="constrained", squeeze=False)
+    width, height = 2.4 * len(columns) + 0.7, 2.3 * len(rows) + 0.4
+    fig, axes = plt.subplots(len(rows), len(columns), figsize=(width, height), squeeze=False)
+    # fixed margins in inches (two title lines above, ticks and unit below each panel, the
+    # colour bar on the right): a constrained layout of dozens of panels cost seconds
+    fig.subplots_adjust(left=0.45 / width, right=1 - 0.85 / width, bottom=0.35 / height, top=1 - 0.55 / height,
+                        wspace=0.35, hspace=0.5)
     limits = None
     if truth is not None and len(truth.vertices):
         flat = truth.vertices @ next(iter(frames.values()))[:2].T
@@ -112,7 +118,8 @@ def surfaces_figure(surfaces: dict[str, dict[tuple[str, str], Surface | None]], 
                 continue
             _panel(axes[r, c], meshes.get((stage, mesher)), frame,
                    f"{run}\n{stage} {mesher}{_score(scores, run, stage, mesher)}", limits, unit)
-    bar = fig.colorbar(plt.cm.ScalarMappable(cmap="viridis"), ax=axes, shrink=0.3, aspect=30, pad=0.01)
+    bar = fig.colorbar(plt.cm.ScalarMappable(cmap="viridis"),
+                       cax=fig.add_axes((1 - 0.6 / width, 0.35, 0.12 / width, 0.3)))
     bar.set_label("height in the panel (2nd to 98th percentile)", fontsize=7)
     bar.ax.tick_params(labelsize=6)
     fig.suptitle(title, fontsize=10)

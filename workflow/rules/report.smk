@@ -43,6 +43,8 @@ rule provenance:
         config=lambda wc: json.dumps(config, sort_keys=True, default=str),
     log:
         "results/logs/provenance.log",
+    benchmark:
+        "results/benchmarks/provenance.tsv"
     threads: 1
     resources:
         mem_mb=1000,

@@ -45,6 +45,8 @@ rule class_fractions:
         labels_vis=directory("results/{scene}/labels_vis"),
     log:
         "results/{scene}/logs/class_fractions.log",
+    benchmark:
+        "results/{scene}/benchmarks/class_fractions.tsv"
     threads: 1
     resources:
         mem_mb=1000,
