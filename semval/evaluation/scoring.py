@@ -105,7 +105,7 @@ def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: f
     point_ids_all = pd.unique(obs["point3D_id"].to_numpy())
     cams = _gt_cameras(gt)
     names = obs["image_name"].to_numpy()
-    in_gt = np.fromiter((n in cams for n in names), dtype=bool, count=len(names))
+    in_gt = pd.Index(names).isin(list(cams))
     sub = obs.loc[in_gt, ["point3D_id", "image_name", "x", "y"]]
     n_obs = len(sub)
     xy = sub[["x", "y"]].to_numpy(dtype=np.float64).copy()
@@ -139,9 +139,9 @@ def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: f
     P = proj_n[img_codes]  # (obs, 3, 4)
     rows1 = normalised[:, :1] * P[:, 2] - P[:, 0]
     rows2 = normalised[:, 1:] * P[:, 2] - P[:, 1]
-    outer = rows1[:, :, None] * rows1[:, None, :] + rows2[:, :, None] * rows2[:, None, :]
-    normal = np.zeros((len(pts_ids), 4, 4))
-    np.add.at(normal, pts_codes, outer)
+    outer = (rows1[:, :, None] * rows1[:, None, :] + rows2[:, :, None] * rows2[:, None, :]).reshape(-1, 16)
+    normal = np.stack([np.bincount(pts_codes, weights=outer[:, k], minlength=len(pts_ids)) for k in range(16)],
+                      axis=1).reshape(-1, 4, 4)
     counts = np.bincount(pts_codes, minlength=len(pts_ids))
     evaluable = counts >= 2
     max_err = np.full(len(pts_ids), np.inf)
@@ -164,8 +164,11 @@ def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: f
                 _, camera = cams[name]
                 projected = camera.img_from_cam(cam_pts[rows], check_cheirality=False)
                 err[rows] = np.linalg.norm(projected - xy[rows], axis=1)
+        by_point = np.argsort(pts_codes, kind="stable")
+        starts = np.searchsorted(pts_codes[by_point], np.arange(len(pts_ids)))
         per_point = np.full(len(pts_ids), -np.inf)
-        np.maximum.at(per_point, pts_codes, err)
+        present = counts > 0
+        per_point[present] = np.maximum.reduceat(err[by_point], starts[present])
         max_err = np.where(finite, per_point, np.inf)
     verdict = pd.DataFrame({"gt_observations": counts, "gt_evaluable": evaluable,
                             "gt_max_error": max_err}, index=pd.Index(pts_ids, name="point3D_id"))
