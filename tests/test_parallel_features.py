@@ -13,7 +13,7 @@ import sys
 import pandas as pd
 import pycolmap
 import pytest
-from conftest import TINY_SYNTHETIC
+from conftest import SHARED, TINY_SYNTHETIC
 from PIL import Image
 from test_model_writes import disk  # noqa: F401  (the 32 MiB tmpfs fixture)
 
@@ -83,14 +83,11 @@ def test_database_is_identical_for_any_chunking_and_thread_count(tiny_scene, tmp
     assert [row[1] for row in reference["images"]] == sorted(names), "image ids by name, as COLMAP numbers them"
     assert len(reference["cameras"]) == 1
     assert _tables(tmp_path / "five.db") == reference
-    counts = {key: value for key, value in one.items() if not key.endswith(("seconds", "chunks"))}
+    counts = {key: value for key, value in one.items() if not key.endswith(("seconds", "chunks", "processes"))}
     assert counts == {key: five[key] for key in counts}
-    # 2 extraction workers give the same features; matching on their 2 threads is not
-    # reproducible match for match (COLMAP's CPU matcher, README: Reproducibility)
-    matched = ("matches", "two_view_geometries")
-    assert ({k: v for k, v in _tables(tmp_path / "workers.db").items() if k not in matched}
-            == {k: v for k, v in reference.items() if k not in matched})
-    assert workers["images"] == one["images"] and workers["keypoints"] == one["keypoints"]
+    # 2 extraction workers and 2 matching processes: the same database, match for match
+    assert _tables(tmp_path / "workers.db") == reference
+    assert {key: workers[key] for key in counts} == counts and workers["matching_processes"] == 2
     assert (one["extraction_chunks"], five["extraction_chunks"], workers["extraction_chunks"]) == (1, 5, 2)
 
     # and before matching, the merge is COLMAP's own extraction of all images, table for table
@@ -211,3 +208,37 @@ def test_listed_pairs_are_matched_and_verified_into_the_database_in_place(tiny_s
     assert {k: v for k, v in after.items() if k not in ("matches", "two_view_geometries")} == \
         {k: v for k, v in before.items() if k not in ("matches", "two_view_geometries")}
     assert set(before["matches"]) < set(after["matches"]) and len(after["matches"]) == len(before["matches"]) + 1
+
+
+@pytest.mark.parametrize("matching", ["exhaustive", "sequential"])
+def test_matching_on_more_threads_gives_the_same_database_match_for_match(tiny_scene, tmp_path, matching):
+    synthetic = SyntheticOptions.from_config(TINY_SYNTHETIC)
+    names = image_names(synthetic)
+    opts = FeatureOptions.from_scene({"max_image_size": 320, "matching": matching, "overlap": 3,
+                                      "camera_params": camera_prior(synthetic, "SIMPLE_RADIAL")})
+    summaries = [build_database(tiny_scene / "images", names, tmp_path / f"{t}.db", opts, threads=t) for t in (1, 3)]
+    assert [s["matching_processes"] for s in summaries] == [1, 3]
+    assert _tables(tmp_path / "1.db") == _tables(tmp_path / "3.db")
+
+
+REAL_SETS = ("strecha-fountain-p11", "strecha-herzjesu-p8", "sceaux-castle")
+
+
+def test_thirty_real_photos_match_the_same_on_one_and_two_threads(tmp_path):
+    """The real photos where COLMAP's own two matcher threads now and then lost matches
+    (bench/bench_features.py: sequential, overlap 10)."""
+    if not all((SHARED / "data" / name / "images").is_dir() for name in REAL_SETS):
+        pytest.skip(f"the real photo sets are not in {SHARED / 'data'} (../shared beside the project)")
+    images = tmp_path / "images"
+    images.mkdir()
+    for name in REAL_SETS:
+        for photo in sorted((SHARED / "data" / name / "images").iterdir()):
+            (images / f"{name}-{photo.name}").symlink_to(photo)
+    names = sorted(p.name for p in images.iterdir())
+    opts = FeatureOptions.from_scene({"max_image_size": 640, "matching": "sequential", "overlap": 10,
+                                      "single_camera": False})  # three cameras, photos of several sizes
+    extract_chunk(images, names, tmp_path / "chunk.db", opts)  # once: extraction is tested above
+    one = match_chunks([tmp_path / "chunk.db"], tmp_path / "1.db", opts, threads=1)
+    two = match_chunks([tmp_path / "chunk.db"], tmp_path / "2.db", opts, threads=2)
+    assert len(names) >= 30 and one["verified_pairs"] > 50 and two["matching_processes"] == 2
+    assert _tables(tmp_path / "1.db") == _tables(tmp_path / "2.db")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import multiprocessing
+import shutil
 import sqlite3
 import tempfile
 import time
@@ -96,7 +97,7 @@ def extract_chunk(image_dir: Path, image_names: list[str], database: Path, opts:
 def match_chunks(chunks: list[Path], database: Path, opts: FeatureOptions, threads: int) -> dict:
     """The scene's database from its chunk databases, matched; written atomically."""
     with atomic_file(Path(database)) as tmp:
-        return _in_child(Path(database), _merge_and_match, [Path(c) for c in chunks], tmp, opts, threads)
+        return _merge_and_match([Path(c) for c in chunks], tmp, Path(database), opts, threads)
 
 
 def build_database(image_dir: Path, image_names: list[str], database: Path,
@@ -113,7 +114,7 @@ def build_database(image_dir: Path, image_names: list[str], database: Path,
         parts = [chunk_names(list(image_names), i, threads) for i in range(threads)]
         with ProcessPoolExecutor(max_workers=threads, mp_context=_FORK) as pool, _write_failures(database):
             list(pool.map(_extract, chunks, [Path(image_dir)] * threads, parts, [opts] * threads))
-        return _in_child(database, _merge_and_match, chunks, tmp, opts, threads)
+        return _merge_and_match(chunks, tmp, database, opts, threads)
 
 
 class _DatabaseNotWritten(Exception):
@@ -263,46 +264,106 @@ def _merged_camera(merged: pycolmap.Database, camera: pycolmap.Camera, key: str 
     return camera.camera_id
 
 
-def _merge_and_match(chunks: list[Path], database: Path, opts: FeatureOptions, threads: int) -> dict:
+def _merge_and_match(chunks: list[Path], database: Path, output: Path, opts: FeatureOptions, threads: int) -> dict:
+    """The chunks merged into ``database`` (the temporary of ``output``) and matched, each
+    step in child processes (see _write_failures); the summary of the matched database."""
     started = time.perf_counter()
-    extraction_seconds = merge_chunks(chunks, database, opts.single_camera)
+    extraction_seconds = _in_child(output, merge_chunks, chunks, database, opts.single_camera)
     merged = time.perf_counter()
-    with _writing():
-        _match(database, opts, threads)
-    with pycolmap.Database.open(str(database)) as db:
-        return {
-            "images": int(db.num_images()),
-            "keypoints": int(db.num_keypoints()),
-            "matched_pairs": int(db.num_matched_image_pairs()),
-            "verified_pairs": int(db.num_verified_image_pairs()),
-            "inlier_matches": int(db.num_inlier_matches()),
+    processes = _match(database, output, opts, threads)
+    return {**_in_child(output, _database_summary, database),
             "extraction_chunks": len(chunks),
             "extraction_seconds": round(extraction_seconds, 3),
             "merge_seconds": round(merged - started, 3),
-            "matching_seconds": round(time.perf_counter() - merged, 3),
-        }
+            "matching_processes": processes,
+            "matching_seconds": round(time.perf_counter() - merged, 3)}
 
 
-def _match(database: Path, opts: FeatureOptions, threads: int) -> None:
-    """Exhaustive or sequential matching with seeded two-view verification: measured here,
-    unseeded RANSAC gave different inlier counts (3592-3616 on the tiny test scene). Seeded, one
-    matching thread gives identical databases; more threads now and then find other matches
-    for the same features (README, Reproducibility)."""
-    matching, verification = _matching_options(threads)
-    if opts.matching == "sequential":
-        pairing = pycolmap.SequentialPairingOptions()
-        pairing.overlap = opts.overlap
-        pairing.num_threads = threads
-        pycolmap.match_sequential(database, matching_options=matching, pairing_options=pairing,
-                                  verification_options=verification, device=pycolmap.Device.cpu)
-    else:
-        pycolmap.match_exhaustive(database, matching_options=matching, verification_options=verification,
-                                  device=pycolmap.Device.cpu)
+def _database_summary(database: Path) -> dict:
+    with pycolmap.Database.open(str(database)) as db:
+        return {"images": int(db.num_images()),
+                "keypoints": int(db.num_keypoints()),
+                "matched_pairs": int(db.num_matched_image_pairs()),
+                "verified_pairs": int(db.num_verified_image_pairs()),
+                "inlier_matches": int(db.num_inlier_matches())}
 
 
-def _matching_options(threads: int) -> tuple[pycolmap.FeatureMatchingOptions, pycolmap.TwoViewGeometryOptions]:
+def _match(database: Path, output: Path, opts: FeatureOptions, threads: int) -> int:
+    """Exhaustive or sequential matching: COLMAP's own pair list (its pair generator, as its
+    exhaustive or sequential matcher would make it), matched in blocks (_match_in_blocks)."""
+    return _match_in_blocks(database, output, _in_child(output, _pair_list, database, opts), threads)
+
+
+def _match_in_blocks(database: Path, output: Path, pairs: list[tuple[str, str]], threads: int) -> int:
+    """Match and verify (seeded) ``pairs`` into ``database`` in up to ``threads`` processes of
+    one matching thread each; returns how many ran.
+
+    The list is cut into contiguous blocks; each process matches one block on a copy of
+    ``database`` without its matches, and the blocks' matches and two-view geometries are
+    copied into ``database`` by pair id. A pair's matches and seeded verification depend on
+    that pair alone (measured: identical pair for pair for any cut), so the database is the
+    same for any thread count. COLMAP's matcher threads sharing one process did not give
+    that: now and then a pair got other raw matches (README, Reproducibility); unseeded
+    RANSAC gave other inlier counts (3592-3616 on the tiny test scene).
+    """
+    if not pairs:
+        return 0
+    count = min(threads, len(pairs))
+    size = -(-len(pairs) // count)
+    blocks = [pairs[k * size:(k + 1) * size] for k in range(count)]
+    copies = [database.with_name(f"{database.name}-match-{k:04d}.db") for k in range(count)]
+    try:
+        with ProcessPoolExecutor(max_workers=count, mp_context=_FORK) as pool, _write_failures(output):
+            list(pool.map(_match_block, [database] * count, copies, blocks))
+        _in_child(output, _copy_matches, copies, database)
+    finally:
+        for copy in copies:
+            copy.unlink(missing_ok=True)
+    return count
+
+
+def _pair_list(database: Path, opts: FeatureOptions) -> list[tuple[str, str]]:
+    """The image pairs (by name) COLMAP's exhaustive or sequential matcher would match, in its order."""
+    with pycolmap.Database.open(str(database)) as db:
+        if opts.matching == "sequential":
+            pairing = pycolmap.SequentialPairingOptions()
+            pairing.overlap = opts.overlap
+            generator = pycolmap.SequentialPairGenerator(pairing, db)
+        else:
+            generator = pycolmap.ExhaustivePairGenerator(pycolmap.ExhaustivePairingOptions(), db)
+        pairs = generator.all_pairs()
+        names = {image.image_id: image.name for image in db.read_all_images()}
+    return [(names[a], names[b]) for a, b in pairs]
+
+
+def _match_block(database: Path, copy: Path, pairs: list[tuple[str, str]]) -> None:
+    shutil.copyfile(database, copy)
+    with _writing(), pycolmap.Database.open(str(copy)) as db:
+        db.clear_matches()
+        db.clear_two_view_geometries()
+    _match_listed(copy, pairs)
+
+
+def _copy_matches(copies: list[Path], database: Path) -> None:
+    """Every block's matches and two-view geometries into ``database``, row for row in one
+    transaction; a pair ``database`` already has is kept, as COLMAP's matcher skips it.
+    Copied as SQLite rows: pycolmap's readers leave out the pairs whose matching found
+    nothing, which COLMAP writes too (so that it never matches them again)."""
+    connection = sqlite3.connect(database)
+    try:
+        with connection:
+            for k, copy in enumerate(copies):
+                connection.execute(f"ATTACH DATABASE ? AS block{k}", (str(copy),))
+                for table in ("matches", "two_view_geometries"):
+                    connection.execute(f"INSERT OR IGNORE INTO {table} SELECT * FROM block{k}.{table}")
+    finally:
+        connection.close()
+
+
+def _matching_options() -> tuple[pycolmap.FeatureMatchingOptions, pycolmap.TwoViewGeometryOptions]:
+    """One matching thread (parallel matching is in processes, _match_in_blocks), seeded RANSAC."""
     matching = pycolmap.FeatureMatchingOptions()
-    matching.num_threads = threads
+    matching.num_threads = 1
     matching.use_gpu = False
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = 0
@@ -311,13 +372,13 @@ def _matching_options(threads: int) -> tuple[pycolmap.FeatureMatchingOptions, py
 
 def match_listed_pairs(database: Path, pairs: list[tuple[str, str]], threads: int, output: Path) -> None:
     """Match and verify the image ``pairs`` (by name) into ``database`` in place, as the
-    features stage matches (seeded verification), in a child process (see _write_failures;
-    a failure names ``output``, the file ``database`` is the temporary of)."""
-    _in_child(Path(output), _match_listed, Path(database), list(pairs), threads)
+    features stage matches (_match_in_blocks; a failure names ``output``, the file
+    ``database`` is the temporary of)."""
+    _match_in_blocks(Path(database), Path(output), list(pairs), threads)
 
 
-def _match_listed(database: Path, pairs: list[tuple[str, str]], threads: int) -> None:
-    matching, verification = _matching_options(threads)
+def _match_listed(database: Path, pairs: list[tuple[str, str]]) -> None:
+    matching, verification = _matching_options()
     with tempfile.TemporaryDirectory(prefix=".pairs-", dir=database.parent) as scratch:
         listing = Path(scratch) / "pairs.txt"
         listing.write_text("".join(f"{a} {b}\n" for a, b in pairs))

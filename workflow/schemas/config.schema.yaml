@@ -578,10 +578,11 @@ properties:
     properties:
       features:
         description: >
-          matching threads of the `features` job (extraction runs in `extract_features` jobs of
-          one thread each; see features.chunk_size). 1 keeps the matches identical from run to
-          run: on 2 threads COLMAP's CPU matcher now and then finds other matches for the
-          same features (README, Reproducibility); 2 matched sequential pairs 1.28x faster
+          matching processes of the `features` job, each matching a contiguous block of
+          COLMAP's pair list on one thread (extraction runs in `extract_features` jobs of one
+          thread each; see features.chunk_size). The database is the same match for match for
+          any count (README, Reproducibility); 2 matched 1.08-1.35x faster than 1 here, as
+          one process already verifies beside its matching
         type: integer
         minimum: 1
         default: 1
