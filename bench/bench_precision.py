@@ -37,9 +37,10 @@ import yaml  # noqa: E402
 from semval.classes import UNLABELLED_ID  # noqa: E402
 from semval.evaluation.ground_truth import load_ground_truth  # noqa: E402
 from semval.evaluation.options import EvaluationOptions  # noqa: E402
-from semval.evaluation.scoring import VALIDATORS, run_image_sizes, score_observations  # noqa: E402
+from semval.evaluation.scoring import run_image_sizes, score_observations  # noqa: E402
 from semval.semantics.config import scene_segmentation  # noqa: E402
 from semval.sfm.mapping import load_model  # noqa: E402
+from semval.stages import VALIDATORS  # noqa: E402
 from semval.validation.points import effective_drop, point_codes  # noqa: E402
 from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run  # noqa: E402
 

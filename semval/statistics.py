@@ -4,6 +4,8 @@ from __future__ import annotations
 import pandas as pd
 import pycolmap
 
+from semval.stages import STAGE_NAMES
+
 # Column order of every statistics table (a public contract: users' scripts read these).
 COLUMNS: tuple[str, ...] = (
     "scene", "run", "mapper", "seed", "stage", "status", "cameras", "images",
@@ -11,10 +13,6 @@ COLUMNS: tuple[str, ...] = (
     "mean_observations_per_image", "mean_reprojection_error", "points_removed",
     "observations_removed",
 )
-
-
-# Stages in report order; later issues append rows for the validated stages.
-STAGES: tuple[str, ...] = ("raw", "consistent", "static", "unoccluded", "reprojection", "validated")
 
 
 def model_statistics(rec: pycolmap.Reconstruction) -> dict[str, float | int]:
@@ -63,11 +61,11 @@ def statistics_row(
 
 
 def stage_categories(stages) -> pd.Categorical:
-    """``stages`` as an ordered Categorical in report order (STAGES, then any other stage by
+    """``stages`` as an ordered Categorical in report order (semval.stages, then any other stage by
     name), so sorting and Parquet readers keep the report's order, not the alphabet's."""
     values = pd.Series(stages, dtype=object)
-    others = sorted(set(values.dropna()) - set(STAGES))
-    return pd.Categorical(values, categories=[*STAGES, *others], ordered=True)
+    others = sorted(set(values.dropna()) - set(STAGE_NAMES))
+    return pd.Categorical(values, categories=[*STAGE_NAMES, *others], ordered=True)
 
 
 def rows_to_frame(rows: list[dict]) -> pd.DataFrame:

@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 from hand_models import BUILDING, CAR, CLASS_NAMES, ROAD, SKY, WIDTH, hand_model, image_name
 
-from semval.report.point_cloud import STAGE_BITS, points_all_stage
+from semval.report.point_cloud import points_all_stage
+from semval.stages import CHECKED_STAGES
 from semval.validation.observations import OBSERVATION_COLUMNS, build_observations
 
 LABEL_OF_COLUMN = [ROAD, BUILDING, CAR, SKY, ROAD, BUILDING, CAR, SKY]
@@ -71,7 +72,7 @@ def test_every_raw_point_with_its_fields_reads_back(run_files):
     np.testing.assert_array_equal(np.c_[vertices["x"], vertices["y"], vertices["z"]], np.c_[k, 10 * k, 100 * k])
     np.testing.assert_array_equal(np.c_[vertices["red"], vertices["green"], vertices["blue"]], np.c_[k, 2 * k, 3 * k])
     assert vertices["label"].tolist() == [BUILDING, 255, CAR, ROAD, BUILDING]
-    assert STAGE_BITS == ("consistent", "static", "unoccluded", "reprojection", "validated")
+    assert CHECKED_STAGES == ("consistent", "static", "unoccluded", "reprojection", "validated")  # the PLY's bits
     consistent, static, reprojection, validated = 1, 2, 8, 16
     assert vertices["drop_mask"].tolist() == [0, consistent | validated, static | validated, 0, 0]
     assert vertices["flag_mask"].tolist() == [consistent | validated, consistent | validated,

@@ -6,7 +6,8 @@ import pandas as pd
 import pytest
 
 from semval.report.tables import aggregate, format_number, stage_table
-from semval.statistics import STAGES, rows_to_frame, statistics_row
+from semval.stages import STAGE_NAMES
+from semval.statistics import rows_to_frame, statistics_row
 
 
 def _rows():
@@ -73,7 +74,7 @@ def test_row_labels_are_the_seed_reports_with_units():
 def test_run_level_rows_only_in_the_raw_table():
     frame = _scored_run()
     assert "GT Images Within Threshold" in stage_table(frame, "sq", "raw").index
-    for stage in STAGES[1:]:
+    for stage in STAGE_NAMES[1:]:
         index = stage_table(frame, "sq", stage).index
         assert not any(label.startswith(("GT Median", "GT Max", "GT Images")) for label in index), stage
         assert "Other Models" not in index
@@ -124,7 +125,7 @@ def test_aggregate_writes_all_rows_and_both_documents(tmp_path):
     frame = aggregate(paths, tmp_path / "all.parquet", tmp_path / "r" / "s.md", tmp_path / "r" / "s.html", provenance)
     table = pd.read_parquet(tmp_path / "all.parquet")
     assert len(table) == 7 == len(frame)
-    assert table[table.run == "incremental-seed1"].stage.tolist() == list(STAGES[:2]) + ["static", "reprojection",
+    assert table[table.run == "incremental-seed1"].stage.tolist() == list(STAGE_NAMES[:2]) + ["static", "reprojection",
                                                                                          "validated"]
     assert table.stage.cat.ordered
     md = (tmp_path / "r" / "s.md").read_text()

@@ -4,7 +4,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
-from semval.statistics import COLUMNS, STAGES, model_statistics, rows_to_frame, statistics_row
+from semval.stages import STAGE_NAMES
+from semval.statistics import COLUMNS, model_statistics, rows_to_frame, statistics_row
 
 
 def _model():
@@ -61,11 +62,11 @@ def test_stage_is_an_ordered_categorical_in_report_order_through_parquet_and_con
             for stage in ("validated", "raw", "reprojection", "static", "mystery", "consistent", "unoccluded")]
     frame = rows_to_frame(rows)
     assert frame.stage.cat.ordered
-    assert frame.sort_values("stage").stage.tolist() == [*STAGES, "mystery"]
+    assert frame.sort_values("stage").stage.tolist() == [*STAGE_NAMES, "mystery"]
     assert (frame.stage == "raw").sum() == 1 and frame.query("stage == 'raw'").run.tolist() == ["r"]
     frame.to_parquet(tmp_path / "s.parquet")
     reread = pd.read_parquet(tmp_path / "s.parquet")
-    assert reread.stage.cat.ordered and list(reread.stage.cat.categories) == [*STAGES, "mystery"]
+    assert reread.stage.cat.ordered and list(reread.stage.cat.categories) == [*STAGE_NAMES, "mystery"]
     both = pd.concat([reread, reread], ignore_index=True)
     assert isinstance(both.stage.dtype, pd.CategoricalDtype) and both.stage.max() == "mystery"
 

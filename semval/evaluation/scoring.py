@@ -36,17 +36,8 @@ import pycolmap
 from semval import logger
 from semval.evaluation.options import EvaluationOptions
 from semval.io import write_table
-from semval.statistics import STAGES
+from semval.stages import BY_NAME, in_report_order
 from semval.validation.points import effective_drop, flagged_points, point_codes
-
-# Validator name -> the stage (drop_{stage} column) whose mask it is.
-VALIDATORS: dict[str, str] = {
-    "consistency": "consistent",
-    "motion": "static",
-    "occlusion": "unoccluded",
-    "reprojection": "reprojection",
-    "combined": "validated",
-}
 
 # The run's camera errors against GT (semval.evaluation.camera_errors), one value per run:
 # gt_X is the summary's X. gt_threshold is the centre error (m, GT frame) an image must stay
@@ -200,8 +191,7 @@ def precision_recall(flagged: np.ndarray, erroneous: np.ndarray) -> dict[str, fl
 
 def drop_stages(obs: pd.DataFrame) -> list[str]:
     """The stages with a ``drop_{stage}`` column, in report order."""
-    present = [c[len("drop_"):] for c in obs.columns if c.startswith("drop_")]
-    return [s for s in STAGES if s in present] + sorted(set(present) - set(STAGES))
+    return in_report_order(c[len("drop_"):] for c in obs.columns if c.startswith("drop_"))
 
 
 def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: float,
@@ -216,14 +206,13 @@ def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error
     truth = raw.reindex(ids)
     evaluable = truth["gt_evaluable"].to_numpy()
     erroneous = truth["gt_erroneous"].to_numpy()
-    stage_validator = {stage: name for name, stage in VALIDATORS.items()}
     for stage in drop_stages(obs):
         drop = obs[f"drop_{stage}"].to_numpy(dtype=bool)
         kept = ~effective_drop(obs, drop) if len(obs) else drop
         verdict = gt_point_errors(obs[kept], gt, max_error, image_sizes) if kept.any() \
             else raw.iloc[:0]
         flagged = flagged_points(codes, drop, len(ids))
-        row = _stage_row(stage, stage_validator.get(stage, stage), verdict)
+        row = _stage_row(stage, BY_NAME[stage].validator if stage in BY_NAME else stage, verdict)
         row.update(precision_recall(flagged[evaluable], erroneous[evaluable]))
         # On a correct model every removed point is a good point lost: the validators' cost.
         removed = np.bincount(codes[kept], minlength=len(ids)) == 0

@@ -30,6 +30,7 @@ import pandas as pd
 from semval import logger
 from semval.io import write_text
 from semval.report.tables import format_number
+from semval.stages import FUNNEL_LABELS
 
 SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "surfaces", "variability",
             "matches", "gating", "ranking")
@@ -40,9 +41,6 @@ GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "g
 GATING_TITLES = {"registered_images": "registered", "points": "points", "gt_median_centre_error":
                  "GT median centre error (m)", "gt_fraction_within": "GT within (fraction)",
                  "gt_erroneous_fraction": "GT-erroneous points (fraction)"}
-# The stages whose removals the funnel shows, with what each one is.
-FUNNEL_STAGES = {"consistent": "semantic consistency", "static": "motion removal",
-                 "unoccluded": "occlusion", "reprojection": "reprojection check (flags only)"}
 SAMPLE_IMAGES = 4
 STYLE = ("body{font-family:sans-serif;margin:1em 2em;max-width:96em;font-size:14px}"
          "h1{font-size:1.5em;margin:.2em 0}h2{font-size:1.3em;margin:.8em 0 .3em}h3{font-size:1.1em}"
@@ -289,7 +287,7 @@ def funnel_table(files: SceneFiles) -> pd.DataFrame:
         raw = files.row(run, "raw")
         row = {"run": run, "raw points (observations)":
                f"{_format(_value(raw, 'points'))} ({_format(_value(raw, 'observations'))})"}
-        for stage, name in FUNNEL_STAGES.items():
+        for stage, name in FUNNEL_LABELS.items():
             stats = files.row(run, stage)
             if stage == "reprojection":
                 row[f"{name}: points flagged"] = _format(_value(stats, "flagged_points"))
@@ -442,10 +440,10 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
                                  "statistics.html)"))
     parts.append("<ul>" + "".join(f"<li>{s}</li>" for s in validator_sentences(provenance.get("config", {}), scene, results))
                  + "</ul>")
-    counts = {run: fg.point_label_counts(obs, (*FUNNEL_STAGES, "validated")) for run, obs in observations.items()
+    counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated")) for run, obs in observations.items()
               if len(obs)}
     if counts:
-        parts.append(_img(fg.save_png(fg.funnel_figure(counts, FUNNEL_STAGES, f"{scene}: points removed per "
+        parts.append(_img(fg.save_png(fg.funnel_figure(counts, FUNNEL_LABELS, f"{scene}: points removed per "
                                                        "stage, by majority label"), out / "funnel.png"),
                           "points removed per stage and label"))
     else:

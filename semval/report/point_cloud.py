@@ -9,7 +9,7 @@ by its scalar fields (the header's comments repeat this):
 * ``label`` (uchar): the majority label id of its observations, as in ``points_raw.ply``
   (255: unlabelled or tied);
 * ``drop_mask`` (uchar): bit k set when stage k's model no longer has the point (every
-  observation dropped, or fewer than two left), bits in :data:`STAGE_BITS` order: 1
+  observation dropped, or fewer than two left), bits in :data:`semval.stages.CHECKED_STAGES` order: 1
   consistent, 2 static, 4 unoccluded, 8 reprojection, 16 validated;
 * ``flag_mask`` (uchar): the same bits, set when stage k dropped at least one of the point's
   observations (what the GT scoring counts as that validator's flag);
@@ -29,11 +29,9 @@ import pycolmap
 
 from semval import logger
 from semval.classes import UNLABELLED_ID
+from semval.stages import CHECKED_STAGES
 from semval.validation.ply import write_ply
 from semval.validation.points import effective_drop, flagged_points, label_votes, point_codes
-
-# Bit k of drop_mask and flag_mask is stage STAGE_BITS[k].
-STAGE_BITS: tuple[str, ...] = ("consistent", "static", "unoccluded", "reprojection", "validated")
 
 _FIELDS = [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1"),
            ("label", "u1"), ("drop_mask", "u1"), ("flag_mask", "u1"), ("track_length", "<i4"),
@@ -62,7 +60,7 @@ def point_cloud(rec: pycolmap.Reconstruction | None, obs: pd.DataFrame,
     vertices["label"] = UNLABELLED_ID
     vertices["label"][seen] = label_votes(obs).majority[row[seen]]
     drop_mask, flag_mask = np.zeros(len(obs_ids), np.uint8), np.zeros(len(obs_ids), np.uint8)
-    for bit, stage in enumerate(STAGE_BITS):
+    for bit, stage in enumerate(CHECKED_STAGES):
         if f"drop_{stage}" not in obs:
             continue
         drop = obs[f"drop_{stage}"].to_numpy(dtype=bool)
@@ -81,7 +79,7 @@ def point_cloud(rec: pycolmap.Reconstruction | None, obs: pd.DataFrame,
 
 def header_comments(gt: bool) -> list[str]:
     """The PLY header's comment lines: what every field means."""
-    bits = ", ".join(f"{1 << k} {stage}" for k, stage in enumerate(STAGE_BITS))
+    bits = ", ".join(f"{1 << k} {stage}" for k, stage in enumerate(CHECKED_STAGES))
     return ["semval points_all: every raw 3D point of the run, in the run's frame",
             "red green blue: the point's colour from the images",
             f"label: majority label id of its observations ({UNLABELLED_ID} = unlabelled or tied)",

@@ -18,35 +18,8 @@ import pandas as pd
 
 from semval.io import write_table, write_text
 from semval.report.provenance import provenance_html, provenance_markdown
-from semval.statistics import STAGES, rows_to_frame
-
-STAGE_TITLES = {
-    "raw": "Reconstruction Statistics for Raw Sparse Models",
-    "consistent": "Reconstruction Statistics for Semantic Consistency Validated Sparse Models",
-    "static": "Reconstruction Statistics for Motion Removed Sparse Models",
-    "unoccluded": "Reconstruction Statistics for Occlusion Validated Sparse Models",
-    "reprojection": "Reconstruction Statistics for the Semantic Reprojection Check",
-    "validated": "Reconstruction Statistics for Fully Validated Sparse Models",
-}
-
-# One sentence under each table: what its model is, so no row needs guessing.
-STAGE_NOTES = {
-    "raw": "The model COLMAP's mapper made (the largest, when it made several); camera errors are "
-           "against ground truth after a similarity alignment.",
-    "consistent": "Observations whose class group disagrees with their point's majority removed, then "
-                  "points left with fewer than validation.min_track_length observations; removals "
-                  "are counted against the raw model.",
-    "static": "Points whose majority label is in the dynamic class group (by default sky, people and "
-              "vehicles) removed; removals are counted against the raw model.",
-    "unoccluded": "Points that enough of their observations (validation.occlusion_min_fraction) see "
-                  "through an opaque surface removed; removals are counted against the raw model.",
-    "reprojection": "A check, not a removal: it flags points whose projection into the images that "
-                    "should see them lands on another class, among the points the validated model "
-                    "keeps. Points and observations are the raw model's; nothing is removed, and the "
-                    "validated model does not include this check.",
-    "validated": "Semantic consistency, motion removal and occlusion applied in sequence to the raw "
-                 "model (not the reprojection check).",
-}
+from semval.stages import BY_NAME, CORRECTED_STAGES, MODEL_STAGES, in_report_order
+from semval.statistics import rows_to_frame
 
 
 def format_number(value: float) -> str:
@@ -120,8 +93,6 @@ class ReportRow:
         return self.cell(row) if self.cell is not None else self.format(row.get(self.column))
 
 
-REMOVING_STAGES = ("consistent", "static", "unoccluded", "validated")
-MODEL_STAGES = ("raw", *REMOVING_STAGES)  # the stages that are a model (reprojection only flags)
 
 # The report's rows in order: the seed's, then the check's flags, then GT and run figures.
 REPORT_ROWS: tuple[ReportRow, ...] = (
@@ -138,8 +109,8 @@ REPORT_ROWS: tuple[ReportRow, ...] = (
     ReportRow("Points with an Observation Removed (consistency, motion or occlusion)", "violation_points", _count,
               ("validated",)),
     ReportRow("Motion Points Removed", "points_removed", _count, ("static",)),
-    ReportRow("Points Removed", "points_removed", _count, ("consistent", "unoccluded", "validated")),
-    ReportRow("Observations Removed", "observations_removed", _count, REMOVING_STAGES),
+    ReportRow("Points Removed", "points_removed", _count, tuple(s for s in CORRECTED_STAGES if s != "static")),
+    ReportRow("Observations Removed", "observations_removed", _count, CORRECTED_STAGES),
     ReportRow("Points Flagged (not removed)", "flagged_points", _count, ("reprojection",)),
     ReportRow("Observations of Flagged Points (not removed)", "observations_removed", _count, ("reprojection",)),
     ReportRow("Outlier Images (suspected mis-registration)", "outlier_images", _count, ("reprojection",)),
@@ -162,8 +133,8 @@ REPORT_ROWS: tuple[ReportRow, ...] = (
         r.get("precision"), r.get("gt_true_positives"), r.get("gt_flagged_points"))),
     ReportRow("Validator Recall", "recall", cell=lambda r: _share(
         r.get("recall"), r.get("gt_true_positives"), r.get("raw_gt_erroneous_points"))),
-    ReportRow("GT-Correct Points Removed", "gt_correct_removed_points", _count, REMOVING_STAGES),
-    ReportRow("GT-Correct Points Removed Fraction", "gt_correct_removed_fraction", _number, REMOVING_STAGES),
+    ReportRow("GT-Correct Points Removed", "gt_correct_removed_points", _count, CORRECTED_STAGES),
+    ReportRow("GT-Correct Points Removed Fraction", "gt_correct_removed_fraction", _number, CORRECTED_STAGES),
     ReportRow("Other Models", "other_models", _count, ("raw",)),
     ReportRow("Failure Reason", "reason"),
 )
@@ -198,9 +169,13 @@ def tables_by_scene(frame: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]]:
     out = []
     for scene in sorted(frame.scene.unique()):
         present = set(frame[frame.scene == scene].stage)
-        for stage in [s for s in STAGES if s in present] + sorted(present - set(STAGES)):
+        for stage in in_report_order(present):
             out.append((scene, stage, stage_table(frame, scene, stage)))
     return out
+
+
+def _title(stage: str) -> str:
+    return BY_NAME[stage].title if stage in BY_NAME else stage
 
 
 def statistics_markdown(frame: pd.DataFrame) -> str:
@@ -210,9 +185,9 @@ def statistics_markdown(frame: pd.DataFrame) -> str:
         if scene != last_scene:
             parts += [f"## Scene `{scene}`", ""]
             last_scene = scene
-        parts += [f"### {STAGE_TITLES.get(stage, stage)} (`{stage}`)", ""]
-        if stage in STAGE_NOTES:
-            parts += [STAGE_NOTES[stage], ""]
+        parts += [f"### {_title(stage)} (`{stage}`)", ""]
+        if stage in BY_NAME:
+            parts += [BY_NAME[stage].note, ""]
         parts += [_markdown(table), ""]
     return "\n".join(parts)
 
@@ -233,8 +208,8 @@ def statistics_html(frame: pd.DataFrame, provenance: str = "") -> str:
         head = "".join(f"<th>{html.escape(str(c))}</th>" for c in ["Statistic", *table.columns])
         body = "".join("<tr>" + "".join(f"<td>{html.escape(v)}</td>" for v in [label, *values]) + "</tr>"
                        for label, values in zip(table.index, table.to_numpy().tolist()))
-        caption = html.escape(f"{STAGE_TITLES.get(stage, stage)} ({stage})")
-        note = f"<p class='note'>{html.escape(STAGE_NOTES[stage])}</p>" if stage in STAGE_NOTES else ""
+        caption = html.escape(f"{_title(stage)} ({stage})")
+        note = f"<p class='note'>{html.escape(BY_NAME[stage].note)}</p>" if stage in BY_NAME else ""
         parts.append(f"{note}<table><caption>{caption}</caption><tr>{head}</tr>{body}</table>")
     parts += [provenance, "</body></html>"]
     return "\n".join(parts)

@@ -6,8 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-# The corrected models the validate stage writes, in report order.
-VALIDATED_STAGES = ("consistent", "static", "unoccluded", "validated")
+from semval.stages import CORRECTED_STAGES
 
 
 @dataclass(frozen=True)
@@ -38,7 +37,7 @@ class ValidationOutputs:
         run_dir = Path(run_dir)
         return cls(
             observations=run_dir / "observations.parquet", csv=run_dir / "labelled_points.csv",
-            **{stage: run_dir / stage for stage in VALIDATED_STAGES},
+            **{stage: run_dir / stage for stage in CORRECTED_STAGES},
             surfaces=run_dir / "surfaces.ply", ply_occluded=run_dir / "points_occluded.ply",
             reprojection_images=run_dir / "reprojection_images.parquet",
             reprojection_points=run_dir / "reprojection_points.parquet",

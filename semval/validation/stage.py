@@ -22,6 +22,7 @@ from semval.io import atomic_directory, write_table
 from semval.semantics.config import SegmentationConfig
 from semval.semantics.outputs import label_loader
 from semval.sfm.mapping import load_model, read_run_result
+from semval.stages import CORRECTED_STAGES
 from semval.statistics import rows_to_frame, statistics_row
 from semval.validation.observations import (
     OBSERVATION_COLUMNS,
@@ -36,7 +37,7 @@ from semval.validation.occlusion import (
     median_distance,
     write_flagged_ply,
 )
-from semval.validation.outputs import VALIDATED_STAGES, ValidationOutputs
+from semval.validation.outputs import ValidationOutputs
 from semval.validation.ply import write_labelled_ply
 from semval.validation.points import triangulation_angles
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check
@@ -105,7 +106,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
         empty = pd.DataFrame(columns=list(OBSERVATION_COLUMNS))
         write_observations(empty, outputs.observations)
         write_labelled_points_csv(empty, outputs.csv)
-        for stage in VALIDATED_STAGES:
+        for stage in CORRECTED_STAGES:
             with atomic_directory(outputs.model(stage)):
                 pass
         for path in (outputs.ply_raw, outputs.ply_validated, outputs.ply_occluded, outputs.surfaces):
@@ -113,7 +114,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
         for path in (outputs.reprojection_images, outputs.reprojection_points):
             write_table(pd.DataFrame(), path)
         rows = [statistics_row(None, stage=s, status="failed", reason=result.reason, **fields)
-                for s in (*VALIDATED_STAGES, "reprojection")]
+                for s in (*CORRECTED_STAGES, "reprojection")]
         frame = rows_to_frame(rows)
         write_table(frame, outputs.rows)
         return frame
