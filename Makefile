@@ -6,13 +6,13 @@ STAMP  := $(VENV)/.installed
 CORES  ?= $(shell nproc)
 CONFIG ?= config/config.yaml
 
-.PHONY: demo test lint venv system-deps bench clean-results readme-figure
+.PHONY: demo test lint docs venv system-deps bench clean-results readme-figure
 
 demo: system-deps $(STAMP)
 	$(BIN)/snakemake --cores $(CORES) --configfile $(CONFIG)
 	@$(BIN)/semval summary --results results
 
-test: system-deps $(STAMP) lint
+test: system-deps $(STAMP) lint docs
 	$(BIN)/python -m pytest
 
 # ruff (config in pyproject.toml) and Snakemake's linter, both clean; `make test` runs them.
@@ -21,6 +21,10 @@ lint: $(STAMP)
 	$(BIN)/snakemake --lint --configfile $(CONFIG) > .lint.log 2>&1 || { cat .lint.log; exit 1; }
 	@if grep -q "Lints for" .lint.log; then cat .lint.log; exit 1; fi
 	@rm -f .lint.log
+
+# The documentation site (mkdocs.yml) into .site/, strict: a broken link or anchor fails.
+docs: $(STAMP)
+	$(BIN)/mkdocs build --quiet
 
 venv: $(STAMP)
 

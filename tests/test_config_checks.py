@@ -271,7 +271,7 @@ def test_a_cut_model_whose_sha256_matches_is_one_line_naming_it(tmp_path):
     path, sha256 = _cut_model(tmp_path)
     verify_model(path, sha256)  # the configured checksum is the cut file's
     with pytest.raises(SegmentationError, match=rf"^model {re.escape(str(path))}: onnxruntime cannot load the file "
-                                                r"\(.*\); download or convert it again \(README, Segmentation\)"):
+                                                r"\(.*\); download or convert it again \(docs/method.md, Segmentation\)"):
         open_session(path, ort.SessionOptions(), ["CPUExecutionProvider"])
 
 

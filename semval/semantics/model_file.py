@@ -64,4 +64,4 @@ def open_session(path: Path, options: ort.SessionOptions, providers: list[str]) 
         reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
         raise SegmentationError(
             f"model {path}: onnxruntime cannot load the file ({reason}); download or convert it again "
-            "(README, Segmentation) and fix segmentation.model.sha256 if you set it") from None
+            "(docs/method.md, Segmentation) and fix segmentation.model.sha256 if you set it") from None

@@ -303,7 +303,7 @@ def _match_in_blocks(database: Path, output: Path, pairs: list[tuple[str, str]],
     copied into ``database`` by pair id. A pair's matches and seeded verification depend on
     that pair alone (measured: identical pair for pair for any cut), so the database is the
     same for any thread count. COLMAP's matcher threads sharing one process did not give
-    that: now and then a pair got other raw matches (README, Reproducibility); unseeded
+    that: now and then a pair got other raw matches (docs/guide.md, Checking a rerun); unseeded
     RANSAC gave other inlier counts (3592-3616 on the tiny test scene).
     """
     if not pairs:

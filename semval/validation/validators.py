@@ -5,7 +5,7 @@ row, True = drop). ``active`` marks the observations still in the model, so vali
 can run one after another on the same table without copying it (see
 :func:`apply_in_sequence`); inactive rows never vote and are never marked.
 
-Voting rules shared by the validators (documented in the README and tested):
+Voting rules shared by the validators (documented in docs/method.md and tested):
 
 * **Evidence** (:class:`LabelEvidence`): an observation's label votes only when it is
   labelled and its keypoint is not within ``min_boundary_distance`` of another class group

@@ -62,7 +62,7 @@ properties:
       mapper's further seeds. Measured on CamVid
       0016E5 (every 4th frame: a 26-frame street walk, sequential matching), COLMAP's default
       initialisation registered 2 and 0 images (seeds 0 and 1: "no good initial image pair");
-      with the relaxed values below, 26 of 26 (README, What the workflow does)
+      with the relaxed values below, 26 of 26 (docs/guide.md, Configuration)
     type: object
     additionalProperties: false
     default: {}
@@ -144,7 +144,7 @@ properties:
           farther than this from the point, as a fraction of the run's median camera-to-point
           distance (surfaces fitted to a sparse cloud have a thickness); the reprojection check
           uses the same rule to decide which images can see a point. The seed's 0.02
-          removed 13-30% of the points of correct real runs (Strecha); see README, Validation
+          removed 13-30% of the points of correct real runs (Strecha); see docs/method.md, Validation
         type: number
         exclusiveMinimum: 0
         maximum: 0.5
@@ -181,7 +181,7 @@ properties:
           flag a point as occluded only when at least this share of its observations are;
           null (the seed's rule) flags a point with any occluded observation. With the 0.05
           tolerance (cells 0.05, no carving), 0.5 removed 1-8% of the points of correct real
-          runs (Strecha) instead of 13-30%; see README, Validation
+          runs (Strecha) instead of 13-30%; see docs/method.md, Validation
         type: [number, "null"]
         minimum: 0
         maximum: 1
@@ -192,7 +192,7 @@ properties:
           as surface (observations of points on it) at least this many times per observation
           ray that crossed it to a point behind; a cell crossed ten times more often than seen
           is a recess, doorway or gap the cameras looked through. null: no carving (the planes
-          as fitted). Measured with bench/bench_precision.py (README, Validation)
+          as fitted). Measured with bench/bench_precision.py (docs/method.md, Validation)
         type: [number, "null"]
         minimum: 0
         default: 0.1
@@ -202,7 +202,7 @@ properties:
           check) only when its keypoint is at least this far from a pixel of another class
           group, as a fraction of the image's longer side (about 16 px at 1,600 px):
           segmentation is least reliable at class edges, where keypoints lie. 0: every label
-          votes; see README, Validation
+          votes; see docs/method.md, Validation
         type: number
         minimum: 0
         maximum: 0.5
@@ -213,7 +213,7 @@ properties:
           widest angle between two of its observation rays is at least this (degrees) is at a
           finite depth, so its sky label is a segmentation error (roof lines, chimneys,
           finials) and it is kept. COLMAP's mapper itself keeps no point under 1.5 degrees.
-          null: the seed's rule, every sky point is removed; README, Validation
+          null: the seed's rule, every sky point is removed; docs/method.md, Validation
         type: [number, "null"]
         minimum: 0
         default: 2.0
@@ -223,7 +223,7 @@ properties:
           camera-to-point distance; larger cells span recesses and gaps the cameras saw through
           (0.05 with carving removed 0.5-2.5% of the Strecha examples' good points, 0.025 at most
           0.18%) but close more holes in sparse walls (fold recall on the square 0.25-0.32
-          instead of 0.22-0.27); README, Validation
+          instead of 0.22-0.27); docs/method.md, Validation
         type: number
         exclusiveMinimum: 0
         maximum: 1
@@ -581,7 +581,7 @@ properties:
           matching processes of the `features` job, each matching a contiguous block of
           COLMAP's pair list on one thread (extraction runs in `extract_features` jobs of one
           thread each; see features.chunk_size). The database is the same match for match for
-          any count (README, Reproducibility); 2 matched 1.08-1.35x faster than 1 here, as
+          any count (docs/guide.md, Checking a rerun); 2 matched 1.08-1.35x faster than 1 here, as
           one process already verifies beside its matching
         type: integer
         minimum: 1
