@@ -16,6 +16,7 @@ from pathlib import Path
 import pandas as pd
 
 from semval.meshing import MESHERS
+from semval.runs import base_run, is_repaired
 
 SHOWN = ["fscore", "precision", "recall", "accuracy", "completeness", "free_space_share", "area"]
 
@@ -29,9 +30,9 @@ def repair_gains(scores: pd.DataFrame) -> pd.DataFrame:
     """Per repaired run and mesher: its validated mesh's F-score against its raw run's raw mesh."""
     rows = []
     for (scene, run), group in scores.groupby(["scene", "run"]):
-        if not run.endswith("-repaired"):
+        if not is_repaired(run):
             continue
-        base = scores[(scores.scene == scene) & (scores.run == run.removesuffix("-repaired")) & (scores.stage == "raw")]
+        base = scores[(scores.scene == scene) & (scores.run == base_run(run)) & (scores.stage == "raw")]
         for mesher in MESHERS:
             repaired = group[(group.stage == "validated") & (group.mesher == mesher)].fscore
             raw = base[base.mesher == mesher].fscore

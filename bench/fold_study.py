@@ -29,6 +29,7 @@ from semval.registration.order import CaptureOrder, capture_order_stage  # noqa:
 from semval.registration.refine import RepairOptions  # noqa: E402
 from semval.registration.repair import repair_stage  # noqa: E402
 from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict  # noqa: E402
+from semval.runs import repaired_run  # noqa: E402
 from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
 from semval.sfm.mapping import MappingOptions, load_model, reconstruct, write_run_result  # noqa: E402
 from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
@@ -64,7 +65,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     verdict_seconds = time.perf_counter() - start
     files = [run / "registration.parquet", run / "pairs.parquet", run / "registration.json"]
     write_verdict(verdict, *files)
-    repaired = run.with_name(run.name + "-repaired")
+    repaired = run.with_name(repaired_run(run.name))
     start = time.perf_counter()
     result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
                           repaired / "reconstruction.json", repaired / "repair.parquet", repaired / "database.db",

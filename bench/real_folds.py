@@ -37,6 +37,7 @@ from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
 from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
+from semval.runs import repaired_run, run_id
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.ingest import ingest_folder
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
@@ -137,7 +138,7 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     seconds = time.perf_counter() - started
     files = [run / "registration.parquet", run / "registration_pairs.parquet", run / "registration.json"]
     write_verdict(verdict, *files)
-    repaired = base / f"{mapper}-seed{seed}-repaired"
+    repaired = base / repaired_run(run_id(mapper, seed))
     shutil.rmtree(repaired, ignore_errors=True)
     outcome = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
                            repaired / "reconstruction.json", repaired / "repair.parquet",

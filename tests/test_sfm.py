@@ -6,8 +6,9 @@ import pytest
 from conftest import TINY_SYNTHETIC
 
 from semval.evaluation.cameras import camera_errors
+from semval.runs import run_id
 from semval.sfm.features import FeatureOptions, build_database
-from semval.sfm.mapping import load_model, reconstruct, run_id
+from semval.sfm.mapping import load_model, reconstruct
 from semval.statistics import statistics_row
 
 pytestmark = pytest.mark.slow

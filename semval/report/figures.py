@@ -35,6 +35,7 @@ from matplotlib.colors import LogNorm  # noqa: E402
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for  # noqa: E402
 from semval.evaluation.cameras import Alignment  # noqa: E402
+from semval.runs import run_sort_key  # noqa: E402
 from semval.sfm.database import verified_pair_counts  # noqa: E402
 from semval.validation.points import effective_drop, first_rows, flagged_points, label_votes, point_codes  # noqa: E402
 
@@ -396,7 +397,7 @@ def funnel_figure(counts: dict[str, pd.DataFrame], stages: dict[str, str], title
     (``counts``: run -> :func:`point_label_counts`; ``stages``: stage -> panel title)."""
     from matplotlib.patches import Patch
 
-    runs = sorted(counts, key=lambda r: (r.removesuffix("-repaired"), r.endswith("-repaired")))
+    runs = sorted(counts, key=run_sort_key)
     merged = pd.concat([c.assign(run=run) for run, c in counts.items()], ignore_index=True) if counts else \
         pd.DataFrame(columns=["run", "label_id", "label", "points"])
     labels = merged[["label_id", "label"]].drop_duplicates().sort_values("label_id")
@@ -430,7 +431,7 @@ def point_label_figure(counts: dict[str, pd.DataFrame], title: str = "") -> plt.
     part validation removes hatched."""
     from matplotlib.patches import Patch
 
-    runs = sorted(counts, key=lambda r: (r.removesuffix("-repaired"), r.endswith("-repaired")))
+    runs = sorted(counts, key=run_sort_key)
     merged = pd.concat([c.assign(run=run) for run, c in counts.items()], ignore_index=True) if counts else \
         pd.DataFrame(columns=["run", "label_id", "label", "points", "validated"])
     labels = merged[["label_id", "label"]].drop_duplicates().sort_values("label_id")

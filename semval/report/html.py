@@ -30,6 +30,7 @@ import pandas as pd
 from semval import logger
 from semval.io import write_text
 from semval.report.tables import format_number
+from semval.runs import gated_twin, run_sort_key
 from semval.stages import FUNNEL_LABELS
 
 SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "surfaces", "variability",
@@ -96,7 +97,7 @@ def _read(path: Path) -> pd.DataFrame | None:
 
 def run_order(runs) -> list[str]:
     """Runs sorted by name with every repaired run right after its base run."""
-    return sorted(runs, key=lambda r: (r.removesuffix("-repaired"), r.endswith("-repaired")))
+    return sorted(runs, key=run_sort_key)
 
 
 def scene_runs(results: Path, scene: str, statistics: pd.DataFrame | None) -> list[str]:
@@ -595,8 +596,7 @@ def gating_comparison(statistics: pd.DataFrame) -> pd.DataFrame:
     cols = [c for c in GATING_COMPARISON if c in raw.columns]
     rows = []
     for run in run_order(raw.index[raw.gating == "none"]):
-        base, repaired = run.removesuffix("-repaired"), run.endswith("-repaired")
-        gated = f"{base}-semantic" + ("-repaired" if repaired else "")
+        gated = gated_twin(run)
         rows.append({"run (ungated / gated)": run, **{
             f"{GATING_TITLES[c]}": f"{_format(raw.at[run, c])} / "
                                    f"{_format(raw.at[gated, c]) if gated in raw.index else '-'}" for c in cols}})

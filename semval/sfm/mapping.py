@@ -76,11 +76,6 @@ class MappingOptions:
                 f"init_max_forward_motion {self.retry_init_max_forward_motion:g}")
 
 
-def run_id(mapper: str, seed: int, gating: str | None = None) -> str:
-    """The run id of the config's ``runs`` grid, e.g. ``incremental-seed0``."""
-    return f"{mapper}-seed{seed}" + (f"-{gating}" if gating and gating != "none" else "")
-
-
 def incremental_options(seed: int, threads: int, relaxed: MappingOptions | None = None
                          ) -> pycolmap.IncrementalPipelineOptions:
     opts = pycolmap.IncrementalPipelineOptions()

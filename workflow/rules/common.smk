@@ -17,22 +17,14 @@ from semval.registration.order import OrderOptions
 from semval.semantics.config import LABEL_SPACE_KEYS, LABELLING_KEYS
 from semval.sfm.features import EXTRACTION_KEYS, features_keys
 from semval.sfm.ingest import image_count_hint, source_keys
-from semval.sfm.mapping import MAPPER_KEYS, run_id
+from semval.runs import runs_grid
+from semval.sfm.mapping import MAPPER_KEYS
 
 SCENES = sorted(config["scenes"])
-# The mapped runs ({mapper}-seed{N}[-semantic]) and, with runs.repair, each one's repaired
-# variant {run}-repaired (the repair rule, not reconstruct, makes its model).
-MAPPED_RUNS = {
-    run_id(mapper, seed, gating): {"mapper": mapper, "seed": seed, "gating": gating, "repaired_from": None}
-    for mapper in config["runs"]["mappers"]
-    for seed in config["runs"]["seeds"]
-    for gating in config["runs"]["gating"]
-}
-RUNS = {
-    **MAPPED_RUNS,
-    **({f"{run}-repaired": {**spec, "repaired_from": run} for run, spec in MAPPED_RUNS.items()}
-       if config["runs"]["repair"] else {}),
-}
+# The config's runs by id (semval.runs: {mapper}-seed{N}[-semantic], and with runs.repair
+# each one's {run}-repaired, which the repair rule, not reconstruct, makes) and the mapped ones.
+RUNS = runs_grid(config["runs"])
+MAPPED_RUNS = {run: spec for run, spec in RUNS.items() if spec["repaired_from"] is None}
 
 # Every rule runs one stage as `semval STAGE` (semval/cli.py). With --sdm conda the rules
 # run in envs/semval.yaml, whose PATH has it first; otherwise it is the entry point beside
