@@ -148,7 +148,7 @@ def test_report_renders_every_section(tmp_path, monkeypatch):
     # the long statistics tables are in statistics.html, not on the front page
     assert "Reconstruction Statistics for Raw Sparse Models" not in page and "statistics.html" in page
     assert "validated</code>) = consistency, motion removal and occlusion applied in sequence" in page
-    assert "labels imported from masks" in page and "id='provenance'" in page
+    assert "labels imported from masks" in page and page.count("id='provenance'") == page.count("<h2>Provenance</h2>") == 1
     # Every section has content except gating, which these inputs do not run.
     assert page.count("class='note'") == 1 and "no gated runs" in page
     images = re.findall(r"src='data:image/png;base64,([^']+)'", page)

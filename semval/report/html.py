@@ -640,7 +640,7 @@ def build_report(results: Path, output: Path, figures: Path, statistics: Path, s
             f"<style>{STYLE}</style></head><body><h1>semval report</h1>"
             f"<nav>scenes: {index} | <a href='statistics.html'>full statistics tables</a> | "
             "<a href='#provenance'>provenance</a></nav>\n"
-            + "\n".join(body) + f"<section id='provenance'><h2>Provenance</h2>{provenance_html(record)}</section>"
+            + "\n".join(body) + provenance_html(record)
             + "</body></html>")
     Path(figures).mkdir(parents=True, exist_ok=True)
     write_text(Path(output), page)
