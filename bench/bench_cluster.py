@@ -28,8 +28,7 @@ import time
 from collections import Counter, defaultdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_workflow import write_scale_config  # noqa: E402  (one generator for both benchmarks)
+from bench_workflow import write_scale_config  # (one generator for both benchmarks)
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]

@@ -33,14 +33,12 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import cv2
+import numpy as np
+import pycolmap
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-import pycolmap  # noqa: E402
-
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID  # noqa: E402
-from semval.sfm import gating  # noqa: E402
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID
+from semval.sfm import gating
 
 TARGET = 5e6  # matches per second, the filtering itself
 WIDTH, HEIGHT, CELL = 640, 480, 16

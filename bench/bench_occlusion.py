@@ -31,26 +31,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from collections.abc import Collection
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
+import open3d as o3d
+import pandas as pd
+import pycolmap
 
-import numpy as np  # noqa: E402
-import open3d as o3d  # noqa: E402
-import pandas as pd  # noqa: E402
-import pycolmap  # noqa: E402
-
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
-from semval.evaluation.cameras import align_to, camera_poses, scene_extent  # noqa: E402
-from semval.evaluation.options import EvaluationOptions  # noqa: E402
-from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes  # noqa: E402
-from semval.semantics.outputs import label_loader  # noqa: E402
-from semval.synthetic.render import _rays, camera_intrinsics, camera_path  # noqa: E402
-from semval.synthetic.scene import SyntheticOptions, build_scene  # noqa: E402
-from semval.validation.observations import build_observations  # noqa: E402
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE
+from semval.evaluation.cameras import align_to, camera_poses, scene_extent
+from semval.evaluation.options import EvaluationOptions
+from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes
+from semval.semantics.outputs import label_loader
+from semval.synthetic.render import _rays, camera_intrinsics, camera_path
+from semval.synthetic.scene import SyntheticOptions, build_scene
+from semval.validation.observations import build_observations
 from semval.validation.occlusion import (
     CameraCentres,
     OcclusionCheck,
@@ -58,8 +55,8 @@ from semval.validation.occlusion import (
     median_distance,
     occluded_observations,
 )
-from semval.validation.reprojection import reprojection_check  # noqa: E402
-from semval.validation.stage import ValidationOptions  # noqa: E402
+from semval.validation.reprojection import reprojection_check
+from semval.validation.stage import ValidationOptions
 from semval.validation.surfaces import (
     MeshOptions,
     build_surfaces,
@@ -68,7 +65,7 @@ from semval.validation.surfaces import (
     mesh_surface,
     surface_precision,
 )
-from semval.validation.validators import group_label_ids  # noqa: E402
+from semval.validation.validators import group_label_ids
 
 ROOT = Path(__file__).resolve().parents[1]
 OPAQUE = group_label_ids(CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, "opaque")

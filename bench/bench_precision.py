@@ -23,26 +23,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import cv2  # (before pycolmap: see semval/__init__.py)
+import numpy as np
+import pandas as pd
+import yaml
 
-import cv2  # noqa: E402  (before pycolmap: see README, Known hazards)
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-import yaml  # noqa: E402
-
-from semval.classes import UNLABELLED_ID  # noqa: E402
-from semval.evaluation.ground_truth import load_ground_truth  # noqa: E402
-from semval.evaluation.options import EvaluationOptions  # noqa: E402
-from semval.evaluation.scoring import run_image_sizes, score_observations  # noqa: E402
-from semval.semantics.config import scene_segmentation  # noqa: E402
-from semval.sfm.mapping import load_model  # noqa: E402
-from semval.stages import VALIDATORS  # noqa: E402
-from semval.validation.points import effective_drop, point_codes  # noqa: E402
-from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run  # noqa: E402
+from semval.classes import UNLABELLED_ID
+from semval.evaluation.ground_truth import load_ground_truth
+from semval.evaluation.options import EvaluationOptions
+from semval.evaluation.scoring import run_image_sizes, score_observations
+from semval.semantics.config import scene_segmentation
+from semval.sfm.mapping import load_model
+from semval.stages import VALIDATORS
+from semval.validation.points import effective_drop, point_codes
+from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -33,27 +33,24 @@ import functools
 import json
 import math
 import os
-import sys
 import tempfile
 import time
 from collections import defaultdict
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import cv2
+import numpy as np
+import open3d as o3d
+import pandas as pd
+import pycolmap
+from synthetic_model import model_from_observations
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-import open3d as o3d  # noqa: E402
-import pandas as pd  # noqa: E402
-import pycolmap  # noqa: E402
-from synthetic_model import model_from_observations  # noqa: E402
-
-import semval.validation.stage as stage  # noqa: E402
-from semval.classes import CITYSCAPES_ID, UNLABELLED_ID  # noqa: E402
-from semval.validation.occlusion import CameraCentres, median_distance  # noqa: E402
-from semval.validation.points import reliable_votes  # noqa: E402
-from semval.validation.reprojection import PointNeighbourhoods, reprojection_check  # noqa: E402
-from semval.validation.surfaces import majority_points  # noqa: E402
+import semval.validation.stage as stage
+from semval.classes import CITYSCAPES_ID, UNLABELLED_ID
+from semval.validation.occlusion import CameraCentres, median_distance
+from semval.validation.points import reliable_votes
+from semval.validation.reprojection import PointNeighbourhoods, reprojection_check
+from semval.validation.surfaces import majority_points
 
 ROOT = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT, FOCAL = 640, 480, 500.0

@@ -18,16 +18,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
+
+from semval.semantics.config import SegmentationConfig
+from semval.semantics.inference import resize_image
+from semval.semantics.stage import LabelSource, label_source, read_image_rgb, segment_images
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-
-from semval.semantics.config import SegmentationConfig  # noqa: E402
-from semval.semantics.inference import resize_image  # noqa: E402
-from semval.semantics.stage import LabelSource, label_source, read_image_rgb, segment_images  # noqa: E402
-
 CAMVID = ROOT.parent / "shared" / "data" / "camvid-0016E5"
 CAMVID_CLASSES = ("Sky", "Building", "Pole", "Road", "Pavement", "Tree", "SignSymbol", "Fence",
                   "Car", "Pedestrian", "Bicyclist")

@@ -22,40 +22,37 @@ import json
 import os
 import platform
 import shutil
-import sys
 import tempfile
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import cv2
+import numpy as np
+import pycolmap
+from synthetic_model import model_from_observations
 
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
-import pycolmap  # noqa: E402
-from synthetic_model import model_from_observations  # noqa: E402
-
-from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE  # noqa: E402
-from semval.io import write_table  # noqa: E402
-from semval.semantics.outputs import label_loader  # noqa: E402
-from semval.statistics import rows_to_frame, statistics_row  # noqa: E402
+from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE
+from semval.io import write_table
+from semval.semantics.outputs import label_loader
+from semval.statistics import rows_to_frame, statistics_row
 from semval.validation.observations import (
     build_observations,
     read_model_observations,
     write_labelled_points_csv,
     write_observations,
 )
-from semval.validation.occlusion import CameraCentres  # noqa: E402
-from semval.validation.ply import write_labelled_ply  # noqa: E402
-from semval.validation.stage import ValidationOptions, sky_ids  # noqa: E402
+from semval.validation.occlusion import CameraCentres
+from semval.validation.ply import write_labelled_ply
+from semval.validation.stage import ValidationOptions, sky_ids
 from semval.validation.validators import (
     group_label_ids,
     motion_removal,
     semantic_consistency,
     violation_points,
-)  # noqa: E402
-from semval.validation.writer import apply_drop, stage_masks, validation_steps, write_model  # noqa: E402
+)
+from semval.validation.writer import apply_drop, stage_masks, validation_steps, write_model
 
 WIDTH, HEIGHT, CELL = 640, 480, 16  # label maps are 40 x 30 cells of one label each
 # Label frequencies of an urban facade scene (the rest spread evenly over the other classes).

@@ -13,27 +13,24 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import pycolmap
 
-import pycolmap  # noqa: E402
-
-from semval.evaluation.cameras import camera_errors  # noqa: E402
-from semval.evaluation.options import EvaluationOptions  # noqa: E402
-from semval.registration.order import CaptureOrder, capture_order_stage  # noqa: E402
-from semval.registration.refine import RepairOptions  # noqa: E402
-from semval.registration.repair import repair_stage  # noqa: E402
-from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict  # noqa: E402
-from semval.runs import repaired_run  # noqa: E402
-from semval.sfm.features import FeatureOptions, build_database  # noqa: E402
-from semval.sfm.mapping import MappingOptions, load_model, reconstruct, write_run_result  # noqa: E402
-from semval.synthetic.render import camera_prior, image_names, render_scene  # noqa: E402
-from semval.synthetic.scene import SyntheticOptions  # noqa: E402
+from semval.evaluation.cameras import camera_errors
+from semval.evaluation.options import EvaluationOptions
+from semval.registration.order import CaptureOrder, capture_order_stage
+from semval.registration.refine import RepairOptions
+from semval.registration.repair import repair_stage
+from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict
+from semval.runs import repaired_run
+from semval.sfm.features import FeatureOptions, build_database
+from semval.sfm.mapping import MappingOptions, load_model, reconstruct, write_run_result
+from semval.synthetic.render import camera_prior, image_names, render_scene
+from semval.synthetic.scene import SyntheticOptions
 
 THRESHOLD = EvaluationOptions.from_config().threshold_fraction
 REGISTRATION = RegistrationOptions.from_config()
