@@ -218,12 +218,7 @@ def _read_observations(folder: Path) -> BinaryObservations:
         xy.append(np.column_stack([records["x"][observed], records["y"][observed]]))
         point3D.append(records["point3D_id"][observed].astype(np.int64))
     points = _Cursor((folder / "points3D.bin").read_bytes())
-    n_points = points.count(51)
-    point_ids, point_xyz = np.empty(n_points, np.int64), np.empty((n_points, 3), np.float64)
-    for k in range(n_points):
-        point_ids[k], *point_xyz[k] = points.take("Q3d")
-        points.skip(3 + 8)  # rgb, error
-        points.skip(8 * points.count(8))  # track
+    point_ids, point_xyz = _point_positions(points)
     _ended(images)
     _ended(points)
     order = np.argsort(ids, kind="stable")  # ascending image id, as pycolmap lists a read model's images
@@ -236,6 +231,25 @@ def _read_observations(folder: Path) -> BinaryObservations:
         xy=np.concatenate([xy[i] for i in order]) if ids else np.empty((0, 2)),
         point3D_id=np.concatenate([point3D[i] for i in order]) if ids else np.empty(0, np.int64),
         points3D_id=point_ids[by_id], points_xyz=point_xyz[by_id])
+
+
+def _point_positions(points: _Cursor) -> tuple[np.ndarray, np.ndarray]:
+    """Every point record's id and position: one Python step per record finds where the next
+    starts (after its track), then both are gathered from the bytes at those offsets at once."""
+    n_points = points.count(51)
+    track_length = struct.Struct("<Q").unpack_from
+    starts, at = [], points.at
+    for _ in range(n_points):
+        starts.append(at)
+        at += 51 + 8 * track_length(points.data, at + 43)[0]  # id, xyz, rgb, error, then the track
+    points.at = at
+    if at > len(points.data):
+        raise struct.error("a track beyond the end")
+    raw = np.frombuffer(points.data, np.uint8)
+    offsets = np.asarray(starts, dtype=np.int64)[:, None]
+    ids = raw[offsets + np.arange(8)].copy().view("<u8").ravel().astype(np.int64)
+    xyz = raw[offsets + np.arange(8, 32)].copy().view("<f8").reshape(-1, 3)
+    return ids, xyz
 
 
 def _ended(cursor: _Cursor) -> None:

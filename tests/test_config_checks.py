@@ -105,6 +105,20 @@ def test_truncated_binary_model_file_is_one_line_naming_it(tmp_path, name, cut):
         load_ground_truth(model)
 
 
+@pytest.mark.parametrize("name", ["images.bin", "points3D.bin"])
+@pytest.mark.parametrize("cut", ["half", "last byte", "extra byte"])
+def test_the_bulk_observation_reader_gives_up_on_a_file_not_whole(tmp_path, name, cut):
+    """The validate stage reads observations straight from the files; one cut short or too
+    long is not read (None: the stage reads through pycolmap, after the file check names it)."""
+    from semval.model_files import read_binary_observations
+
+    model = _binary_model(tmp_path / "model")
+    assert read_binary_observations(model) is not None
+    data = (model / name).read_bytes()
+    (model / name).write_bytes({"half": data[: len(data) // 2], "last byte": data[:-1], "extra byte": data + b"\0"}[cut])
+    assert read_binary_observations(model) is None
+
+
 def test_a_binary_model_without_its_cameras_names_the_missing_file(tmp_path):
     model = _binary_model(tmp_path / "model")
     (model / "cameras.bin").unlink()
