@@ -50,8 +50,8 @@ from semval.synthetic.scene import SyntheticOptions, build_scene
 from semval.validation.observations import build_observations
 from semval.validation.occlusion import (
     CameraCentres,
-    OcclusionCheck,
     OcclusionOptions,
+    cast_occlusion,
     median_distance,
     occluded_observations,
 )
@@ -191,7 +191,7 @@ def speed_part(args) -> dict:
         surfaces = build_surfaces(obs, OPAQUE, WORKFLOW.planes(), scale=scale)
         best["surfaces"] = min(best["surfaces"], time.perf_counter() - start)
         start = time.perf_counter()
-        check = OcclusionCheck(centres, surfaces, OPAQUE, WORKFLOW.occlusion())  # the workflow's defaults
+        check = cast_occlusion(obs, centres, surfaces, OPAQUE, WORKFLOW.occlusion())  # the workflow's defaults
         drop = check(obs)  # rays (one cast) + point flags
         best["stage"] = min(best["stage"], time.perf_counter() - start)
         start = time.perf_counter()
@@ -251,7 +251,7 @@ def doppelganger_part(args) -> dict:
         start = time.perf_counter()
         surfaces = build_surfaces(obs, OPAQUE, WORKFLOW.planes(), scale=median_distance(obs, centres))
         surface_s = time.perf_counter() - start
-        check = OcclusionCheck(centres, surfaces, OPAQUE, SEED_RULE)
+        check = cast_occlusion(obs, centres, surfaces, OPAQUE, SEED_RULE)
         occ_drop = check(obs)
         repro = reprojection_check(obs, rec, labels, check.scene, check.tolerance, WORKFLOW.reprojection(),
                                    num_classes=len(CITYSCAPES_CLASSES), ignore_ids=DYNAMIC_NOT_SKY)
@@ -351,7 +351,7 @@ def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolma
         for min_fraction in min_fractions:
             options = ValidationOptions.from_config({"occlusion_tolerance_fraction": fraction,
                                                      "occlusion_min_fraction": min_fraction})
-            check = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
+            check = cast_occlusion(obs, centres, surfaces, opaque, options.occlusion())
             flagged = np.bincount(codes[check(obs)], minlength=len(ids)) > 0
             rows.append({"fraction": fraction, "min_fraction": min_fraction, "tolerance": check.tolerance,
                          **precision_recall(flagged[evaluable], erroneous[evaluable])})

@@ -5,13 +5,14 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pandas as pd
+import pytest
 
 from semval.classes import CITYSCAPES_ID
 from semval.validation.occlusion import (
     CameraCentres,
     OccluderScene,
-    OcclusionCheck,
     OcclusionOptions,
+    cast_occlusion,
     flag_points,
     occluded_observations,
     occlusion,
@@ -105,11 +106,13 @@ def test_a_bounded_plane_does_not_occlude_rays_passing_beside_it():
 def test_inactive_observations_neither_vote_nor_get_dropped():
     obs = table([((0, 10, 0), [1, 2, 3])])
     active = np.array([False, True, True])
-    check = OcclusionCheck(CENTRES, WALL, OPAQUE, OPTIONS)
+    check = cast_occlusion(obs, CENTRES, WALL, OPAQUE, OPTIONS)
     assert check(obs).tolist() == [True, True, True]
     assert check(obs, active=active).tolist() == [False, False, False]
-    assert flag_points(obs, check.observe(obs), OPTIONS, active=np.array([True, False, True])).tolist() \
+    assert flag_points(obs, check.occluded, OPTIONS, active=np.array([True, False, True])).tolist() \
         == [True, False, True]
+    with pytest.raises(ValueError, match="cast over 3 observations, not 2"):
+        check(obs.iloc[:2])
 
 
 def test_default_tolerance_scales_with_the_model():
@@ -164,7 +167,7 @@ def test_rays_carve_a_doorway_the_plane_spans_but_not_a_wall():
     assert flagged.tolist() == [5, 6, 7, 8]  # the doorway's points too: good points lost
 
     carving = OcclusionOptions(0.02, 0.5, 0.5, tolerance=0.1)
-    check = OcclusionCheck(centres, facade, OPAQUE, carving)
+    check = cast_occlusion(obs, centres, facade, OPAQUE, carving)
     assert np.unique(point[check(obs)]).tolist() == [8]
     assert check.carved_cells == 1 and check.scene.num_triangles == 2  # what the reprojection check uses
     # support 12 observations against 2 crossing rays: a wall stays a wall up to a ratio of 6

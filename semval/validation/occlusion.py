@@ -246,50 +246,47 @@ def flag_points(obs: pd.DataFrame, occluded: np.ndarray, options: OcclusionOptio
     return active & flagged[codes]
 
 
-class OcclusionCheck:
-    """The occlusion validator: ``check(obs, active=None) -> drop mask`` (semval.validation.validators form).
+@dataclass(frozen=True)
+class OcclusionCast:
+    """The occlusion check's rays cast once over one observation table, and what every later
+    step reads of it: the surfaces left after carving (``scene``: as fitted without carving;
+    the reprojection check's visibility and ``surfaces.ply``), each observation's
+    ``occluded`` flag and the tolerance used. Called as ``cast(obs, active=None) -> drop
+    mask`` it is the occlusion validator (semval.validation.validators form) on that table,
+    so the check as its own stage and inside the ``validated`` sequence costs one cast."""
 
-    Rays are cast once per table (``occluded`` is kept), so running the check as its own
-    stage and again inside the ``validated`` sequence costs one cast. With
-    ``options.min_support`` the fitted surfaces are first carved by the table's own rays
-    (:func:`carve`); ``scene`` is then what is left, the surfaces every later check (the
-    reprojection check's visibility) and ``surfaces.ply`` use.
-    """
-
-    def __init__(self, centres: CameraCentres | pycolmap.Reconstruction, surfaces: Surfaces,
-                 occluder_ids: Collection[int] | None, options: OcclusionOptions):
-        self.centres = as_centres(centres)
-        self.origin = np.median(self.centres.centres, axis=0) if len(self.centres.centres) else None
-        self.fitted = OccluderScene(surfaces, occluder_ids, self.origin)
-        self.scene = self.fitted
-        self.options = options
-        self._table: pd.DataFrame | None = None
-        self.occluded: np.ndarray | None = None
-        self.tolerance: float | None = None
-        self.carved_cells = 0
-
-    def observe(self, obs: pd.DataFrame) -> np.ndarray:
-        """The ``occluded`` column of ``obs`` (carved and cast on first use for this table)."""
-        if self._table is not obs or self.occluded is None or len(self.occluded) != len(obs):
-            if self.options.min_support is not None and self.fitted.num_triangles:
-                self.tolerance = _tolerance(obs, self.centres, self.options)
-                self.scene, self.occluded, self.carved_cells = carve(
-                    obs, self.centres, self.fitted, self.tolerance, self.options.min_support, self.options.max_skips)
-            else:
-                self.scene = self.fitted
-                self.occluded, self.tolerance = occluded_observations(obs, self.centres, self.scene, self.options)
-            self._table = obs
-        return self.occluded
+    scene: OccluderScene
+    occluded: np.ndarray
+    tolerance: float
+    carved_cells: int
+    options: OcclusionOptions
 
     def __call__(self, obs: pd.DataFrame, active: np.ndarray | None = None) -> np.ndarray:
-        return flag_points(obs, self.observe(obs), self.options, active)
+        if len(obs) != len(self.occluded):
+            raise ValueError(f"the occlusion rays were cast over {len(self.occluded)} observations, not {len(obs)}")
+        return flag_points(obs, self.occluded, self.options, active)
+
+
+def cast_occlusion(obs: pd.DataFrame, centres: CameraCentres | pycolmap.Reconstruction, surfaces: Surfaces,
+                   occluder_ids: Collection[int] | None, options: OcclusionOptions) -> OcclusionCast:
+    """Every observation ray of ``obs`` against the opaque ``surfaces``, first carved by those
+    rays when ``options.min_support`` is set (:func:`carve`)."""
+    centres = as_centres(centres)
+    origin = np.median(centres.centres, axis=0) if len(centres.centres) else None
+    fitted = OccluderScene(surfaces, occluder_ids, origin)
+    if options.min_support is not None and fitted.num_triangles:
+        tolerance = _tolerance(obs, centres, options)
+        scene, occluded, carved = carve(obs, centres, fitted, tolerance, options.min_support, options.max_skips)
+        return OcclusionCast(scene, occluded, tolerance, carved, options)
+    occluded, tolerance = occluded_observations(obs, centres, fitted, options)
+    return OcclusionCast(fitted, occluded, tolerance, 0, options)
 
 
 def occlusion(obs: pd.DataFrame, centres: CameraCentres | pycolmap.Reconstruction, surfaces: Surfaces,
               occluder_ids: Collection[int] | None, options: OcclusionOptions,
               active: np.ndarray | None = None) -> np.ndarray:
     """One-shot validator: drop mask of the observations of occlusion-flagged points."""
-    return OcclusionCheck(centres, surfaces, occluder_ids, options)(obs, active)
+    return cast_occlusion(obs, centres, surfaces, occluder_ids, options)(obs, active)
 
 
 def write_flagged_ply(obs: pd.DataFrame, drop: np.ndarray, path: Path,

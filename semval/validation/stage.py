@@ -32,8 +32,8 @@ from semval.validation.observations import (
 )
 from semval.validation.occlusion import (
     CameraCentres,
-    OcclusionCheck,
     OcclusionOptions,
+    cast_occlusion,
     median_distance,
     write_flagged_ply,
 )
@@ -133,7 +133,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
 
     centres = CameraCentres.from_reconstruction(rec)
     surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
-    occlusion = OcclusionCheck(centres, surfaces, opaque, options.occlusion())
+    occlusion = cast_occlusion(obs, centres, surfaces, opaque, options.occlusion())
     steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, sky)),
              "unoccluded": occlusion}
     masks = stage_masks(obs, steps)
@@ -141,7 +141,7 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
     rows, _ = write_stage_models(rec, obs, {stage: outputs.model(stage) for stage in masks}, masks, **fields)
     for row in rows:
         row.update(outside_image=table.outside_image, unknown_label=table.unknown_label)
-    obs["occluded"] = occlusion.observe(obs)
+    obs["occluded"] = occlusion.occluded
     write_flagged_ply(obs, masks["unoccluded"], outputs.ply_occluded)
 
     # People and cars hide what is behind them, so they are no evidence of a conflict.
