@@ -47,14 +47,9 @@ from semval.evaluation.scoring import gt_point_errors, precision_recall, run_ima
 from semval.semantics.outputs import label_loader
 from semval.synthetic.render import _rays, camera_intrinsics, camera_path
 from semval.synthetic.scene import SyntheticOptions, build_scene
+from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import build_observations
-from semval.validation.occlusion import (
-    CameraCentres,
-    OcclusionOptions,
-    cast_occlusion,
-    median_distance,
-    occluded_observations,
-)
+from semval.validation.occlusion import OcclusionOptions, cast_occlusion, occluded_observations
 from semval.validation.reprojection import reprojection_check
 from semval.validation.stage import ValidationOptions
 from semval.validation.surfaces import (

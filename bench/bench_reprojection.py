@@ -47,7 +47,7 @@ from synthetic_model import model_from_observations
 
 import semval.validation.stage as stage
 from semval.classes import CITYSCAPES_ID, UNLABELLED_ID
-from semval.validation.occlusion import CameraCentres, median_distance
+from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.points import reliable_votes
 from semval.validation.reprojection import PointNeighbourhoods, reprojection_check
 from semval.validation.surfaces import majority_points

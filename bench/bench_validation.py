@@ -37,13 +37,13 @@ from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID,
 from semval.io import write_table
 from semval.semantics.outputs import label_loader
 from semval.statistics import rows_to_frame, statistics_row
+from semval.validation.cameras import CameraCentres
 from semval.validation.observations import (
     build_observations,
     read_model_observations,
     write_labelled_points_csv,
     write_observations,
 )
-from semval.validation.occlusion import CameraCentres
 from semval.validation.ply import write_labelled_ply
 from semval.validation.stage import ValidationOptions, sky_ids
 from semval.validation.validators import (

@@ -8,16 +8,16 @@ import pandas as pd
 import pytest
 
 from semval.classes import CITYSCAPES_ID
+from semval.validation.cameras import CameraCentres
 from semval.validation.occlusion import (
-    CameraCentres,
     OccluderScene,
     OcclusionOptions,
     cast_occlusion,
     flag_points,
     occluded_observations,
     occlusion,
-    write_flagged_ply,
 )
+from semval.validation.ply import write_flagged_ply
 from semval.validation.surfaces import Surfaces, rectangle
 from tests.hand_models import hand_model
 

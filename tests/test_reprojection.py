@@ -13,8 +13,9 @@ import pycolmap
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, group_partition
 from semval.validation import stage
+from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import build_observations
-from semval.validation.occlusion import CameraCentres, OccluderScene, median_distance
+from semval.validation.occlusion import OccluderScene
 from semval.validation.reprojection import PointNeighbourhoods, ReprojectionOptions, reprojection_check, robust_z
 from semval.validation.surfaces import majority_points, rectangle
 from semval.validation.validators import LabelEvidence

@@ -86,7 +86,7 @@ def test_reprojection_uses_the_occlusion_tolerance(tmp_path, monkeypatch):
     """One config key, validation.occlusion_tolerance_fraction, sets what both checks count as
     occluded: the reprojection check gets the occlusion check's tolerance in model units."""
     import semval.validation.stage as stage
-    from semval.validation.occlusion import CameraCentres, median_distance
+    from semval.validation.cameras import CameraCentres, median_distance
 
     labels = tmp_path / "labels"
     labels.mkdir()

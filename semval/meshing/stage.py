@@ -24,7 +24,7 @@ from semval.meshing import FUSED_STAGE, MESH_STAGES, mesh_file_names
 from semval.meshing.delaunay import carved_surface
 from semval.meshing.poisson import median_spacing, oriented_cloud, poisson_surface
 from semval.meshing.scoring import free_space_share, gt_scores, seen_surface, triangle_areas
-from semval.validation.occlusion import CameraCentres
+from semval.validation.cameras import CameraCentres
 from semval.validation.ply import write_ply
 from semval.validation.points import effective_drop, point_codes
 from semval.validation.surfaces import single_threaded_open3d

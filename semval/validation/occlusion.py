@@ -32,15 +32,14 @@ from __future__ import annotations
 
 from collections.abc import Collection
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 import pandas as pd
 import pycolmap
 
-from semval.validation.ply import write_ply
-from semval.validation.points import first_rows, flagged_points, point_codes
+from semval.validation.cameras import CameraCentres, as_centres, median_distance
+from semval.validation.points import first_rows, point_codes
 from semval.validation.surfaces import Surfaces
 
 
@@ -53,41 +52,6 @@ class OcclusionOptions:
     min_support: float | None  # a cell occludes when seen as surface this often per crossing ray; None: never carve
     tolerance: float | None = None  # model units, overriding tolerance_fraction (hand-built scenes)
     max_skips: int = 2  # own-surface hits skipped per ray: a fixed part of the rule, not a setting
-
-
-@dataclass(frozen=True)
-class CameraCentres:
-    """Projection centre of every registered image, by image id."""
-
-    image_ids: np.ndarray  # (images,) int64
-    centres: np.ndarray  # (images, 3) float64
-
-    @classmethod
-    def from_reconstruction(cls, rec: pycolmap.Reconstruction) -> CameraCentres:
-        ids = list(rec.reg_image_ids())
-        centres = [rec.image(i).projection_center() for i in ids]
-        return cls(np.asarray(ids, dtype=np.int64), np.asarray(centres, dtype=np.float64).reshape(-1, 3))
-
-    def lookup(self, image_id: np.ndarray) -> np.ndarray:
-        """(N, 3) centre of each image id; an unknown id is an error (table from another model)."""
-        image_id = np.asarray(image_id, dtype=np.int64)
-        if len(self.image_ids) and self.image_ids.min() >= 0 and self.image_ids.max() < 8 * len(self.image_ids) + 1024:
-            row_of_id = np.full(int(self.image_ids.max()) + 2, -1, dtype=np.int64)  # dense ids: a table
-            row_of_id[self.image_ids] = np.arange(len(self.image_ids))
-            rows = row_of_id[np.clip(image_id, 0, len(row_of_id) - 1)] if len(image_id) else image_id
-            if np.any(rows < 0):
-                raise ValueError("observation table refers to images that are not registered in the model")
-            return self.centres[rows]
-        order = np.argsort(self.image_ids)
-        sorted_ids = self.image_ids[order]
-        pos = np.minimum(np.searchsorted(sorted_ids, image_id), len(sorted_ids) - 1)
-        if len(image_id) and (len(sorted_ids) == 0 or np.any(sorted_ids[pos] != image_id)):
-            raise ValueError("observation table refers to images that are not registered in the model")
-        return self.centres[order[pos]]
-
-
-def as_centres(source: CameraCentres | pycolmap.Reconstruction) -> CameraCentres:
-    return source if isinstance(source, CameraCentres) else CameraCentres.from_reconstruction(source)
 
 
 class OccluderScene:
@@ -166,14 +130,6 @@ class OccluderScene:
         answer = self.scene.compute_closest_points(o3d.core.Tensor(shifted))
         distance = np.linalg.norm(answer["points"].numpy().astype(np.float64) - shifted, axis=1)
         return answer["primitive_ids"].numpy().astype(np.int64), distance
-
-
-def median_distance(obs: pd.DataFrame, centres: CameraCentres) -> float:
-    """Median camera-to-point distance over the observations (the model's length unit)."""
-    if len(obs) == 0:
-        return 0.0
-    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
-    return float(np.median(np.linalg.norm(xyz - centres.lookup(obs["image_id"].to_numpy()), axis=1)))
 
 
 def occluded_observations(obs: pd.DataFrame, centres: CameraCentres | pycolmap.Reconstruction,
@@ -287,18 +243,3 @@ def occlusion(obs: pd.DataFrame, centres: CameraCentres | pycolmap.Reconstructio
               active: np.ndarray | None = None) -> np.ndarray:
     """One-shot validator: drop mask of the observations of occlusion-flagged points."""
     return cast_occlusion(obs, centres, surfaces, occluder_ids, options)(obs, active)
-
-
-def write_flagged_ply(obs: pd.DataFrame, drop: np.ndarray, path: Path,
-                      flagged_colour=(255, 0, 0), other_colour=(160, 160, 160)) -> int:
-    """PLY of the table's points, points with a dropped observation in red; returns the count."""
-    codes, ids = point_codes(obs)
-    flagged = flagged_points(codes, drop, len(ids))
-    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)[first_rows(codes)]
-    vertex = np.empty(len(ids), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
-                                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    vertex["x"], vertex["y"], vertex["z"] = xyz.T
-    colour = np.where(flagged[:, None], np.uint8(flagged_colour), np.uint8(other_colour)).astype(np.uint8)
-    vertex["red"], vertex["green"], vertex["blue"] = colour.T
-    write_ply(path, "semval points, occlusion-flagged in red", vertex)
-    return len(vertex)

@@ -15,7 +15,7 @@ import pandas as pd
 
 from semval.classes import UNLABELLED_ID
 from semval.io import write_bytes
-from semval.validation.points import effective_drop, first_rows, flagged_points, label_votes
+from semval.validation.points import effective_drop, first_rows, flagged_points, label_votes, point_codes
 
 _VERTEX = np.dtype([
     ("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
@@ -89,3 +89,18 @@ def write_ply(path: Path, comment: str | list[str], vertex: np.ndarray, face: np
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_bytes(path, "\n".join(header).encode("ascii") + b"".join(array.tobytes() for _, array in elements))
+
+
+def write_flagged_ply(obs: pd.DataFrame, drop: np.ndarray, path: Path,
+                      flagged_colour=(255, 0, 0), other_colour=(160, 160, 160)) -> int:
+    """PLY of the table's points, points with a dropped observation in red; returns the count."""
+    codes, ids = point_codes(obs)
+    flagged = flagged_points(codes, drop, len(ids))
+    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)[first_rows(codes)]
+    vertex = np.empty(len(ids), dtype=[("x", "<f8"), ("y", "<f8"), ("z", "<f8"),
+                                       ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex["x"], vertex["y"], vertex["z"] = xyz.T
+    colour = np.where(flagged[:, None], np.uint8(flagged_colour), np.uint8(other_colour)).astype(np.uint8)
+    vertex["red"], vertex["green"], vertex["blue"] = colour.T
+    write_ply(path, "semval points, occlusion-flagged in red", vertex)
+    return len(vertex)

@@ -47,8 +47,9 @@ import pandas as pd
 import pycolmap
 
 from semval.classes import UNLABELLED_ID
+from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import group_boundary_distance
-from semval.validation.occlusion import CameraCentres, OccluderScene, median_distance
+from semval.validation.occlusion import OccluderScene
 from semval.validation.points import point_codes, reliable_votes
 from semval.validation.surfaces import majority_points
 from semval.validation.validators import LabelEvidence

@@ -24,21 +24,16 @@ from semval.semantics.outputs import label_loader
 from semval.sfm.mapping import load_model, read_run_result
 from semval.stages import CORRECTED_STAGES
 from semval.statistics import rows_to_frame, statistics_row
+from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import (
     OBSERVATION_COLUMNS,
     build_observations,
     write_labelled_points_csv,
     write_observations,
 )
-from semval.validation.occlusion import (
-    CameraCentres,
-    OcclusionOptions,
-    cast_occlusion,
-    median_distance,
-    write_flagged_ply,
-)
+from semval.validation.occlusion import OcclusionOptions, cast_occlusion
 from semval.validation.outputs import ValidationOutputs
-from semval.validation.ply import write_labelled_ply
+from semval.validation.ply import write_flagged_ply, write_labelled_ply
 from semval.validation.points import triangulation_angles
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check
 from semval.validation.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
