@@ -8,7 +8,8 @@ from snakemake.logging import logger
 from snakemake.utils import min_version, validate
 from snakemake_interface_executor_plugins.settings import ExecMode
 
-from semval.config import config_error, ground_truth_errors
+from semval.config import config_error
+from semval.evaluation.ground_truth import ground_truth_errors
 
 min_version("9.0")
 

@@ -18,8 +18,8 @@ import yaml
 from conftest import ROOT
 from onnx import TensorProto, helper
 
-from semval.config import RESULTS_ENTRIES, block_defaults, config_error, ground_truth_errors
-from semval.evaluation.ground_truth import load_ground_truth
+from semval.config import RESULTS_ENTRIES, block_defaults, config_error
+from semval.evaluation.ground_truth import ground_truth_errors, load_ground_truth
 from semval.io import InputError
 from semval.semantics.errors import SegmentationError
 from semval.semantics.inference import OnnxSegmenter
@@ -156,15 +156,15 @@ def test_the_ground_truth_check_reads_each_model_once_per_fingerprint(tmp_path, 
     per fingerprint of the GT files and the image names, so a model is read once."""
     import os
 
-    import semval.config as config_module
+    import semval.evaluation.ground_truth as ground_truth_module
 
     images = _images(tmp_path / "images")
     good, bad = _strecha(tmp_path / "good"), _strecha(tmp_path / "bad", ["0000.jpg"])
     scenes = {"good": {"images": str(images), "ground_truth": str(good)},
               "bad": {"images": str(images), "ground_truth": str(bad)}}
     reads = []
-    check = config_module._ground_truth_problem
-    monkeypatch.setattr(config_module, "_ground_truth_problem", lambda scene: reads.append(scene) or check(scene))
+    check = ground_truth_module._ground_truth_problem
+    monkeypatch.setattr(ground_truth_module, "_ground_truth_problem", lambda scene: reads.append(scene) or check(scene))
     cache = tmp_path / "results" / ".ground-truth-checks"
     first = ground_truth_errors({"scenes": scenes}, cache=cache)
     assert sorted(first) == ["bad"] and len(reads) == 2

@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pycolmap
 
-from semval.io import InputError
+from semval.io import InputError, source_fingerprint, write_text
 from semval.model_files import REQUIRED_BINARY_FILES, broken_model_file, broken_text_model_file
+from semval.sfm.ingest import folder_images
 
 STRECHA_SUFFIX = ".camera"
 STRECHA_VALUES = 9 + 3 + 9 + 3 + 2  # K, distortion, R, C, width height
@@ -106,3 +112,53 @@ def check_common_images(gt: pycolmap.Reconstruction, image_names: list[str], pat
                          f"(e.g. '{example}' vs '{image_names[0] if image_names else 'none'}'); "
                          "it must use the scene's image file names")
     return common
+
+
+def ground_truth_errors(config: Mapping[str, Any], cache: Path | None = None) -> dict[str, str]:
+    """Scene -> one line, for each ``ground_truth:`` that is missing, does not read, or shares
+    no image name with the scene's image folder: read when the config is loaded, so that this
+    shows before any job rather than after the whole pipeline. With ``cache`` (a folder), a
+    passed check is kept per fingerprint of what it read (the GT files, the folder's image
+    names, the checking code), so a million-point model is read once, not on every call."""
+    problems = {name: _cached_problem(scene, cache) for name, scene in sorted(config["scenes"].items())
+                if "ground_truth" in scene}
+    return {name: f"config error at 'scenes.{name}.ground_truth': {problem}"
+            for name, problem in problems.items() if problem}
+
+
+def _cached_problem(scene: Mapping[str, Any], cache: Path | None) -> str | None:
+    if cache is None:
+        return _ground_truth_problem(scene)
+
+    code = [Path(__file__), Path(__file__).parents[1] / "model_files.py"]
+    key = hashlib.sha1(json.dumps([
+        str(scene["ground_truth"]), source_fingerprint([scene["ground_truth"]]),
+        _folder_images(scene.get("images")), [hashlib.sha1(p.read_bytes()).hexdigest() for p in code]]
+    ).encode()).hexdigest()
+    entry = Path(cache) / f"{key}.json"
+    if entry.is_file():
+        return None
+    problem = _ground_truth_problem(scene)
+    if problem is None:  # only a passed check is kept: a failed one stops the run before it writes
+        with contextlib.suppress(OSError):  # a read-only or full results folder: check again next time
+            write_text(entry, json.dumps({"ground_truth": str(scene["ground_truth"]), "passed": True}))
+    return problem
+
+
+def _ground_truth_problem(scene: Mapping[str, Any]) -> str | None:
+    path = Path(scene["ground_truth"])
+    try:
+        gt = load_ground_truth(path)
+        # Only an image folder's names are known now: ingest names a video's frames, and the
+        # score stage compares those (a synthetic scene has no `ground_truth:`).
+        if names := _folder_images(scene.get("images")):
+            check_common_images(gt, names, path)
+    except InputError as err:
+        return str(err)
+    return None
+
+
+def _folder_images(folder: str | None) -> list[str]:
+    """The image file names in an ``images:`` folder; none for another source, or for a
+    missing folder (the ingest job reports it)."""
+    return [] if folder is None else [p.name for p in folder_images(Path(folder))]
