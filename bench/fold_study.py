@@ -22,6 +22,7 @@ import pycolmap
 
 from semval.evaluation.cameras import camera_errors
 from semval.evaluation.options import EvaluationOptions
+from semval.registration.files import RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
@@ -64,9 +65,8 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     write_verdict(verdict, *files)
     repaired = run.with_name(repaired_run(run.name))
     start = time.perf_counter()
-    result = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
-                          repaired / "reconstruction.json", repaired / "repair.parquet", repaired / "database.db",
-                          threads, REGISTRATION, MappingOptions.from_config(), REFINE)
+    result = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order), threads, REGISTRATION,
+                          MappingOptions.from_config(), REFINE)
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]
     scores = gt_scores(verdict.images)

@@ -33,6 +33,7 @@ import pycolmap
 
 from semval.evaluation.cameras import camera_errors
 from semval.evaluation.ground_truth import load_ground_truth
+from semval.registration.files import RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
@@ -140,9 +141,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     write_verdict(verdict, *files)
     repaired = base / repaired_run(run_id(mapper, seed))
     shutil.rmtree(repaired, ignore_errors=True)
-    outcome = repair_stage(db, images, run / "sparse", run / "reconstruction.json", *files, order, repaired / "sparse",
-                           repaired / "reconstruction.json", repaired / "repair.parquet",
-                           repaired / "database.db", 1, REGISTRATION, MappingOptions.from_config(), REFINE)
+    outcome = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order), 1, REGISTRATION,
+                           MappingOptions.from_config(), REFINE)
     suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
     fixed = load_model(repaired / "sparse")
     gt = load_ground_truth(SHARED / SETS[name][2]) if SETS[name][2] and mode == "ordered" else None

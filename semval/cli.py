@@ -13,7 +13,10 @@ import argparse
 import json
 from pathlib import Path
 
+from semval.registration.files import RegistrationFiles, RepairFiles
 from semval.runner import run_stage
+from semval.stage_files import add_path_arguments, from_arguments
+from semval.validation.outputs import ValidationOutputs
 
 
 def _json(text: str) -> dict:
@@ -74,10 +77,9 @@ def cmd_class_fractions(args) -> None:
 
 
 def cmd_validate(args) -> None:
-    from semval.validation.outputs import ValidationOutputs
     from semval.validation.stage import ValidationOptions, validate_run
 
-    outputs = ValidationOutputs(**{name: getattr(args, name) for name in ValidationOutputs.names()})
+    outputs = from_arguments(ValidationOutputs, args)
     validate_run(args.scene, args.run, args.model, args.result, args.labels, _json(args.segmentation),
                  outputs, ValidationOptions.from_config(_json(args.options)))
 
@@ -130,8 +132,7 @@ def cmd_registration(args) -> None:
     from semval.evaluation.options import EvaluationOptions
     from semval.registration.verdict import RegistrationOptions, registration_stage
 
-    registration_stage(args.scene, args.run, args.database, args.model, args.reprojection, args.observations,
-                       args.ground_truth, args.capture_order, args.table, args.pairs, args.groups,
+    registration_stage(args.scene, args.run, from_arguments(RegistrationFiles, args),
                        RegistrationOptions.from_config(_json(args.options)),
                        EvaluationOptions.from_config(_json(args.evaluation)).threshold_fraction)
 
@@ -142,10 +143,8 @@ def cmd_repair(args) -> None:
     from semval.registration.verdict import RegistrationOptions
     from semval.sfm.mapping import MappingOptions
 
-    repair_stage(args.database, args.images, args.model, args.result, args.registration, args.pairs, args.groups,
-                 args.capture_order, args.output, args.output_result, args.table, args.output_database, args.threads,
-                 RegistrationOptions.from_config(_json(args.options)), MappingOptions.from_config(_json(args.mapping)),
-                 RepairOptions.from_config(_json(args.repair)))
+    repair_stage(from_arguments(RepairFiles, args), args.threads, RegistrationOptions.from_config(_json(args.options)),
+                 MappingOptions.from_config(_json(args.mapping)), RepairOptions.from_config(_json(args.repair)))
 
 
 def cmd_statistics(args) -> None:
@@ -278,10 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", type=Path, required=True)
     p.add_argument("--segmentation", default="{}")
     p.add_argument("--options", default="{}", help=f"`validation:`, {block}")
-    from semval.validation.outputs import ValidationOutputs
-
-    for name in ValidationOutputs.names():
-        p.add_argument(f"--{name.replace('_', '-')}", dest=name, type=Path, required=True)
+    add_path_arguments(p, ValidationOutputs)
 
     p = stage("score", cmd_score, "GT camera errors and GT-erroneous points per stage")
     p.add_argument("--scene", required=True)
@@ -342,32 +338,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = stage("registration", cmd_registration, "the run's per-image registration verdict (folds)")
     p.add_argument("--scene", required=True)
     p.add_argument("--run", required=True)
-    p.add_argument("--database", type=Path, required=True, help="the database the run was mapped from")
-    p.add_argument("--model", type=Path, required=True)
-    p.add_argument("--reprojection", type=Path, required=True, help="the run's reprojection_images.parquet")
-    p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
-    p.add_argument("--ground-truth", type=Path, default=None, help="GT model (adds the gt_* columns)")
-    p.add_argument("--capture-order", type=Path, required=True, help="the scene's capture_order.json")
+    add_path_arguments(p, RegistrationFiles)
     p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
     p.add_argument("--evaluation", default="{}", help=f"`evaluation:`, {block}")
-    p.add_argument("--table", type=Path, required=True)
-    p.add_argument("--pairs", type=Path, required=True)
-    p.add_argument("--groups", type=Path, required=True)
 
     p = stage("repair", cmd_repair, "refine or re-map {run}-repaired without the pairs the verdict blames")
-    p.add_argument("--database", type=Path, required=True)
-    p.add_argument("--images", type=Path, required=True)
-    p.add_argument("--model", type=Path, required=True, help="the run's raw model")
-    p.add_argument("--result", type=Path, required=True, help="the run's reconstruction.json")
-    p.add_argument("--registration", type=Path, required=True)
-    p.add_argument("--pairs", type=Path, required=True)
-    p.add_argument("--groups", type=Path, required=True)
-    p.add_argument("--capture-order", type=Path, required=True, help="the scene's capture_order.json")
+    add_path_arguments(p, RepairFiles)
     p.add_argument("--options", default="{}", help=f"`registration:`, {block}")
-    p.add_argument("--output", type=Path, required=True)
-    p.add_argument("--output-result", type=Path, required=True)
-    p.add_argument("--table", type=Path, required=True, help="repair.parquet: removed pairs and why")
-    p.add_argument("--output-database", type=Path, required=True)
     p.add_argument("--threads", type=int, required=True)
     p.add_argument("--mapping", default="{}", help=f"`mapping:`, {block}")
     p.add_argument("--repair", default="{}", help=f"`repair:`, {block}")

@@ -83,6 +83,12 @@ def _mapped_scene(root, synthetic: dict, max_image_size: int, mapper: str = "inc
     return root / "scene", database, root / "run"
 
 
+def _repair_files(database, images, run, verdict_files, order, repaired):
+    from semval.registration.files import RepairFiles
+
+    return RepairFiles.in_folders(run, repaired, tuple(verdict_files), database, images, order)
+
+
 def _judge_and_repair(scene, database, run, tmp, refine=True):
     import pycolmap
 
@@ -103,10 +109,8 @@ def _judge_and_repair(scene, database, run, tmp, refine=True):
     files = [tmp / "registration.parquet", tmp / "pairs.parquet", tmp / "registration.json"]
     write_verdict(verdict, *files)
     repaired = tmp / "repaired"
-    result = repair_stage(database, scene / "images", run / "sparse", run / "reconstruction.json", *files, order,
-                          repaired / "sparse", repaired / "reconstruction.json", repaired / "repair.parquet",
-                          repaired / "database.db", 1, options, MappingOptions.from_config(),
-                          RepairOptions.from_config({"refine": refine}))
+    result = repair_stage(_repair_files(database, scene / "images", run, files, order, repaired), 1, options,
+                          MappingOptions.from_config(), RepairOptions.from_config({"refine": refine}))
     within = {name: camera_errors(load_model(path), gt, 0.05)[1]["fraction_within"]
               for name, path in (("raw", run / "sparse"), ("repaired", repaired / "sparse"))}
     return verdict, result, within, pd.read_parquet(repaired / "repair.parquet")
@@ -378,10 +382,8 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
     monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (
         Refinement(pycolmap.Reconstruction(rec), pd.DataFrame(), 0), args[1]))
-    result = repair.repair_stage(database, images, run / "sparse", run / "reconstruction.json", *files, order,
-                                 out / "sparse", out / "reconstruction.json", out / "repair.parquet",
-                                 out / "database.db", 1, options, MappingOptions.from_config(),
-                                 RepairOptions.from_config())
+    result = repair.repair_stage(_repair_files(database, images, run, files, order, out), 1, options,
+                                 MappingOptions.from_config(), RepairOptions.from_config())
     assert result.repair_decision == "rejected" and result.repair_path == "none"
     assert "refined: the groups moved" in result.repair and "remapped: re-mapped" in result.repair
     assert result.repair.count("not better") == 2

@@ -31,6 +31,7 @@ import pycolmap
 
 from semval import logger
 from semval.io import atomic_directory, atomic_file, write_model, write_table
+from semval.registration.files import RepairFiles
 from semval.registration.order import CaptureOrder
 from semval.registration.pairs import Pose, epipolar_agreement, model_poses, normalised, read_pairs
 from semval.registration.refine import RepairOptions, refine
@@ -207,21 +208,19 @@ def repair_verdict(raw: RunEvidence, repaired: RunEvidence) -> str:
     return ""
 
 
-def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: Path, registration: Path,
-                 registration_pairs: Path, registration_groups: Path, capture_order: Path, output_model: Path,
-                 output_result: Path, output_table: Path, output_database: Path, threads: int,
-                 options: RegistrationOptions, mapping: MappingOptions, repair: RepairOptions):
+def repair_stage(files: RepairFiles, threads: int, options: RegistrationOptions, mapping: MappingOptions,
+                 repair: RepairOptions):
     """The repair stage: ``{run}-repaired``, the raw model refined with its groups moved by
     their corrections (:mod:`semval.registration.refine`), or else mapped again with the run's
     mapper and seed, each from a copy of the database without the pairs the verdict blames and
     kept only when the same verdict finds it better than the raw run; else (or when the verdict
     blames nothing) the raw model and database copied. ``reconstruction.json`` and
     ``repair.parquet`` (``repair_path``) say which path was taken and why."""
-    base = read_run_result(base_result)
-    rec = load_model(model_dir)
-    verdict = read_verdict(registration, registration_pairs, registration_groups)
+    base = read_run_result(files.result)
+    rec = load_model(files.model)
+    verdict = read_verdict(*files.verdict())
     poses = corrected_poses(rec, verdict, repair.max_correction_scale) if rec is not None else {}
-    removed = blamed_pairs(database, poses, verdict, options)  # a failed run has one (empty) group: none
+    removed = blamed_pairs(files.database, poses, verdict, options)  # a failed run has one (empty) group: none
     if removed.empty:
         why = ("one consistent image group" if len(verdict.groups) < 2 else
                f"{len(verdict.groups)} groups, but no pair to remove: no group besides the reference has a usable "
@@ -230,16 +229,15 @@ def repair_stage(database: Path, image_dir: Path, model_dir: Path, base_result: 
         result = replace(base, repair=f"nothing to repair ({why}): raw model copied", repair_decision="copied",
                          repair_path="none")
     else:
-        result, removed = _repair(database, image_dir, rec, verdict, poses, removed, CaptureOrder.read(capture_order),
-                                  output_model, output_database, base, threads, options, mapping, repair)
-    write_table(removed.assign(repair_path=result.repair_path), output_table)
+        result, removed = _repair(files, rec, verdict, poses, removed, base, threads, options, mapping, repair)
+    write_table(removed.assign(repair_path=result.repair_path), files.table)
     if result.repair_decision != "kept":
-        copy_database(database, output_database)
-        with atomic_directory(Path(output_model)) as tmp:
-            for source in sorted(Path(model_dir).iterdir()):
+        copy_database(files.database, files.output_database)
+        with atomic_directory(Path(files.output)) as tmp:
+            for source in sorted(Path(files.model).iterdir()):
                 shutil.copy2(source, tmp / source.name)
-    write_run_result(result, output_result)
-    logger.info("%s: %s; %s %s", Path(output_model).parent.name, result.repair, result.status, result.reason)
+    write_run_result(result, files.output_result)
+    logger.info("%s: %s; %s %s", Path(files.output).parent.name, result.repair, result.status, result.reason)
     return result
 
 
@@ -258,27 +256,28 @@ class Candidate:
     raw_trusted: int  # the raw run's, on the same database
 
 
-def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
-            order: CaptureOrder, output_model: Path, output_database: Path, base: RunResult, threads: int,
-            options: RegistrationOptions, mapping: MappingOptions, repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
-    """The repaired run and every pair removed for it, written to ``output_model`` and
-    ``output_database`` when the verdict keeps it; a rejected one leaves them to the caller
+def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
+            base: RunResult, threads: int, options: RegistrationOptions, mapping: MappingOptions,
+            repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
+    """The repaired run and every pair removed for it, written to ``files.output`` and
+    ``files.output_database`` when the verdict keeps it; a rejected one leaves them to the caller
     and says why (``repair_decision``). The refinement goes first; a re-mapping is tried
     where the refined model fails the check or its own verdict still suspects images, and of
     two passing models the one trusting more images is kept (the refined one on a tie)."""
+    order = CaptureOrder.read(files.capture_order)
     started = time.perf_counter()
-    Path(output_model).parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(output_model).parent) as folder:
+    Path(files.output).parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(files.output).parent) as folder:
         scratch = Path(folder)
         edited = scratch / "database.db"
-        left, matched = edit_database(database, edited, removed,
+        left, matched = edit_database(files.database, edited, removed,
                                       lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
         done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
                 f"places together matched ({left} verified pairs in all)")
         candidates, raw_evidence = [], {}
         if repair.refine:
             refined, refined_database = refine(
-                rec, poses, edited, image_dir, scratch,
+                rec, poses, edited, files.images, scratch,
                 lambda pairs: _without(edited, scratch / "refined.db", pairs, threads),
                 sequence_neighbours(verdict, options), base.seed, threads, options, repair)
             steps = (f"the groups moved by their corrections, {len(refined.refuted)} more pairs the triangulated "
@@ -290,7 +289,7 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
                                                 raw_evidence))
         remapped = None
         if not candidates or candidates[0].why or candidates[0].suspected:
-            remapped = reconstruct(edited, image_dir, scratch / "sparse", base.mapper, base.seed, threads, mapping)
+            remapped = reconstruct(edited, files.images, scratch / "sparse", base.mapper, base.seed, threads, mapping)
             steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
             candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
                                           options, order, raw_evidence)
@@ -301,14 +300,14 @@ def _repair(database: Path, image_dir: Path, rec, verdict: Verdict, poses: dict[
         passing = [c for c in candidates if not c.why]
         if not passing:
             logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
-                           Path(output_model).parent.name, tried)
+                           Path(files.output).parent.name, tried)
             return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
                            repair_decision="rejected", repair_path="none"), removed
         kept = max(passing, key=lambda c: c.trusted)  # the first, the refined one, on a tie
-        write_model(kept.model, output_model)
-        shutil.move(kept.database, output_database)
+        write_model(kept.model, files.output)
+        shutil.move(kept.database, files.output_database)
     registered = int(kept.model.num_reg_images())
-    status, reason = registered_status(registered, image_count(database), mapping)
+    status, reason = registered_status(registered, image_count(files.database), mapping)
     result = remapped if kept.path == "remapped" else replace(base, models=1, other_models=0, other_model_sizes=[],
                                                               retry="")
     result = replace(result, status=status, reason=reason, registered_images=registered,

@@ -41,6 +41,7 @@ from semval import logger
 from semval.config import options_from_config
 from semval.evaluation.cameras import XYZ, Alignment, align_to, camera_errors
 from semval.io import write_table, write_text
+from semval.registration.files import RegistrationFiles
 from semval.registration.order import CaptureOrder, OrderOptions, decide_order
 from semval.registration.pairs import Pose, model_poses, pair_table, point_array, read_pairs
 
@@ -757,23 +758,22 @@ def read_verdict(table: Path, pairs: Path, groups: Path) -> Verdict:
                    record.get("order", "names" if record["ordered"] else "none"))
 
 
-def registration_stage(scene: str, run: str, database: Path, model_dir: Path, reprojection_images: Path,
-                       observations: Path, ground_truth: Path | None, capture_order: Path, table: Path, pairs: Path,
-                       groups: Path, options: RegistrationOptions, threshold_fraction: float) -> Verdict:
+def registration_stage(scene: str, run: str, files: RegistrationFiles, options: RegistrationOptions,
+                       threshold_fraction: float) -> Verdict:
     """The registration stage: the run's per-image verdict and the evidence behind it."""
     from semval.evaluation.ground_truth import load_ground_truth
     from semval.sfm.mapping import load_model
 
-    rec = load_model(model_dir)
-    semantic = pd.read_parquet(reprojection_images)
+    rec = load_model(files.model)
+    semantic = pd.read_parquet(files.reprojection)
     # only the occlusion cue's two columns (a failed run's empty table has no ``occluded``)
-    columns = [c for c in ("image_name", "occluded") if c in pq.read_schema(observations).names]
-    occluded = pd.read_parquet(observations, columns=columns)
-    gt = load_ground_truth(Path(ground_truth)) if ground_truth else None
-    verdict = judge(database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
+    columns = [c for c in ("image_name", "occluded") if c in pq.read_schema(files.observations).names]
+    occluded = pd.read_parquet(files.observations, columns=columns)
+    gt = load_ground_truth(Path(files.ground_truth)) if files.ground_truth else None
+    verdict = judge(files.database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
                     gt=gt, observations=occluded if "occluded" in occluded else None,
-                    threshold_fraction=threshold_fraction, order=CaptureOrder.read(capture_order))
-    write_verdict(verdict, table, pairs, groups)
+                    threshold_fraction=threshold_fraction, order=CaptureOrder.read(files.capture_order))
+    write_verdict(verdict, *files.verdict())
     flagged = int(verdict.images["misregistered"].sum())
     logger.info("%s/%s: %d group(s), %d of %d registered images suspected mis-registered; capture order: %s%s "
                 "(%.2f s)", scene, run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
