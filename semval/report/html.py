@@ -397,62 +397,83 @@ def capture_order_sentence(record: dict) -> str:
 
 def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,
                   provenance: dict) -> str:
-    """The HTML of one scene's section (figures written under ``figures/{scene}/``)."""
+    """The HTML of one scene's section (figures written under ``figures/{scene}/``): its files
+    read once (SceneFiles), then each subsection in the page's order."""
     from semval.report import figures as fg
 
     files = SceneFiles(results, scene, statistics)
     out = Path(figures) / scene
-    parts = [f"<section id='scene-{html.escape(scene)}'><h2>Scene <code>{html.escape(scene)}</code></h2>"]
+    observations = {run: pd.read_parquet(path) for run in files.runs
+                    if (path := files.run_dir(run) / "observations.parquet").exists()}
+    counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated")) for run, obs in observations.items()
+              if len(obs)}
+    aligned = any(files.alignment(r) for r in files.runs)
+    subsections = [
+        ("top-down", "Top-down views" + (" in the GT frame" if aligned else ""), top_down_html(files, observations, out)),
+        ("funnel", "What each validator removes", funnel_html(files, counts, provenance, out)),
+        ("segmentation", "Segmentation", segmentation_html(files, counts, provenance, out)),
+        ("ground-truth", "Ground truth: erroneous points and validators' precision / recall", ground_truth_html(files, out)),
+        ("surfaces", "Surfaces: Poisson and Delaunay meshes of the raw and validated points", surfaces_html(files, out)),
+        ("variability", "Run variability (each run aligned to each other run)", variability_html(files, out)),
+        ("matches", "Match matrix", matches_html(files, out)),
+        ("gating", "Semantic match gating: matches before and after, gated vs ungated runs", gated_html(files, out)),
+        ("ranking", "Run ranking (no ground truth used)", ranking_html(files)),
+    ]
+    parts = [f"<section id='scene-{html.escape(scene)}'><h2>Scene <code>{html.escape(scene)}</code></h2>",
+             f"<div id='{html.escape(scene)}-verdict'>", verdict_html(files), "</div>"]
+    for key, title, body in subsections:
+        parts += [f"<h3 id='{html.escape(scene)}-{key}'>{html.escape(title)}</h3>", body]
+    parts.append("</section>")
+    return "\n".join(parts)
 
-    def heading(key: str, title: str) -> None:
-        parts.append(f"<h3 id='{html.escape(scene)}-{key}'>{html.escape(title)}</h3>")
 
-    parts.append(f"<div id='{html.escape(scene)}-verdict'>")
-    if files.runs:
-        panel, css, lead = verdict_panel(files)
-        parts.append(f"<p class='lead'>{html.escape(' '.join(lead))}</p>")
-        parts.append(_table_html(panel, "Verdict per run (a repaired run follows its base run; rank: the "
-                                 "ranking below, computed without ground truth)", css))
-    else:
-        parts.append(_note("no runs"))
-    parts.append("</div>")
+def verdict_html(files: SceneFiles) -> str:
+    if not files.runs:
+        return _note("no runs")
+    panel, css, lead = verdict_panel(files)
+    return "\n".join([f"<p class='lead'>{html.escape(' '.join(lead))}</p>",
+                      _table_html(panel, "Verdict per run (a repaired run follows its base run; rank: the "
+                                  "ranking below, computed without ground truth)", css)])
 
-    heading("top-down", "Top-down views" + (" in the GT frame" if any(files.alignment(r) for r in files.runs) else ""))
-    shown = 0
-    observations = {}
-    for run in files.runs:
-        obs_path = files.run_dir(run) / "observations.parquet"
-        if not obs_path.exists():
-            continue
-        obs = observations[run] = pd.read_parquet(obs_path)
-        rec = files.model(run)
-        view = fg.top_down_scene(obs, rec, files.verdicts.get(run), files.alignment(run),
+
+def top_down_html(files: SceneFiles, observations: dict[str, pd.DataFrame], out: Path) -> str:
+    from semval.report import figures as fg
+
+    parts = []
+    for run, obs in observations.items():
+        view = fg.top_down_scene(obs, files.model(run), files.verdicts.get(run), files.alignment(run),
                                  _read(files.run_dir(run) / "gt_points.parquet"))
         names = dict(zip(obs.label_id.astype(int), obs.label))
-        figure = fg.top_down_figure(view, f"{scene} / {run}", names, fg.label_palette(obs))
+        figure = fg.top_down_figure(view, f"{files.dir.name} / {run}", names, fg.label_palette(obs))
         parts.append(_img(fg.save_png(figure, out / f"topdown-{run}.png"), f"top-down view of {run}"))
-        shown += 1
-    if not shown:
-        parts.append(_note("no observation tables (failed or missing runs)"))
+    return "\n".join(parts) or _note("no observation tables (failed or missing runs)")
 
-    heading("funnel", "What each validator removes")
+
+def funnel_html(files: SceneFiles, counts: dict, provenance: dict, out: Path) -> str:
+    from semval.report import figures as fg
+
+    scene = files.dir.name
+    parts = []
     if files.runs and len(files.statistics):
         parts.append(_table_html(funnel_table(files), "Points and observations per stage (full tables: "
                                  "statistics.html)"))
-    parts.append("<ul>" + "".join(f"<li>{s}</li>" for s in validator_sentences(provenance.get("config", {}), scene, results))
-                 + "</ul>")
-    counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated")) for run, obs in observations.items()
-              if len(obs)}
+    parts.append("<ul>" + "".join(f"<li>{s}</li>" for s in validator_sentences(provenance.get("config", {}), scene,
+                                                                              files.dir.parent)) + "</ul>")
     if counts:
         parts.append(_img(fg.save_png(fg.funnel_figure(counts, FUNNEL_LABELS, f"{scene}: points removed per "
                                                        "stage, by majority label"), out / "funnel.png"),
                           "points removed per stage and label"))
     else:
         parts.append(_note("no observation tables"))
+    return "\n".join(parts)
 
-    heading("segmentation", "Segmentation")
+
+def segmentation_html(files: SceneFiles, counts: dict, provenance: dict, out: Path) -> str:
+    from semval.report import figures as fg
+
+    scene = files.dir.name
     source = label_source(provenance, scene)
-    parts.append(f"<p>{html.escape(source)}.</p>")
+    parts = [f"<p>{html.escape(source)}.</p>"]
     fractions = _read(files.dir / "class_fractions.parquet")
     class_names = (dict(zip(fractions.class_id.astype(int), fractions.class_name)) if fractions is not None
                    else {})
@@ -472,57 +493,58 @@ def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, fi
     if counts:
         parts.append(_img(fg.save_png(fg.point_label_figure(counts, f"{scene}: 3D points by majority label"),
                                       out / "point_labels.png"), "3D points by label"))
-
-    heading("ground-truth", "Ground truth: erroneous points and validators' precision / recall")
-    scoring = [t for run in files.runs if (t := _read(files.run_dir(run) / "scoring.parquet")) is not None]
-    if scoring:
-        scores = pd.concat(scoring, ignore_index=True)
-        parts.append(_table_html(scoring_table(scores), "Per run and stage: GT-erroneous points, and each "
-                                 "validator's precision and recall against them (n beside each)"))
-        parts.append(_img(fg.save_png(fg.precision_recall_figure(scores, f"{scene}: validators"),
-                                      out / "precision_recall.png"), "precision and recall"))
-    else:
-        parts.append(_note("this scene has no ground truth"))
-
-    heading("surfaces", "Surfaces: Poisson and Delaunay meshes of the raw and validated points")
-    parts.append(surfaces_html(files, out))
-
-    heading("variability", "Run variability (each run aligned to each other run)")
-    pairs = _read(files.dir / "comparison" / "pairs.parquet")
-    if pairs is not None and len(pairs):
-        from semval.evaluation.compare import variability_matrices
-
-        errors, inliers, disagree = variability_matrices(pairs)
-        parts.append(_img(fg.save_png(fg.variability_heatmap(errors, inliers, disagree, f"{scene}: run variability"),
-                                      out / "variability.png"), "run variability heatmap"))
-    else:
-        parts.append(_note("fewer than two runs to compare"))
-
-    heading("matches", "Match matrix")
-    database = files.dir / "database.db"
-    if database.exists():
-        names, matrix = fg.match_matrix(database)
-        parts.append(_img(fg.save_png(fg.match_matrix_figure(names, matrix, f"{scene}: verified matches"),
-                                      out / "matches.png"), "match matrix"))
-    else:
-        parts.append(_note("no database"))
-
-    heading("gating", "Semantic match gating: matches before and after, gated vs ungated runs")
-    gating_pairs = _read(files.dir / "gating_pairs.parquet")
-    if gating_pairs is not None and len(gating_pairs):
-        parts.append(gating_html(scene, gating_pairs, _read(files.dir / "gating.parquet"), files.statistics, out))
-    else:
-        parts.append(_note("no gated runs (runs.gating has no 'semantic')"))
-
-    heading("ranking", "Run ranking (no ground truth used)")
-    if files.ranking is not None and len(files.ranking):
-        parts.append(_table_html(ranking_table(files.ranking), "Runs the verdict suspects of a fold rank last; "
-                                 "score = registered fraction x (1 - consistency violations) x (1 - occlusion "
-                                 "flags); scores within evaluation.score_tie_tolerance share a rank"))
-    else:
-        parts.append(_note("no ranking"))
-    parts.append("</section>")
     return "\n".join(parts)
+
+
+def ground_truth_html(files: SceneFiles, out: Path) -> str:
+    from semval.report import figures as fg
+
+    scoring = [t for run in files.runs if (t := _read(files.run_dir(run) / "scoring.parquet")) is not None]
+    if not scoring:
+        return _note("this scene has no ground truth")
+    scores = pd.concat(scoring, ignore_index=True)
+    return "\n".join([_table_html(scoring_table(scores), "Per run and stage: GT-erroneous points, and each "
+                                  "validator's precision and recall against them (n beside each)"),
+                      _img(fg.save_png(fg.precision_recall_figure(scores, f"{files.dir.name}: validators"),
+                                       out / "precision_recall.png"), "precision and recall")])
+
+
+def variability_html(files: SceneFiles, out: Path) -> str:
+    from semval.evaluation.compare import variability_matrices
+    from semval.report import figures as fg
+
+    pairs = _read(files.dir / "comparison" / "pairs.parquet")
+    if pairs is None or not len(pairs):
+        return _note("fewer than two runs to compare")
+    errors, inliers, disagree = variability_matrices(pairs)
+    return _img(fg.save_png(fg.variability_heatmap(errors, inliers, disagree, f"{files.dir.name}: run variability"),
+                            out / "variability.png"), "run variability heatmap")
+
+
+def matches_html(files: SceneFiles, out: Path) -> str:
+    from semval.report import figures as fg
+
+    database = files.dir / "database.db"
+    if not database.exists():
+        return _note("no database")
+    names, matrix = fg.match_matrix(database)
+    return _img(fg.save_png(fg.match_matrix_figure(names, matrix, f"{files.dir.name}: verified matches"),
+                            out / "matches.png"), "match matrix")
+
+
+def gated_html(files: SceneFiles, out: Path) -> str:
+    gating_pairs = _read(files.dir / "gating_pairs.parquet")
+    if gating_pairs is None or not len(gating_pairs):
+        return _note("no gated runs (runs.gating has no 'semantic')")
+    return gating_html(files.dir.name, gating_pairs, _read(files.dir / "gating.parquet"), files.statistics, out)
+
+
+def ranking_html(files: SceneFiles) -> str:
+    if files.ranking is None or not len(files.ranking):
+        return _note("no ranking")
+    return _table_html(ranking_table(files.ranking), "Runs the verdict suspects of a fold rank last; "
+                       "score = registered fraction x (1 - consistency violations) x (1 - occlusion "
+                       "flags); scores within evaluation.score_tie_tolerance share a rank")
 
 
 def surfaces_html(files: SceneFiles, out: Path) -> str:
