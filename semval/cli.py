@@ -229,7 +229,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--manifest", type=Path, default=None, help="(without --chunks) the image list")
     p.add_argument("--database", type=Path, required=True)
     p.add_argument("--summary", type=Path, required=True)
-    p.add_argument("--threads", type=int, required=True)
+    p.add_argument("--threads", type=int, required=True,
+                   help="matching processes (one matching thread each: the database is the same for any count)")
 
     p = stage("reconstruct", cmd_reconstruct, "one seeded mapping run")
     p.add_argument("--database", type=Path, required=True)

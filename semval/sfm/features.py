@@ -415,7 +415,8 @@ def features_stage(scene: str, scene_cfg: dict, database: Path, summary_path: Pa
 
     The workflow extracts in ``extract_features`` jobs and passes their databases as
     ``chunks``; without them (the stage run by hand) the manifest's images in ``image_dir``
-    are extracted here first, in ``threads`` chunks at once.
+    are extracted here first, in ``threads`` chunks at once. Matching runs in ``threads``
+    processes (_match_in_blocks).
     """
     if not chunks and (image_dir is None or manifest is None):
         raise InputError("the features stage needs the chunk databases, or the images and their manifest")
