@@ -13,6 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
+from semval.meshing.files import MeshFiles
 from semval.registration.files import RegistrationFiles, RepairFiles
 from semval.runner import run_stage
 from semval.stage_files import add_path_arguments, from_arguments
@@ -93,10 +94,9 @@ def cmd_score(args) -> None:
 
 def cmd_mesh(args) -> None:
     from semval.evaluation.options import EvaluationOptions
-    from semval.meshing.stage import MeshFiles, MeshingOptions, mesh_run
+    from semval.meshing.stage import MeshingOptions, mesh_run
 
-    files = MeshFiles(args.model, args.observations, args.output_dir, args.table, args.ground_truth,
-                      args.ground_truth_mesh, args.fused)
+    files = from_arguments(MeshFiles, args)
     mesh_run(args.scene, args.run, files, MeshingOptions.from_config(_json(args.options)),
              EvaluationOptions.from_config(_json(args.evaluation)).threshold_fraction)
 
@@ -293,15 +293,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = stage("mesh", cmd_mesh, "Poisson and Delaunay meshes of the raw and validated points, scored")
     p.add_argument("--scene", required=True)
     p.add_argument("--run", required=True)
-    p.add_argument("--model", type=Path, required=True, help="the run's raw sparse/ model")
-    p.add_argument("--observations", type=Path, required=True, help="the run's observations.parquet")
-    p.add_argument("--ground-truth", type=Path, default=None, help="GT cameras (scenes with a GT mesh)")
-    p.add_argument("--ground-truth-mesh", type=Path, default=None, help="the GT mesh (PLY)")
-    p.add_argument("--output-dir", type=Path, required=True, help="mesh/: {stage}-{mesher}.ply")
-    p.add_argument("--table", type=Path, required=True, help="mesh.parquet")
+    add_path_arguments(p, MeshFiles)
     p.add_argument("--options", default="{}", help=f"`meshing:`, {block}")
     p.add_argument("--evaluation", default="{}", help=f"`evaluation:` (its threshold_fraction), {block}")
-    p.add_argument("--fused", type=Path, default=None, help="the dense rule's fused/ model (meshed as `fused`)")
 
     p = stage("dense", cmd_dense, "dense MVS (needs CUDA): undistortion, PatchMatch stereo, fusion")
     p.add_argument("--model", type=Path, required=True, help="the run's validated/ model")

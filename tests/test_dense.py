@@ -14,7 +14,8 @@ import pytest
 from conftest import run_snakemake
 
 from semval.meshing.dense import DenseOptions, has_cuda, skipped_line, undistort
-from semval.meshing.stage import MeshFiles, MeshingOptions, mesh_run
+from semval.meshing.files import MeshFiles
+from semval.meshing.stage import MeshingOptions, mesh_run
 
 pytestmark = pytest.mark.skipif(has_cuda(), reason="these tests are about a machine without CUDA")
 

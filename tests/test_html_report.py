@@ -16,7 +16,8 @@ from semval.config import block_defaults
 from semval.evaluation.compare import compare_scene
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import score_run
-from semval.meshing.stage import MeshFiles, MeshingOptions, mesh_run
+from semval.meshing.files import MeshFiles
+from semval.meshing.stage import MeshingOptions, mesh_run
 from semval.report.html import SECTIONS, build_report, ranking_summary
 from semval.statistics import rows_to_frame, statistics_row
 

@@ -22,6 +22,7 @@ from semval.config import options_from_config
 from semval.io import write_table
 from semval.meshing import FUSED_STAGE, MESH_STAGES, mesh_file_names
 from semval.meshing.delaunay import carved_surface
+from semval.meshing.files import MeshFiles
 from semval.meshing.poisson import median_spacing, oriented_cloud, poisson_surface
 from semval.meshing.scoring import free_space_share, gt_scores, seen_surface, triangle_areas
 from semval.validation.cameras import CameraCentres
@@ -55,19 +56,6 @@ class MeshingOptions:
     @classmethod
     def from_config(cls, block: dict | None = None) -> MeshingOptions:
         return options_from_config(cls, "meshing", block)
-
-
-@dataclass(frozen=True)
-class MeshFiles:
-    """The stage's inputs and outputs; the GT pair only for scenes with a GT mesh."""
-
-    model: Path  # the run's sparse/ model (camera centres)
-    observations: Path  # the run's observations.parquet
-    output_dir: Path  # mesh/: {stage}-{mesher}.ply
-    table: Path  # mesh.parquet
-    ground_truth: Path | None = None  # the GT cameras (COLMAP model)
-    ground_truth_mesh: Path | None = None
-    fused: Path | None = None  # the dense rule's fused points as a COLMAP model (stage `fused`)
 
 
 @dataclass
