@@ -129,7 +129,6 @@ def ground_truth_errors(config: Mapping[str, Any], cache: Path | None = None) ->
 def _cached_problem(scene: Mapping[str, Any], cache: Path | None) -> str | None:
     if cache is None:
         return _ground_truth_problem(scene)
-
     code = [Path(__file__), Path(__file__).parents[1] / "model_files.py"]
     key = hashlib.sha1(json.dumps([
         str(scene["ground_truth"]), source_fingerprint([scene["ground_truth"]]),

@@ -93,7 +93,6 @@ class ReportRow:
         return self.cell(row) if self.cell is not None else self.format(row.get(self.column))
 
 
-
 # The report's rows in order: the seed's, then the check's flags, then GT and run figures.
 REPORT_ROWS: tuple[ReportRow, ...] = (
     ReportRow("Status", "status"),

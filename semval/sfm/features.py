@@ -315,7 +315,8 @@ def _match_in_blocks(database: Path, output: Path, pairs: list[tuple[str, str]],
     try:
         with ProcessPoolExecutor(max_workers=count, mp_context=_FORK) as pool, _write_failures(output):
             list(pool.map(_match_block, [database] * count, copies, blocks))
-        _in_child(output, _copy_matches, copies, database)
+            with _writing():  # SQLite only, no COLMAP to abort: in this process
+                _copy_matches(copies, database)
     finally:
         for copy in copies:
             copy.unlink(missing_ok=True)
