@@ -5,7 +5,7 @@ precision and recall against GT (an even split scores the better tied reference)
 repaired run's. Prints a table (the README's fold figures come from here).
 
 Usage: .venv/bin/python bench/fold_study.py [--images 36] [--objects 0 2 4] [--pair-objects 0] [--seeds 0 1]
-       [--layout square|street] [--size M] [--unordered]
+       [--layout square|street] [--size M] [--unordered] [--work DIR]
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from semval.registration.repair import repair_stage
 from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict
 from semval.runs import repaired_run
 from semval.sfm.features import FeatureOptions, build_database
-from semval.sfm.mapping import MappingOptions, load_model, reconstruct, write_run_result
+from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
 from semval.synthetic.render import camera_prior, image_names, render_scene
 from semval.synthetic.scene import SyntheticOptions
 
@@ -64,6 +64,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     files = [run / "registration.parquet", run / "pairs.parquet", run / "registration.json"]
     write_verdict(verdict, *files)
     repaired = run.with_name(repaired_run(run.name))
+    shutil.rmtree(repaired, ignore_errors=True)
     start = time.perf_counter()
     result = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order), threads, REGISTRATION,
                           MappingOptions.from_config(), REFINE)
@@ -88,9 +89,11 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
 
 def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[int], mappers: list[str],
           threads: int, width: int, height: int, unordered: bool = False, layout: str = "square",
-          size: float | None = None, keep: Path | None = None) -> list[dict]:
+          size: float | None = None, keep: Path | None = None, work: Path | None = None) -> list[dict]:
     """``keep``: a folder to copy each case into (scene, database, runs) whose repaired run
-    places fewer than 0.95 of the cameras, for study (global mapping differs between sessions)."""
+    places fewer than 0.95 of the cameras, for study (global mapping differs between sessions).
+    ``work``: a folder where every case's scene, database and raw runs are kept and reused, so a
+    change of the verdict or the repair is measured again without rendering and mapping."""
     rows = []
     cases = [(False, 0)] + [(True, k) for k in objects] + [("pair", k) for k in pair_objects]
     for duplicate, k in cases:
@@ -98,21 +101,30 @@ def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[
                                              "distinguishing_objects": k, "width": width, "height": height,
                                              "unordered": unordered, "layout": layout,
                                              **({"size": size} if size else {})})
-        with tempfile.TemporaryDirectory() as tmp:
-            scene = Path(tmp) / "scene"
-            render_scene(opts, scene)
-            db = Path(tmp) / "database.db"
-            build_database(scene / "images", image_names(opts), db,
-                           FeatureOptions.from_scene({"synthetic": {}, "max_image_size": max(width, height),
-                                                      "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
-                           threads)
+        case_name = f"{layout}-{size or 'default'}-{'unordered' if unordered else 'ordered'}-{duplicate}-{k}"
+        with tempfile.TemporaryDirectory() as scratch:
+            tmp = work / case_name if work is not None else Path(scratch)
+            scene = tmp / "scene"
+            db = tmp / "database.db"
+            if not db.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+                render_scene(opts, scene)
+                build_database(scene / "images", image_names(opts), tmp / "database.partial.db",
+                               FeatureOptions.from_scene({"synthetic": {}, "max_image_size": max(width, height),
+                                                          "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
+                               threads)
+                (tmp / "database.partial.db").rename(db)
             gt = pycolmap.Reconstruction(str(scene / "gt_sparse"))
             for mapper in mappers:
                 for seed in seeds:
-                    run = Path(tmp) / f"{mapper}-{seed}"
+                    run = tmp / f"{mapper}-{seed}"
                     t0 = time.perf_counter()
-                    result = reconstruct(db, scene / "images", run / "sparse", mapper, seed, threads)
-                    write_run_result(result, run / "reconstruction.json")
+                    if (run / "reconstruction.json").exists():
+                        result = read_run_result(run / "reconstruction.json")
+                    else:
+                        shutil.rmtree(run, ignore_errors=True)
+                        result = reconstruct(db, scene / "images", run / "sparse", mapper, seed, threads)
+                        write_run_result(result, run / "reconstruction.json")
                     rec = load_model(run / "sparse")
                     summary = camera_errors(rec, gt, THRESHOLD)[1] if rec is not None else {}
                     row = {"layout": layout, "unordered": unordered, "duplicate_facades": duplicate, "distinguishing_objects": k,
@@ -121,14 +133,14 @@ def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[
                            "median_centre_error_m": summary.get("median_centre_error"),
                            "max_centre_error_m": summary.get("max_centre_error"),
                            "fraction_within": summary.get("fraction_within"),
-                           "seconds": round(time.perf_counter() - t0, 1),
+                           "seconds": result.seconds if work is not None else round(time.perf_counter() - t0, 1),
                            **judge_and_repair(db, scene / "images", run, gt, threads)}
                     rows.append(row)
                     print(json.dumps(row), flush=True)
                     if keep is not None and (row["repaired_fraction_within"] or 0) < 0.95:
                         case = keep / f"{layout}-{duplicate}-{k}-{mapper}-{seed}"
                         shutil.rmtree(case, ignore_errors=True)
-                        shutil.copytree(tmp, case)
+                        shutil.copytree(tmp, case, dirs_exist_ok=True)
     return rows
 
 
@@ -154,6 +166,8 @@ def main() -> None:
     parser.add_argument("--layout", choices=["square", "street"], default="square",
                         help="street: a row of houses walked sideways (synthetic.layout)")
     parser.add_argument("--size", type=float, default=None, help="the square's side or the street's length (m)")
+    parser.add_argument("--work", type=Path,
+                        help="keep every case's scene, database and raw runs here and reuse them (re-judge without re-mapping)")
     parser.add_argument("--sensitivity", action="store_true",
                         help="also re-judge every raw run with each registration threshold varied")
     args = parser.parse_args()
@@ -163,7 +177,7 @@ def main() -> None:
     global SENSITIVITY
     SENSITIVITY = args.sensitivity
     rows = study(args.images, args.objects, args.pair_objects, args.seeds, args.mappers, args.threads,
-                 args.width, args.height, args.unordered, args.layout, args.size, args.keep)
+                 args.width, args.height, args.unordered, args.layout, args.size, args.keep, args.work)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(rows, indent=2))
     print(f"\n{'facades':>10} {'objects':>7} {'mapper':>11} {'seed':>4} {'reg':>7} {'median m':>8} {'max m':>8} "
