@@ -14,7 +14,10 @@ refined over every pair between them; or the frames placed by PnP give its rotat
 lets more of the straddling pairs' matches reproject. Transforms are chained along the
 sequence; segments whose chained transforms agree (camera centres within ``group_tolerance``
 of the camera extent, rotation within ``group_rotation_deg``) are one group. Without capture
-order every registered image is one group (the per-image cues are still reported).
+order every registered image is one group (the per-image cues are still reported), unless
+``order_free``: then a spanning forest of the strong pairs stands in for the sequence, kept
+from joining the two sides of a fold by their conflicting views
+(:mod:`semval.registration.conflicts`).
 
 The reference group is the largest (ties: lower semantic conflict, then first in sequence);
 images of other groups are ``misregistered``, their verdict ``ambiguous`` when the reference
@@ -41,6 +44,7 @@ from semval import logger
 from semval.config import options_from_config
 from semval.evaluation.cameras import XYZ, Alignment, align_to, camera_errors
 from semval.io import write_table, write_text
+from semval.registration.conflicts import conflicts_by_image, overlap_table
 from semval.registration.files import RegistrationFiles
 from semval.registration.order import CaptureOrder, OrderOptions, decide_order
 from semval.registration.pairs import Pose, model_poses, pair_table, point_array, read_pairs
@@ -64,6 +68,10 @@ class RegistrationOptions:
     loop_pairs_per_image: int  # the repair matches up to this many never-matched images per image ...
     loop_pair_quantile: float  # ... placed within this quantile of the verified pairs' baseline and angle
     order_free: bool  # without capture order, groups from a maximum spanning tree of the strong pairs
+    conflict_min_visible: int  # a pair conflicts when the model shows each this many of the other's points ...
+    conflict_max_shared: float  # ... and they share fewer than this share of them
+    conflict_max_angle_deg: float  # a point counts as visible to the other image when its rays meet within this ...
+    conflict_depth_ratio: float  # ... and its depths are within this ratio
     order_window: int  # capture order by names: are an image's strongest partners this close in name ...
     order_partners: int  # ... for each image's this many strongest partners ...
     order_permutations: int  # ... against this many random name orders ...
@@ -84,6 +92,7 @@ class Verdict:
     seconds: float = 0.0
     gt_alignment: Alignment | None = None  # gt_from_run of the gt_* columns (None: no GT, or it failed)
     order: str = "none"  # the capture order's evidence (semval.registration.order.ORDER_EVIDENCE)
+    conflicting: int | None = None  # conflicting image pairs (conflicts.py; None: not measured, ordered runs)
 
 
 # --------------------------------------------------------------------------- geometry
@@ -192,6 +201,7 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
     """
     started = time.perf_counter()
     ev = gather_evidence(database, rec, opts)
+    conflicting = None
     order = order if order is not None else default_order(ev, opts)
     rank = {n: k for k, n in enumerate(order.sequence)}
     reg = sorted(ev.poses, key=lambda n: (rank.get(n, len(rank)), n))
@@ -203,7 +213,9 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
                                 lambda x, y: abs(pos[x] - pos[y]) <= opts.sequence_window)
     elif opts.order_free and len(reg) > 2:
         link_far = {}
-        groups = tree_groups(reg, ev, opts)
+        overlaps = overlap_table(ev.poses, ev.points, opts)
+        conflicting = int(overlaps["conflicting"].sum())
+        groups = tree_groups(reg, ev, opts, conflicts_by_image(overlaps))
     else:
         link_far = {}
         groups = {0: {"images": list(reg), "correction": np.eye(4)}}
@@ -213,7 +225,7 @@ def judge(database: Path, rec: pycolmap.Reconstruction | None, opts: Registratio
     if gt is not None and rec is not None:
         img, alignment = add_ground_truth(img, rec, gt, threshold_fraction)
     return Verdict(img, ev.table, groups, reference, order.ordered, round(time.perf_counter() - started, 3),
-                   alignment, order.order)
+                   alignment, order.order, conflicting)
 
 
 def sequence_segments(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> tuple[list[list[str]], dict]:
@@ -308,49 +320,106 @@ class DisjointSets:
 
 
 class Backbone:
-    """The order-free stand-in for capture order: a maximum spanning tree of the strong pairs
-    between registered images, by inliers (ties in database order). Its edges are taken as
-    true neighbours, as consecutive frames are in a sequence: an image's strongest partners
-    are its neighbours in capture order in every ordered set here (docs/folds.md)."""
+    """The order-free stand-in for capture order: a maximum spanning forest of the strong pairs
+    between registered images that the model places right, by inliers (ties in database
+    order), that never joins two parts holding a conflicting pair
+    (:mod:`semval.registration.conflicts`). Its edges are taken as true neighbours, as
+    consecutive frames are in a sequence: an image's strongest partners are its neighbours in
+    capture order in every ordered set here (docs/folds.md). Where duplicated structure makes
+    a doppelganger pair as strong, the conflicts keep the forest from joining the fold's two
+    sides through it, and a pair that closes more conflicting triangles than consistent ones
+    is tried last. Parts are related across the strong pairs between them that the model
+    contradicts (``bridges``, the strongest per two parts): a fold breaks the true pairs
+    between its sides."""
 
-    def __init__(self, reg: list[str], ev: Evidence, opts: RegistrationOptions):
+    def __init__(self, reg: list[str], ev: Evidence, opts: RegistrationOptions,
+                 conflicts: dict[str, set[str]] | None = None):
         registered = set(reg)
-        strong = [(r.inliers, k, r.image_name1, r.image_name2) for k, r in enumerate(ev.table.itertuples())
-                  if r.inliers >= opts.min_inliers and r.image_name1 in registered and r.image_name2 in registered]
+        conflicts = conflicts or {}
+        rows = [(r.inliers, k, r.image_name1, r.image_name2, r.contradicted) for k, r in enumerate(ev.table.itertuples())
+                if r.inliers >= opts.min_inliers and r.image_name1 in registered and r.image_name2 in registered]
+        linked: dict[str, set[str]] = {n: set() for n in reg}
+        for _, _, a, b, contradicted in rows:
+            if not contradicted:
+                linked[a].add(b)
+                linked[b].add(a)
+
+        def frustrated(a: str, b: str) -> bool:
+            """More of a's partners conflict with b (and b's with a) than a and b share: the
+            pair closes more conflicting triangles than consistent ones, as a doppelganger
+            pair between the two sides of a fold does, however strong."""
+            none: set[str] = set()
+            against = len(linked[a] & conflicts.get(b, none)) + len(linked[b] & conflicts.get(a, none))
+            return against > len(linked[a] & linked[b])
+
+        rows.sort(key=lambda e: (frustrated(e[2], e[3]), -e[0], e[1]))
         sets = DisjointSets(reg)
-        self.edges: list[tuple[str, str]] = [(a, b) for _, _, a, b in sorted(strong, key=lambda e: (-e[0], e[1]))
-                                             if sets.union(a, b)]
+        members = {n: {n} for n in reg}
+        barred = {n: set(conflicts.get(n, ())) for n in reg}  # per root: images its part conflicts with
+        self.edges: list[tuple[str, str]] = []
+        for _, _, a, b, contradicted in rows:
+            ra, rb = sets.find(a), sets.find(b)
+            if contradicted or ra == rb or barred[ra] & members[rb]:
+                continue
+            sets.union(a, b)  # rb is the root
+            members[rb] |= members.pop(ra)
+            barred[rb] |= barred.pop(ra)
+            self.edges.append((a, b))
+        # Conflicts alone do not make a fold: two parts that strong pairs link and that no strong
+        # pair between them contradicts are one (the few conflicting views of a correct model).
+        parts = {n: sets.find(n) for n in reg}
+        contradicted_between = {frozenset((parts[a], parts[b])) for _, _, a, b, c in rows if c}
+        for _, _, a, b, contradicted in rows:
+            if (not contradicted and parts[a] != parts[b]
+                    and frozenset((parts[a], parts[b])) not in contradicted_between and sets.union(a, b)):
+                self.edges.append((a, b))
+        self.part = {n: sets.find(n) for n in reg}
+        self.across = {frozenset((a, b)) for _, _, a, b, contradicted in rows
+                       if contradicted and self.part[a] != self.part[b]}
+        bridged: set[frozenset[str]] = set()
+        self.bridges: list[tuple[str, str]] = []
+        for _, _, a, b, _ in sorted(rows, key=lambda e: (-e[0], e[1])):  # the strongest
+            parts = frozenset((self.part[a], self.part[b]))
+            if frozenset((a, b)) in self.across and parts not in bridged:
+                bridged.add(parts)
+                self.bridges.append((a, b))
         self.neighbours: dict[str, list[str]] = {n: [] for n in reg}
         for a, b in self.edges:
             self.neighbours[a].append(b)
             self.neighbours[b].append(a)
         self.window = opts.sequence_window
-        self._near: dict[str, set[str]] = {}
+        self._near: dict[str, dict[str, int]] = {}
 
     def near(self, x: str, y: str) -> bool:
-        """Within ``sequence_window`` edges of each other along the tree."""
+        """Within ``sequence_window`` edges of each other along the forest, a bridge counting
+        as an edge: across two parts, only the contradicted strong pairs that straddle their
+        bridge, as a junction's do in a sequence."""
+        if self.part[x] == self.part[y]:
+            return self._hops(x).get(y, self.window + 1) <= self.window
+        if frozenset((x, y)) not in self.across:
+            return False
+        return any(self._hops(a).get(x, self.window) + self._hops(b).get(y, self.window) < self.window
+                   for a, b in self.bridges + [(b, a) for a, b in self.bridges])
+
+    def _hops(self, x: str) -> dict[str, int]:
+        """Images within ``sequence_window`` forest edges of x, and how many edges away."""
         if x not in self._near:
-            seen, frontier = {x}, [x]
-            for _ in range(self.window):
-                frontier = [m for n in frontier for m in self.neighbours[n] if m not in seen]
-                seen.update(frontier)
-            self._near[x] = seen
-        return y in self._near[x]
+            hops, frontier = {x: 0}, [x]
+            for k in range(1, self.window + 1):
+                frontier = [m for n in frontier for m in self.neighbours[n] if m not in hops]
+                hops.update(dict.fromkeys(frontier, k))
+            self._near[x] = hops
+        return self._near[x]
 
 
-def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict[int, dict]:
-    """The verdict's groups without capture order: the backbone tree cut at the edges the model
-    contradicts gives segments; across each cut, the correction from the pairs near the cut
+def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions,
+                conflicts: dict[str, set[str]] | None = None) -> dict[int, dict]:
+    """The verdict's groups without capture order: the backbone forest's parts are the
+    segments; across each bridge between two parts, the correction from the pairs near it
     (``Backbone.near``) maps the child segment into its parent's frame, chained from the
     largest segment; segments whose chained corrections agree are one group."""
-    tree = Backbone(reg, ev, opts)
-    contradicted = ev.contradicted
-    cut = [(a, b) for a, b in tree.edges if frozenset((a, b)) in contradicted]
-    sets = DisjointSets(reg)
-    for a, b in tree.edges:
-        if frozenset((a, b)) not in contradicted:
-            sets.union(a, b)
-    root_of = {n: sets.find(n) for n in reg}
+    tree = Backbone(reg, ev, opts, conflicts)
+    root_of = tree.part
     sizes = pd.Series(root_of).value_counts()
     roots = sorted(sizes.index, key=lambda r: (-sizes[r], r))
     seg_index = {root: k for k, root in enumerate(roots)}
@@ -361,7 +430,7 @@ def tree_groups(reg: list[str], ev: Evidence, opts: RegistrationOptions) -> dict
     chained: list[np.ndarray | None] = [None] * len(segments)
     chained[0] = np.eye(4)
     correction = _Junctions(ev, seg_of, tree.near, opts)
-    pending = list(cut)
+    pending = list(tree.bridges)
     while pending:  # breadth first over the tree of segments, from the largest
         step = next(((a, b) for a, b in pending if (chained[seg_of[a]] is None) != (chained[seg_of[b]] is None)), None)
         if step is None:
@@ -739,7 +808,7 @@ def write_verdict(verdict: Verdict, table: Path, pairs: Path, groups: Path) -> N
     write_table(verdict.images, table)
     write_table(verdict.pairs, pairs)
     record = {"reference": int(verdict.reference), "ordered": bool(verdict.ordered), "order": verdict.order,
-              "seconds": verdict.seconds,
+              "seconds": verdict.seconds, "conflicting_pairs": verdict.conflicting,
               "gt_alignment": None if verdict.gt_alignment is None else verdict.gt_alignment.to_json(),
               "groups": {str(g): {"images": list(d["images"]), "size": int(d["size"]),
                                   "correction": None if d["correction"] is None else np.asarray(d["correction"]).tolist()}
@@ -755,7 +824,7 @@ def read_verdict(table: Path, pairs: Path, groups: Path) -> Verdict:
     alignment = record.get("gt_alignment")  # absent in files written before it was recorded
     return Verdict(pd.read_parquet(table), pd.read_parquet(pairs), parsed, record["reference"],
                    record["ordered"], record["seconds"], None if alignment is None else Alignment.from_json(alignment),
-                   record.get("order", "names" if record["ordered"] else "none"))
+                   record.get("order", "names" if record["ordered"] else "none"), record.get("conflicting_pairs"))
 
 
 def registration_stage(scene: str, run: str, files: RegistrationFiles, options: RegistrationOptions,

@@ -384,9 +384,9 @@ def capture_order_sentence(record: dict) -> str:
         return f"Capture order: {order}, set by the scene's order key."
     if order == "none":
         return ("Capture order: none found (no video, no sequential matching, no EXIF times in name order, and "
-                "consecutive names are not markedly the strongest neighbours): a photo collection, so the "
-                "verdict's groups come from a spanning tree of the strongest pairs instead of a sequence "
-                "(registration.order_free).")
+                "consecutive names are not markedly the strongest neighbours): a photo collection, judged "
+                "as one group unless registration.order_free is on (then its groups come from a spanning "
+                "forest of the strongest pairs that never joins images whose views conflict).")
     why = {"video": "frames of a video", "sequential": "sequential matching",
            "exif": "EXIF capture times that never decrease in name order",
            "names": (f"consecutive names are the strongest neighbours: {_format(evidence.get('neighbour_share'))} of "

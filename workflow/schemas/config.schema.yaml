@@ -273,15 +273,58 @@ properties:
         default: 0.8
       order_free:
         description: >
-          without capture order (order none), form image groups on a maximum spanning tree of
-          the strong verified pairs (by inliers) as on a sequence: cut where the model
-          contradicts a tree edge, corrections across the cuts. Off by default: on shuffled
-          synthetic squares its pooled precision was 0.73 and recall 0.41, and one repaired run
-          came out worse than its raw one (0.64 -> 0.50 of the cameras within) while the
-          keep-or-reject check kept it; on the shuffled real sets it found cereal's fold and did
-          no harm (docs/folds.md). false: one group, no verdict
+          without capture order (order none), form image groups on a maximum spanning forest
+          of the strong verified pairs the model places right (by inliers), as on a sequence,
+          that never joins two parts holding a conflicting pair of images (views of one spot
+          of the model that share almost none of its points); corrections across the
+          contradicted pairs between parts, and a repair by refinement only, kept when it
+          holds fewer conflicting pairs. Off by default: on the shuffled real sets it found
+          and repaired books' and cereal's folds (order rho 0.26 -> 0.84, 0.35 -> 0.68) and did
+          no harm, but on shuffled synthetic squares and streets, whose copied facades leave
+          the fold's two sides nothing to conflict over, its pooled precision was 0.75 and
+          recall 0.33 (docs/folds.md, Without capture order). false: one group, no verdict
         type: boolean
         default: false
+      conflict_min_visible:
+        x-feeds: [registration, repair]
+        description: >
+          without capture order, two images conflict when the model shows each at least this
+          many of the other's points (in front, in frame, seen as it sees them) ...
+          (semval/registration/conflicts.py; docs/folds.md, Without capture order)
+        type: integer
+        minimum: 1
+        default: 30
+      conflict_max_shared:
+        x-feeds: [registration, repair]
+        description: >
+          ... and they share fewer of their points than this share of those: a fold lays two
+          places onto one, and each side's own structure there is never seen by the other.
+          On every correct scene here (Strecha, Sceaux, CamVid 0016E5, synthetic squares and
+          streets) the pairs with 30 or more visible points shared at least 0.117 of them
+          (CamVid's forward walk; 0.18-0.33 elsewhere); the folded real sets had 11-33 pairs
+          under 0.02. Measured with 0.1 too: the same folds found on the real sets, pooled
+          precision on the shuffled synthetic sets 0.68 against 0.75 (docs/folds.md)
+        type: number
+        exclusiveMinimum: 0
+        maximum: 1
+        default: 0.05
+      conflict_max_angle_deg:
+        x-feeds: [registration, repair]
+        description: >
+          a point of one image counts as visible to the other when the rays of the two meet at
+          it within this angle ...
+        type: number
+        exclusiveMinimum: 0
+        maximum: 90
+        default: 30.0
+      conflict_depth_ratio:
+        x-feeds: [registration, repair]
+        description: >
+          ... and its depths from the two are within this ratio either way (views under which
+          SIFT matches the same spot)
+        type: number
+        minimum: 1
+        default: 2.0
       order_window:
         x-feeds: [capture_order, registration, repair]
         description: >
