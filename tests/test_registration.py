@@ -500,6 +500,12 @@ def test_a_repaired_run_is_kept_only_when_the_verdict_trusts_more_of_it():
     assert "trusts 19 images" in repair_verdict(folded, RunEvidence(36, 17, 0))
     # more images trusted, yet more of the kept pairs contradicted: rejected
     assert "contradicts 5000 inliers" in repair_verdict(folded, RunEvidence(36, 0, 5000))
+    # without capture order the kept pairs are the repair's choice: conflicting views (measured
+    # on the models alone) must become fewer too
+    unordered = RunEvidence(36, 17, 4000, conflicting=10)
+    assert repair_verdict(unordered, RunEvidence(36, 0, 120, conflicting=2)) == ""
+    assert "holds 25 conflicting image pairs" in repair_verdict(unordered, RunEvidence(36, 0, 120, conflicting=25))
+    assert "holds 10 conflicting image pairs" in repair_verdict(unordered, RunEvidence(36, 0, 120, conflicting=10))
 
 
 def test_a_slide_along_a_sideways_walk_passes_the_epipolar_test_and_fails_transfer():

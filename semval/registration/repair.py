@@ -180,6 +180,7 @@ class RunEvidence:
     registered: int
     suspected: int
     contradicted_inliers: int  # inlier mass of the strong pairs the model contradicts
+    conflicting: int | None = None  # conflicting image pairs (order-free verdicts only; conflicts.py)
 
     @property
     def trusted(self) -> int:
@@ -192,19 +193,25 @@ class RunEvidence:
         registered = verdict.images["registered"]
         pairs = verdict.pairs
         return cls(int(registered.sum()), int((registered & verdict.images["misregistered"]).sum()),
-                   int(pairs.loc[pairs["contradicted"], "inliers"].sum()))
+                   int(pairs.loc[pairs["contradicted"], "inliers"].sum()), verdict.conflicting)
 
 
 def repair_verdict(raw: RunEvidence, repaired: RunEvidence) -> str:
     """Why the repaired run is not better than the raw one ("" when it is): judged by the same
     verdict on the same database (the repair's), it must trust more images (registered and
-    not suspected) without contradicting more of the kept pairs."""
+    not suspected) without contradicting more of the kept pairs. Without capture order the
+    kept pairs are the repair's own choice (it removed those that showed the fold), so the
+    model must also hold fewer conflicting image pairs, which rest on the model alone: they
+    are the only evidence of a fold there."""
     if repaired.trusted <= raw.trusted:
         return (f"it trusts {repaired.trusted} images ({repaired.registered} registered, {repaired.suspected} "
                 f"suspected) against the raw run's {raw.trusted}")
     if repaired.contradicted_inliers > raw.contradicted_inliers:
         return (f"it contradicts {repaired.contradicted_inliers} inliers of the kept pairs against the raw "
                 f"run's {raw.contradicted_inliers}")
+    if raw.conflicting is not None and repaired.conflicting is not None and repaired.conflicting >= raw.conflicting:
+        return (f"it holds {repaired.conflicting} conflicting image pairs (views of one surface that share "
+                f"almost none of its points), not fewer than the raw run's {raw.conflicting}")
     return ""
 
 
@@ -261,9 +268,10 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
             repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
     """The repaired run and every pair removed for it, written to ``files.output`` and
     ``files.output_database`` when the verdict keeps it; a rejected one leaves them to the caller
-    and says why (``repair_decision``). The refinement goes first; a re-mapping is tried
-    where the refined model fails the check or its own verdict still suspects images, and of
-    two passing models the one trusting more images is kept (the refined one on a tie)."""
+    and says why (``repair_decision``). The refinement goes first; with capture order a
+    re-mapping is tried where the refined model fails the check or its own verdict still
+    suspects images, and of two passing models the one trusting more images is kept (the
+    refined one on a tie)."""
     order = CaptureOrder.read(files.capture_order)
     started = time.perf_counter()
     Path(files.output).parent.mkdir(parents=True, exist_ok=True)
@@ -288,7 +296,10 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
                                                           ignore_index=True), rec, options, order,
                                                 raw_evidence))
         remapped = None
-        if not candidates or candidates[0].why or candidates[0].suspected:
+        # Without capture order nothing tells a re-mapping that folded again from a repaired run
+        # (docs/folds.md: a shuffled set's global run re-mapped to a worse layout with fewer
+        # suspects), so there the refinement is the repair unless it is switched off.
+        if not candidates or (order.ordered and (candidates[0].why or candidates[0].suspected)):
             remapped = reconstruct(edited, files.images, scratch / "sparse", base.mapper, base.seed, threads, mapping)
             steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
             candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
