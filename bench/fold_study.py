@@ -160,7 +160,7 @@ def main() -> None:
     parser.add_argument("--remap", action="store_true",
                         help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
     parser.add_argument("--order-free", action="store_true",
-                        help="judge runs without capture order on the spanning tree (registration.order_free)")
+                        help="judge runs without capture order on the spanning forest (registration.order_free)")
     parser.add_argument("--unordered", action="store_true",
                         help="name the photos in a seeded shuffle (synthetic.unordered): a collection without capture order")
     parser.add_argument("--layout", choices=["square", "street"], default="square",

@@ -137,6 +137,9 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     started = time.perf_counter()
     verdict = judge(db, rec, REGISTRATION, order=CaptureOrder.read(order))
     seconds = time.perf_counter() - started
+    started = time.perf_counter()  # the order-free verdict's cost on the same model, whatever its order
+    free = judge(db, rec, REGISTRATION, order=CaptureOrder("none")) if REGISTRATION.order_free else None
+    free_seconds = time.perf_counter() - started
     files = [run / "registration.parquet", run / "registration_pairs.parquet", run / "registration.json"]
     write_verdict(verdict, *files)
     repaired = base / repaired_run(run_id(mapper, seed))
@@ -151,6 +154,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     return {"set": name, "mode": mode, "run": f"{mapper}-seed{seed}", "order": verdict.order,
             "groups": len(verdict.groups), "suspected": len(suspects), "suspected_capture_index": suspects,
             "verdict_s": round(seconds, 2), "mapping_s": read_run_result(run / "reconstruction.json").seconds,
+            "order_free_verdict_s": round(free_seconds, 2) if free is not None else None,
+            "order_free_suspected": int(free.images["misregistered"].sum()) if free is not None else None,
             "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair_path": outcome.repair_path,
             "repair": outcome.repair,
             "repaired": layout(fixed, index), "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]}
@@ -167,7 +172,8 @@ def main() -> None:
     parser.add_argument("--remap", action="store_true",
                         help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
     parser.add_argument("--order-free", action="store_true",
-                        help="judge runs without capture order on the spanning tree (registration.order_free)")
+                        help="judge runs without capture order on the spanning forest (registration.order_free); "
+                             "every run is also judged as if it had no capture order (order_free_verdict_s)")
     args = parser.parse_args()
     global REGISTRATION, REFINE
     REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
