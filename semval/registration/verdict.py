@@ -367,11 +367,20 @@ class Backbone:
             self.edges.append((a, b))
         # Conflicts alone do not make a fold: two parts that strong pairs link and that no strong
         # pair between them contradicts are one (the few conflicting views of a correct model).
-        parts = {n: sets.find(n) for n in reg}
-        contradicted_between = {frozenset((parts[a], parts[b])) for _, _, a, b, c in rows if c}
+        against = {n: set() for n in reg}  # per root: images a strong pair contradicts with its part
         for _, _, a, b, contradicted in rows:
-            if (not contradicted and parts[a] != parts[b]
-                    and frozenset((parts[a], parts[b])) not in contradicted_between and sets.union(a, b)):
+            if contradicted:
+                against[a].add(b)
+                against[b].add(a)
+        for n in reg:
+            if sets.find(n) != n:
+                against[sets.find(n)] |= against.pop(n)
+        for _, _, a, b, contradicted in rows:
+            ra, rb = sets.find(a), sets.find(b)
+            if not contradicted and ra != rb and not against[ra] & members[rb]:
+                sets.union(a, b)
+                members[rb] |= members.pop(ra)
+                against[rb] |= against.pop(ra)
                 self.edges.append((a, b))
         self.part = {n: sets.find(n) for n in reg}
         self.across = {frozenset((a, b)) for _, _, a, b, contradicted in rows
