@@ -351,6 +351,26 @@ def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_th
     assert refined.model.num_points3D() > 300 and refined.model.compute_mean_reprojection_error() < 0.01
 
 
+def test_an_image_the_repair_left_without_pairs_keeps_the_refined_model_consistent(tmp_path):
+    """The repair may remove every verified pair of an image (a synthetic square's shuffled
+    global run lost all of one image's). Its keypoints must still be loaded with the rest, or
+    the model holds an image without them, bundle adjustment rejects the model as
+    inconsistent and the repair stage fails."""
+    from semval.registration.pairs import model_poses
+    from semval.registration.refine import corrected_model, triangulated
+    from semval.registration.repair import edit_database
+    from semval.sfm.mapping import incremental_options
+
+    database, rec = _hand_fold(tmp_path, set())
+    lonely = [(i, j) for i in range(1, 17) for j in range(i + 1, 17) if 16 in (i, j)]
+    edited = tmp_path / "edited.db"
+    edit_database(database, edited, pd.DataFrame(lonely, columns=["image_id1", "image_id2"]), lambda copy: [], 1)
+    model = corrected_model(rec, model_poses(rec))
+    triangulated(model, edited, incremental_options(0, 1)).end_reconstruction(False)
+    assert model.is_valid()
+    assert model.num_points3D() > 0 and model.image(16).num_points3D == 0
+
+
 def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(tmp_path, monkeypatch):
     """Where the refinement gives nothing better (here: the raw fold back), the repair maps
     the run again from scratch; the hand fold's outward ring, matched to two neighbours only,

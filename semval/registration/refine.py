@@ -78,9 +78,13 @@ def triangulated(model: pycolmap.Reconstruction, database: Path,
                  options: pycolmap.IncrementalPipelineOptions) -> pycolmap.IncrementalMapper:
     """A mapper on ``database``'s verified matches holding ``model`` (its poses, without
     points), every registered image triangulated and the tracks completed and merged; the
-    caller ends the reconstruction."""
+    caller ends the reconstruction. Every image is loaded, also one the repair left without
+    any verified pair (the cache leaves those out by default, and an image of the model
+    without its keypoints makes bundle adjustment reject the model as inconsistent)."""
+    options_cache = pycolmap.DatabaseCacheOptions()
+    options_cache.load_all_images = True
     with pycolmap.Database.open(str(database)) as db:
-        cache = pycolmap.DatabaseCache.create(db, pycolmap.DatabaseCacheOptions())
+        cache = pycolmap.DatabaseCache.create(db, options_cache)
     mapper = pycolmap.IncrementalMapper(cache)
     mapper.begin_reconstruction(model)
     triangulation = options.get_triangulation()
