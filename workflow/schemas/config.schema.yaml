@@ -277,12 +277,14 @@ properties:
           of the strong verified pairs the model places right (by inliers), as on a sequence,
           that never joins two parts holding a conflicting pair of images (views of one spot
           of the model that share almost none of its points); corrections across the
-          contradicted pairs between parts, and a repair by refinement only, kept when it
-          holds fewer conflicting pairs. Off by default: on the shuffled real sets it found
-          and repaired books' and cereal's folds (order rho 0.26 -> 0.84, 0.35 -> 0.68) and did
-          no harm, but on shuffled synthetic squares and streets, whose copied facades leave
-          the fold's two sides nothing to conflict over, its pooled precision was 0.75 and
-          recall 0.33 (docs/folds.md, Without capture order). false: one group, no verdict
+          contradicted pairs that straddle the parts' bridges, and a repair by refinement
+          only, kept when it also holds fewer conflicting pairs. Off by default: on the
+          shuffled real sets it found and repaired books' and cereal's folds (order rho
+          0.26 -> 0.84, 0.35 -> 0.68) and did no harm on the correct scenes, but on shuffled
+          synthetic squares and streets, whose copied facades leave the fold's two sides
+          nothing to conflict over, its pooled precision was 0.75 and recall 0.33, and one
+          repaired square came out one camera worse (docs/folds.md, Without capture order).
+          false: one group, no verdict
         type: boolean
         default: false
       conflict_min_visible:
@@ -300,10 +302,11 @@ properties:
           ... and they share fewer of their points than this share of those: a fold lays two
           places onto one, and each side's own structure there is never seen by the other.
           On every correct scene here (Strecha, Sceaux, CamVid 0016E5, synthetic squares and
-          streets) the pairs with 30 or more visible points shared at least 0.117 of them
-          (CamVid's forward walk; 0.18-0.33 elsewhere); the folded real sets had 11-33 pairs
-          under 0.02. Measured with 0.1 too: the same folds found on the real sets, pooled
-          precision on the shuffled synthetic sets 0.68 against 0.75 (docs/folds.md)
+          streets with distinct facades) the pairs with 30 or more visible points shared at
+          least 0.117 of them (CamVid's forward walk; 0.18-0.33 elsewhere); the folded real
+          runs had 6-33 pairs under 0.02. With 0.1 the suspects were the same on the real
+          sets but for cereal's global run (5 more), and the pooled precision on the shuffled
+          synthetic runs was 0.68 against 0.75 (docs/folds.md)
         type: number
         exclusiveMinimum: 0
         maximum: 1
