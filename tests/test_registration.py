@@ -371,21 +371,27 @@ def test_an_image_the_repair_left_without_pairs_keeps_the_refined_model_consiste
     assert model.num_points3D() > 0 and model.image(16).num_points3D == 0
 
 
-def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(tmp_path, monkeypatch):
+@pytest.mark.parametrize("ordered", [True, False])
+def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(tmp_path, monkeypatch, ordered):
     """Where the refinement gives nothing better (here: the raw fold back), the repair maps
     the run again from scratch; the hand fold's outward ring, matched to two neighbours only,
     does not map from scratch (5 of 16 images), so that is rejected too: the raw model is
-    copied, and reconstruction.json and repair.parquet say which paths were tried."""
+    copied, and reconstruction.json and repair.parquet say which paths were tried. Without
+    capture order (judged on the spanning forest) nothing would tell a re-mapping that folded
+    again from a repaired run, so none is tried."""
+    from dataclasses import replace
+
     import pycolmap
 
     from semval.registration import repair
+    from semval.registration.order import CaptureOrder
     from semval.registration.refine import Refinement, RepairOptions
     from semval.registration.verdict import RegistrationOptions, judge, write_verdict
     from semval.sfm.mapping import MappingOptions, RunResult, read_run_result, write_run_result
 
     folded = set(range(4, 10))
     database, rec = _hand_fold(tmp_path, folded)
-    options = RegistrationOptions.from_config()
+    options = replace(RegistrationOptions.from_config(), order_free=not ordered)
     run, out, images = tmp_path / "run", tmp_path / "repaired", tmp_path / "images"
     images.mkdir()
     (run / "sparse").mkdir(parents=True)
@@ -393,9 +399,12 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     write_run_result(RunResult(mapper="incremental", seed=0, status="ok", registered_images=16),
                      run / "reconstruction.json")
     order = tmp_path / "capture_order.json"
-    order.write_text(json.dumps({"order": "names", "sequence": [f"frame_{i:04d}.jpg" for i in range(16)]}))
+    order.write_text(json.dumps({"order": "names", "sequence": [f"frame_{i:04d}.jpg" for i in range(16)]} if ordered
+                                else {"order": "none"}))
     files = [tmp_path / "registration.parquet", tmp_path / "pairs.parquet", tmp_path / "registration.json"]
-    write_verdict(judge(database, rec, options), *files)
+    verdict = judge(database, rec, options, order=CaptureOrder.read(order))
+    assert len(verdict.groups) == 2
+    write_verdict(verdict, *files)
     # The hand fold has no doppelganger pair to blame: one pair of neighbours stands in for it.
     blamed = pd.DataFrame([(1, 3, "frame_0000.jpg", "frame_0002.jpg", 100, 1.0, 0.0, True, "stand-in")],
                           columns=list(repair.REPAIR_COLUMNS))
@@ -405,8 +414,9 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     result = repair.repair_stage(_repair_files(database, images, run, files, order, out), 1, options,
                                  MappingOptions.from_config(), RepairOptions.from_config())
     assert result.repair_decision == "rejected" and result.repair_path == "none"
-    assert "refined: the groups moved" in result.repair and "remapped: re-mapped" in result.repair
-    assert result.repair.count("not better") == 2
+    assert "refined: the groups moved" in result.repair
+    assert ("remapped: re-mapped" in result.repair) == ordered
+    assert result.repair.count("not better") == (2 if ordered else 1)
     assert read_run_result(out / "reconstruction.json").repair.startswith("repair rejected")
     assert set(pd.read_parquet(out / "repair.parquet")["repair_path"]) == {"none"}
     for name in ("cameras.bin", "images.bin", "points3D.bin"):
