@@ -15,6 +15,7 @@ import json
 import shutil
 import tempfile
 import time
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 
@@ -102,8 +103,8 @@ def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[
                                              "unordered": unordered, "layout": layout,
                                              **({"size": size} if size else {})})
         case_name = f"{layout}-{size or 'default'}-{'unordered' if unordered else 'ordered'}-{duplicate}-{k}"
-        with tempfile.TemporaryDirectory() as scratch:
-            tmp = work / case_name if work is not None else Path(scratch)
+        with tempfile.TemporaryDirectory() if work is None else nullcontext(work / case_name) as folder:
+            tmp = Path(folder)
             scene = tmp / "scene"
             db = tmp / "database.db"
             if not db.exists():

@@ -137,9 +137,13 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     started = time.perf_counter()
     verdict = judge(db, rec, REGISTRATION, order=CaptureOrder.read(order))
     seconds = time.perf_counter() - started
-    started = time.perf_counter()  # the order-free verdict's cost on the same model, whatever its order
-    free = judge(db, rec, REGISTRATION, order=CaptureOrder("none")) if REGISTRATION.order_free else None
-    free_seconds = time.perf_counter() - started
+    free, free_seconds = None, 0.0
+    if REGISTRATION.order_free:  # the order-free verdict's cost on the same model, whatever its order
+        free, free_seconds = verdict, seconds  # a run without capture order was judged so already
+        if verdict.ordered:
+            started = time.perf_counter()
+            free = judge(db, rec, REGISTRATION, order=CaptureOrder("none"))
+            free_seconds = time.perf_counter() - started
     files = [run / "registration.parquet", run / "registration_pairs.parquet", run / "registration.json"]
     write_verdict(verdict, *files)
     repaired = base / repaired_run(run_id(mapper, seed))

@@ -24,14 +24,12 @@ OVERLAP_COLUMNS = ("image_name1", "image_name2", "visible", "shared", "conflicti
 
 def observation_matrix(poses: dict[str, Pose], point_ids: np.ndarray) -> np.ndarray:
     """Which image (column, in ``sorted(poses)`` order) observes which model point (row, in
-    ``point_ids`` order, sorted)."""
+    ``point_ids`` order, sorted: the model's own, :func:`semval.registration.pairs.point_array`)."""
     names = sorted(poses)
     observed = np.zeros((len(point_ids), len(names)), bool)
     for column, name in enumerate(names):
         ids = poses[name].point3D_ids
-        rows = np.searchsorted(point_ids, ids[ids >= 0])
-        rows = rows[(rows < len(point_ids)) & (point_ids[np.minimum(rows, len(point_ids) - 1)] == ids[ids >= 0])]
-        observed[rows, column] = True
+        observed[np.searchsorted(point_ids, ids[ids >= 0]), column] = True
     return observed
 
 
@@ -81,8 +79,8 @@ def overlap_table(poses: dict[str, Pose], points: tuple[np.ndarray, np.ndarray],
     a, b = np.triu_indices(len(names), 1)
     keep = (visible[a, b] > 0) | (shared[a, b] > 0)
     a, b = a[keep], b[keep]
-    table = pd.DataFrame({"image_name1": np.asarray(names, dtype=object)[a] if len(a) else [],
-                          "image_name2": np.asarray(names, dtype=object)[b] if len(b) else [],
+    labels = np.asarray(names, dtype=object)
+    table = pd.DataFrame({"image_name1": labels[a], "image_name2": labels[b],
                           "visible": visible[a, b], "shared": shared[a, b]})
     table["conflicting"] = ((table["visible"] >= opts.conflict_min_visible)
                             & (table["shared"] < opts.conflict_max_shared * table["visible"]))

@@ -355,33 +355,32 @@ class Backbone:
         rows.sort(key=lambda e: (frustrated(e[2], e[3]), -e[0], e[1]))
         sets = DisjointSets(reg)
         members = {n: {n} for n in reg}
-        barred = {n: set(conflicts.get(n, ())) for n in reg}  # per root: images its part conflicts with
         self.edges: list[tuple[str, str]] = []
+
+        def join(a: str, b: str, *per_root: dict[str, set[str]]) -> None:
+            """Join a's part to b's, merging each per-root set along with the members."""
+            ra, rb = sets.find(a), sets.find(b)
+            sets.union(a, b)  # rb is the root
+            for by_root in (members, *per_root):
+                by_root[rb] |= by_root.pop(ra)
+            self.edges.append((a, b))
+
+        barred = {n: set(conflicts.get(n, ())) for n in reg}  # per root: images its part conflicts with
         for _, _, a, b, contradicted in rows:
             ra, rb = sets.find(a), sets.find(b)
-            if contradicted or ra == rb or barred[ra] & members[rb]:
-                continue
-            sets.union(a, b)  # rb is the root
-            members[rb] |= members.pop(ra)
-            barred[rb] |= barred.pop(ra)
-            self.edges.append((a, b))
+            if not contradicted and ra != rb and not barred[ra] & members[rb]:
+                join(a, b, barred)
         # Conflicts alone do not make a fold: two parts that strong pairs link and that no strong
         # pair between them contradicts are one (the few conflicting views of a correct model).
-        against = {n: set() for n in reg}  # per root: images a strong pair contradicts with its part
-        for _, _, a, b, contradicted in rows:
+        against: dict[str, set[str]] = {root: set() for root in members}  # per root: images a strong
+        for _, _, a, b, contradicted in rows:  # pair contradicts with a member of its part
             if contradicted:
-                against[a].add(b)
-                against[b].add(a)
-        for n in reg:
-            if sets.find(n) != n:
-                against[sets.find(n)] |= against.pop(n)
+                against[sets.find(a)].add(b)
+                against[sets.find(b)].add(a)
         for _, _, a, b, contradicted in rows:
             ra, rb = sets.find(a), sets.find(b)
             if not contradicted and ra != rb and not against[ra] & members[rb]:
-                sets.union(a, b)
-                members[rb] |= members.pop(ra)
-                against[rb] |= against.pop(ra)
-                self.edges.append((a, b))
+                join(a, b, against)
         self.part = {n: sets.find(n) for n in reg}
         self.across = {frozenset((a, b)) for _, _, a, b, contradicted in rows
                        if contradicted and self.part[a] != self.part[b]}
@@ -396,6 +395,7 @@ class Backbone:
         for a, b in self.edges:
             self.neighbours[a].append(b)
             self.neighbours[b].append(a)
+        self._bridge_ends = self.bridges + [(b, a) for a, b in self.bridges]  # both ways round
         self.window = opts.sequence_window
         self._near: dict[str, dict[str, int]] = {}
 
@@ -408,7 +408,7 @@ class Backbone:
         if frozenset((x, y)) not in self.across:
             return False
         return any(self._hops(a).get(x, self.window) + self._hops(b).get(y, self.window) < self.window
-                   for a, b in self.bridges + [(b, a) for a, b in self.bridges])
+                   for a, b in self._bridge_ends)
 
     def _hops(self, x: str) -> dict[str, int]:
         """Images within ``sequence_window`` forest edges of x, and how many edges away."""
