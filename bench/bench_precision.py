@@ -39,7 +39,7 @@ from semval.semantics.config import scene_segmentation
 from semval.sfm.mapping import load_model
 from semval.stages import VALIDATORS
 from semval.validation.points import effective_drop, point_codes
-from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run
+from semval.validation.stage import ValidateFiles, ValidationOptions, ValidationOutputs, validate_run
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,8 +72,8 @@ def scene_runs(config_path: Path, results: Path, config_root: Path, pattern: str
 
 def measure(scene: str, run_dir: Path, gt_path: Path, seg_cfg: dict, variant: dict, scratch: Path) -> dict:
     outputs = ValidationOutputs.in_folder(scratch / run_dir.name)
-    validate_run(scene, run_dir.name, run_dir / "sparse", run_dir / "reconstruction.json",
-                 run_dir.parents[1] / "labels", seg_cfg, outputs, ValidationOptions.from_config(variant))
+    validate_run(ValidateFiles.in_folder(scene, run_dir, run_dir.parents[1] / "labels"), outputs, seg_cfg,
+                 ValidationOptions.from_config(variant))
     rec = load_model(run_dir / "sparse")
     obs = pd.read_parquet(outputs.observations)
     scores = score_observations(obs, load_ground_truth(gt_path), EvaluationOptions.from_config().max_reprojection_error,
@@ -109,8 +109,8 @@ def camvid_part(run_dir: Path, gt_labels: Path, variants: dict[str, dict], scrat
         tables = {}
         for source, (label_dir, seg_cfg) in sources.items():
             outputs = ValidationOutputs.in_folder(scratch / name / source)
-            validate_run("camvid", run_dir.name, run_dir / "sparse", run_dir / "reconstruction.json", label_dir,
-                         seg_cfg, outputs, ValidationOptions.from_config(variant))
+            validate_run(ValidateFiles.in_folder("camvid", run_dir, label_dir), outputs, seg_cfg,
+                         ValidationOptions.from_config(variant))
             tables[source] = pd.read_parquet(outputs.observations)
         codes, ids = point_codes(tables["network"])
         row = {}

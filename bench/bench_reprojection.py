@@ -305,8 +305,8 @@ def run_scale(scale: int, args, work: Path, exhaustive: bool) -> dict:
     load = os.getloadavg()[0]
     with StageTimer() as timer:
         start, cpu = time.perf_counter(), time.process_time()
-        frame = stage.validate_run("walk", f"scale{scale}", run_dir / "sparse", run_dir / "reconstruction.json",
-                                   run_dir / "labels", seg_cfg, outputs, stage.ValidationOptions.from_config())
+        frame = stage.validate_run(stage.ValidateFiles.in_folder("walk", run_dir, run_dir / "labels"), outputs,
+                                   seg_cfg, stage.ValidationOptions.from_config())
         total, total_cpu = time.perf_counter() - start, time.process_time() - cpu
     check_args, check_kwargs = timer.calls["reprojection_check"]
     obs, options = check_args[0], check_args[5]
@@ -365,10 +365,10 @@ def demo_part(results: Path) -> dict:
     print(f"\n== demo: {len(runs)} validated runs under {results / 'square'}")
     for run_dir in runs:
         with StageTimer() as timer, tempfile.TemporaryDirectory(prefix="semval-demo-") as scratch:
-            stage.validate_run("square", run_dir.name, run_dir / "sparse", run_dir / "reconstruction.json",
-                               results / "square" / "labels",
+            stage.validate_run(stage.ValidateFiles.in_folder("square", run_dir, results / "square" / "labels"),
+                               stage.ValidationOutputs.in_folder(Path(scratch)),
                                {"masks": str(results / "square" / "synthetic" / "labels"), "classes": "cityscapes"},
-                               stage.ValidationOutputs.in_folder(Path(scratch)), stage.ValidationOptions.from_config())
+                               stage.ValidationOptions.from_config())
         check_args, check_kwargs = timer.calls["reprojection_check"]
         new = timer.returned["reprojection_check"]
         every_point = reprojection_check(*check_args[:5], dataclasses.replace(check_args[5], neighbourhood_fraction=np.inf),

@@ -23,7 +23,7 @@ import pycolmap
 
 from semval.evaluation.cameras import camera_errors
 from semval.evaluation.options import EvaluationOptions
-from semval.registration.files import RepairFiles
+from semval.registration.files import CaptureOrderFiles, RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
@@ -59,7 +59,8 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     rec = load_model(run / "sparse")
     start = time.perf_counter()
     order = run / "capture_order.json"
-    capture_order_stage(run.name, "synthetic", "exhaustive", "auto", db, images, order, order_options(REGISTRATION))
+    capture_order_stage(CaptureOrderFiles(scene=run.name, source="synthetic", matching="exhaustive", order="auto",
+                                          database=db, images=images, output=order), order_options(REGISTRATION))
     verdict = judge(db, rec, REGISTRATION, gt=gt, threshold_fraction=THRESHOLD, order=CaptureOrder.read(order))
     verdict_seconds = time.perf_counter() - start
     files = [run / "registration.parquet", run / "pairs.parquet", run / "registration.json"]
@@ -67,7 +68,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     repaired = run.with_name(repaired_run(run.name))
     shutil.rmtree(repaired, ignore_errors=True)
     start = time.perf_counter()
-    result = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order), threads, REGISTRATION,
+    result = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), (db, images, order), threads), REGISTRATION,
                           MappingOptions.from_config(), REFINE)
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]

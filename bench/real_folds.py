@@ -33,7 +33,7 @@ import pycolmap
 
 from semval.evaluation.cameras import camera_errors
 from semval.evaluation.ground_truth import load_ground_truth
-from semval.registration.files import RepairFiles
+from semval.registration.files import CaptureOrderFiles, RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
@@ -132,7 +132,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
         write_run_result(result, run / "reconstruction.json")
     rec = load_model(run / "sparse")
     order = run / "capture_order.json"
-    capture_order_stage(name, "images", settings.get("matching", "exhaustive"), "auto", db, images, order,
+    capture_order_stage(CaptureOrderFiles(scene=name, source="images", matching=settings.get("matching", "exhaustive"),
+                                          order="auto", database=db, images=images, output=order),
                         order_options(REGISTRATION))
     started = time.perf_counter()
     verdict = judge(db, rec, REGISTRATION, order=CaptureOrder.read(order))
@@ -148,7 +149,7 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     write_verdict(verdict, *files)
     repaired = base / repaired_run(run_id(mapper, seed))
     shutil.rmtree(repaired, ignore_errors=True)
-    outcome = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order), 1, REGISTRATION,
+    outcome = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), (db, images, order), 1), REGISTRATION,
                            MappingOptions.from_config(), REFINE)
     suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
     fixed = load_model(repaired / "sparse")

@@ -1,7 +1,8 @@
-"""A stage's files declared once, as a dataclass of paths: the command line makes one
-``--name`` flag per field (help from the field's metadata; required unless it has a
-default) and hands the stage one value. A light module: the parser is built for every
-command."""
+"""A stage's files declared once, as a dataclass: its inputs and outputs, and the few values
+that say which job it is (scene, run, seed, threads). The command line makes one flag per
+field (help from the field's metadata; required unless it has a default) and hands the stage
+one value of the class; its settings come as config blocks beside it (semval.cli). A light
+module: the parser is built for every command."""
 
 from __future__ import annotations
 
@@ -10,17 +11,61 @@ from dataclasses import MISSING, field, fields
 from pathlib import Path
 
 
-def path_field(help: str = "", optional: bool = False):
-    """A file of a stage (``optional``: may be left out, None)."""
-    return field(default=None if optional else MISSING, metadata={"help": help})
+def path_field(help: str = "", optional: bool = False, flag: str | None = None):
+    """A file or folder of a stage (``optional``: may be left out, None; ``flag``: its flag
+    where the field's name would read badly in Python)."""
+    metadata = {"help": help, "type": Path} | ({"flag": flag} if flag else {})
+    return field(default=None if optional else MISSING, metadata=metadata)
 
 
-def add_path_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
+def paths_field(help: str = "", positional: bool = False, optional: bool = False):
+    """Several files: ``--name A B ...`` (``optional``: may be left out, None), or with
+    ``positional`` the command's trailing arguments (any number)."""
+    metadata = {"help": help, "type": Path, "nargs": "*" if positional else "+", "positional": positional}
+    if positional:
+        return field(default_factory=list, metadata=metadata)
+    return field(default=None if optional else MISSING, metadata=metadata)
+
+
+def value_field(help: str = "", type: type = str, choices: tuple[str, ...] | None = None):
+    """A value that names the job: a scene, a run, a seed, a thread count."""
+    return field(metadata={"help": help, "type": type, "choices": choices})
+
+
+def repeated_field(flag: str, help: str = "", values: int = 1, optional: bool = False):
+    """A flag given once per item (``--scene A --scene B``), each time with ``values`` values
+    (two: pairs such as a run and its model); a list of them."""
+    return field(default_factory=list if optional else MISSING,
+                 metadata={"help": help, "type": str, "repeat": values, "flag": flag})
+
+
+def flag(name: str) -> str:
+    """The flag of a field: ``--output-dir`` for ``output_dir``."""
+    return f"--{name.replace('_', '-')}"
+
+
+def add_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
+    """One flag (or the trailing arguments) per field of ``cls``."""
     for f in fields(cls):
-        optional = f.default is not MISSING
-        parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=Path, required=not optional,
-                            default=f.default if optional else None, help=f.metadata.get("help"))
+        meta = f.metadata
+        required = f.default is MISSING and f.default_factory is MISSING
+        kind, help = meta.get("type", Path), meta.get("help")
+        if meta.get("positional"):
+            parser.add_argument(f.name, type=kind, nargs="*", help=help)
+        elif meta.get("repeat"):
+            parser.add_argument(meta.get("flag", flag(f.name)), dest=f.name, type=kind, action="append",
+                                nargs=meta["repeat"] if meta["repeat"] > 1 else None, required=required,
+                                default=None, help=help)
+        else:
+            parser.add_argument(meta.get("flag", flag(f.name)), dest=f.name, type=kind, required=required,
+                                nargs=meta.get("nargs"), choices=meta.get("choices"),
+                                default=None if required else f.default, help=help)
 
 
 def from_arguments(cls: type, args: argparse.Namespace):
-    return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
+    """The value of ``cls`` the parsed flags give (an omitted repeated flag: no items)."""
+    values = {}
+    for f in fields(cls):
+        value = getattr(args, f.name)
+        values[f.name] = f.default_factory() if value is None and f.default_factory is not MISSING else value
+    return cls(**values)

@@ -34,13 +34,15 @@ def test_validation_block_reaches_the_stage_whole_through_the_cli(monkeypatch):
     cfg = _valid(yaml.safe_load((ROOT / "config" / "config.yaml").read_text()))
     block = {**cfg["validation"], "min_track_length": 3, "outlier_z": 5.0, "surface_cell_fraction": 0.025}
     seen = {}
-    monkeypatch.setattr(stage, "validate_run", lambda *args: seen.setdefault("args", args))
+    monkeypatch.setattr(stage, "validate_run", lambda *args, **kwargs: seen.setdefault("args", (args, kwargs)))
     outputs = [arg for name in stage.ValidationOutputs.names() for arg in (f"--{name.replace('_', '-')}", name)]
     args = build_parser().parse_args([
         "validate", "--scene", "s", "--run", "r", "--model", "m", "--result", "x.json", "--labels", "l",
         "--options", json.dumps(block), *outputs])
-    args.func(args)
-    *_, written, options = seen["args"]
+    args.stage.call(args)
+    (files, written), blocks = seen["args"]
+    options = blocks["options"]
+    assert files.scene == "s" and files.model.name == "m" and blocks["segmentation"] == {}
     assert options == stage.ValidationOptions(**block)
     assert written.ply_validated.name == "ply_validated" and written.model("static").name == "static"
     assert options.planes().cell_fraction == 0.025

@@ -13,6 +13,7 @@ import pycolmap
 import pytest
 from conftest import run_snakemake
 
+from semval.evaluation.options import EvaluationOptions
 from semval.meshing.dense import DenseOptions, has_cuda, skipped_line, undistort
 from semval.meshing.files import MeshFiles
 from semval.meshing.stage import MeshingOptions, mesh_run
@@ -78,9 +79,9 @@ def test_the_mesh_stage_meshes_a_fused_model_as_a_third_stage(tiny_workflow, tmp
     run = res / "runs" / "incremental-seed0"
     fused = tmp_path / "fused"  # a fused model has the sparse model's layout: points with tracks
     shutil.copytree(run / "validated", fused)
-    files = MeshFiles(run / "sparse", run / "observations.parquet", tmp_path / "mesh", tmp_path / "mesh.parquet",
-                      fused=fused)
-    table = mesh_run("tiny", "incremental-seed0", files, MeshingOptions.from_config(), 0.05)
+    files = MeshFiles(scene="tiny", run="incremental-seed0", model=run / "sparse", observations=run / "observations.parquet",
+                      output_dir=tmp_path / "mesh", table=tmp_path / "mesh.parquet", fused=fused)
+    table = mesh_run(files, MeshingOptions.from_config(), EvaluationOptions.from_config({"threshold_fraction": 0.05}))
     assert table.stage.tolist() == ["raw", "raw", "validated", "validated", "fused", "fused"]
     validated, from_fused = (table[table.stage == s].set_index("mesher") for s in ("validated", "fused"))
     assert (from_fused.points == validated.points).all()

@@ -18,6 +18,7 @@ from conftest import ROOT, TINY_SYNTHETIC
 
 import semval.sfm.gating as gating
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID
+from semval.sfm.files import GateFiles
 from semval.sfm.gating import (
     gate_matches,
     gate_stage,
@@ -115,8 +116,9 @@ def _gate(hand_scene, tmp_path, mode):
     db_path, labels_dir = hand_scene
     out = tmp_path / f"gated-{mode}.db"
     segmentation = {"masks": str(labels_dir), "classes": "cityscapes"}
-    stats = gate_stage(db_path, labels_dir, segmentation, gating.GatingOptions(mode, None), out,
-                       tmp_path / f"gating-{mode}.parquet", tmp_path / f"pairs-{mode}.parquet", scene="hand")
+    files = GateFiles(scene="hand", database=db_path, labels=labels_dir, output=out,
+                      stats=tmp_path / f"gating-{mode}.parquet", pairs=tmp_path / f"pairs-{mode}.parquet")
+    stats = gate_stage(files, segmentation, gating.GatingOptions(mode, None))
     return out, stats.iloc[0], pd.read_parquet(tmp_path / f"pairs-{mode}.parquet")
 
 
@@ -259,9 +261,9 @@ def test_the_gated_tiny_scene_maps(tiny_scene, tmp_path):
                                               "camera_params": camera_prior(opts, "SIMPLE_RADIAL")}),
                    threads=2)
     segmentation = {"masks": str(tiny_scene / "labels"), "classes": "cityscapes"}
-    stats = gate_stage(db, tiny_scene / "labels", segmentation, gating.GatingOptions("exact", None),
-                       tmp_path / "database-semantic.db", tmp_path / "gating.parquet",
-                       tmp_path / "gating_pairs.parquet", scene="tiny")
+    stats = gate_stage(GateFiles(scene="tiny", database=db, labels=tiny_scene / "labels",
+                                 output=tmp_path / "database-semantic.db", stats=tmp_path / "gating.parquet",
+                                 pairs=tmp_path / "gating_pairs.parquet"), segmentation, gating.GatingOptions("exact", None))
     row = stats.iloc[0]
     assert 0 < row["matches_after"] < row["matches_before"] and row["dropped_dynamic"] > 0
     assert row["pairs_after"] >= 11
@@ -269,9 +271,9 @@ def test_the_gated_tiny_scene_maps(tiny_scene, tmp_path):
                          "incremental", 0, threads=1)
     assert result.status == "ok" and result.registered_images >= 10, result
 
-    strict = gate_stage(db, tiny_scene / "labels", segmentation, gating.GatingOptions("group", 60),
-                        tmp_path / "strict.db", tmp_path / "strict.parquet", tmp_path / "strict_pairs.parquet",
-                        scene="tiny").iloc[0]
+    strict = gate_stage(GateFiles(scene="tiny", database=db, labels=tiny_scene / "labels", output=tmp_path / "strict.db",
+                                  stats=tmp_path / "strict.parquet", pairs=tmp_path / "strict_pairs.parquet"),
+                        segmentation, gating.GatingOptions("group", 60)).iloc[0]
     assert strict["pairs_dropped"] > 0 and strict["dropped_pair_below_minimum"] > 0
     for mapper in ("incremental", "global"):
         result = reconstruct(tmp_path / "strict.db", tiny_scene / "images", tmp_path / f"strict-{mapper}",

@@ -14,6 +14,7 @@ from test_scoring import _gt_and_points, _obs, _run
 
 from semval.config import block_defaults
 from semval.evaluation.compare import compare_scene
+from semval.evaluation.files import CompareFiles, ScoreFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import score_run
 from semval.meshing.files import MeshFiles
@@ -72,10 +73,11 @@ def _scene(results):
         (run_dir / "registration.json").write_text(json.dumps({"gt_alignment": {
             "scale": 1.0, "rotation": np.eye(3).tolist(), "translation": [0.0, 0.0, 0.0], "inliers": len(names),
             "threshold": 0.5}}))
-        score_run("tiny", run, run_dir / "sparse", run_dir / "observations.parquet", scene / "gt",
-                  run_dir / "scoring.parquet", EvaluationOptions.from_config())
-        mesh_run("tiny", run, MeshFiles(run_dir / "sparse", run_dir / "observations.parquet", run_dir / "mesh",
-                                        run_dir / "mesh.parquet"), MeshingOptions.from_config(), 0.05)
+        score_run(ScoreFiles(scene="tiny", run=run, model=run_dir / "sparse", observations=run_dir / "observations.parquet",
+                             ground_truth=scene / "gt", output=run_dir / "scoring.parquet"), EvaluationOptions.from_config())
+        mesh_run(MeshFiles(scene="tiny", run=run, model=run_dir / "sparse", observations=run_dir / "observations.parquet",
+                           output_dir=run_dir / "mesh", table=run_dir / "mesh.parquet"), MeshingOptions.from_config(),
+                 EvaluationOptions.from_config({"threshold_fraction": 0.05}))
         fields = dict(scene="tiny", run=run, mapper=run.split("-")[0], seed=0)
         rows = [statistics_row(rec, stage="raw", gt_fraction_within=1.0 if swap is None else 0.8,
                                gt_median_centre_error=0.0, **fields)]
@@ -87,9 +89,10 @@ def _scene(results):
         stats.append(table)
         models[run] = run_dir / "sparse"
     pd.concat(stats, ignore_index=True).to_parquet(results / "statistics.parquet")
-    compare_scene("tiny", models, [scene / "runs" / r / "statistics.parquet" for r in models],
-                  scene / "comparison" / "pairs.parquet", scene / "comparison" / "ranking.parquet",
-                  scene / "manifest.csv", EvaluationOptions.from_config())
+    compare_scene(CompareFiles(scene="tiny", run=[[run, str(path)] for run, path in models.items()],
+                               statistics=[scene / "runs" / r / "statistics.parquet" for r in models],
+                               pairs=scene / "comparison" / "pairs.parquet", ranking=scene / "comparison" / "ranking.parquet",
+                               manifest=scene / "manifest.csv"), EvaluationOptions.from_config())
 
 
 def _provenance(results):

@@ -20,6 +20,7 @@ import pytest
 
 from semval.io import write_model
 from semval.semantics.chunks import segment_stage
+from semval.semantics.files import SegmentFiles
 from semval.sfm.mapping import load_model, reconstruct
 
 
@@ -177,8 +178,9 @@ def test_a_failed_segment_job_leaves_no_partial_chunk(tmp_path):
         tmp_path / "manifest.csv", index=False)
     chunk = tmp_path / "segmentation" / "chunk-0000"
     with pytest.raises(Exception, match="b"):
-        segment_stage({"masks": str(masks), "classes": "cityscapes", "chunk_size": 2}, images,
-                      tmp_path / "manifest.csv", 0, 1, chunk, tmp_path / "segmentation" / "chunk-0000.parquet", 1)
+        segment_stage(SegmentFiles(images=images, manifest=tmp_path / "manifest.csv", chunk=0, chunks=1, output_dir=chunk,
+                                   output=tmp_path / "segmentation" / "chunk-0000.parquet", threads=1),
+                      {"masks": str(masks), "classes": "cityscapes", "chunk_size": 2})
     assert not chunk.exists() and not (tmp_path / "segmentation" / "chunk-0000.parquet").exists()
     assert not list((tmp_path / "segmentation").glob(".chunk-0000*"))
 

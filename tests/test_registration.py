@@ -86,13 +86,14 @@ def _mapped_scene(root, synthetic: dict, max_image_size: int, mapper: str = "inc
 def _repair_files(database, images, run, verdict_files, order, repaired):
     from semval.registration.files import RepairFiles
 
-    return RepairFiles.in_folders(run, repaired, tuple(verdict_files), database, images, order)
+    return RepairFiles.in_folders(run, repaired, tuple(verdict_files), (database, images, order), threads=1)
 
 
 def _judge_and_repair(scene, database, run, tmp, refine=True):
     import pycolmap
 
     from semval.evaluation.cameras import camera_errors
+    from semval.registration.files import CaptureOrderFiles
     from semval.registration.order import CaptureOrder, capture_order_stage
     from semval.registration.refine import RepairOptions
     from semval.registration.repair import repair_stage
@@ -103,13 +104,13 @@ def _judge_and_repair(scene, database, run, tmp, refine=True):
     gt = pycolmap.Reconstruction(str(scene / "gt_sparse"))
     rec = load_model(run / "sparse")
     order = tmp / "capture_order.json"
-    capture_order_stage("scene", "synthetic", "exhaustive", "auto", database, scene / "images", order,
-                        order_options(options))
+    capture_order_stage(CaptureOrderFiles(scene="scene", source="synthetic", matching="exhaustive", order="auto",
+                                          database=database, images=scene / "images", output=order), order_options(options))
     verdict = judge(database, rec, options, gt=gt, threshold_fraction=0.05, order=CaptureOrder.read(order))
     files = [tmp / "registration.parquet", tmp / "pairs.parquet", tmp / "registration.json"]
     write_verdict(verdict, *files)
     repaired = tmp / "repaired"
-    result = repair_stage(_repair_files(database, scene / "images", run, files, order, repaired), 1, options,
+    result = repair_stage(_repair_files(database, scene / "images", run, files, order, repaired), options,
                           MappingOptions.from_config(), RepairOptions.from_config({"refine": refine}))
     within = {name: camera_errors(load_model(path), gt, 0.05)[1]["fraction_within"]
               for name, path in (("raw", run / "sparse"), ("repaired", repaired / "sparse"))}
@@ -411,7 +412,7 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
     monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (
         Refinement(pycolmap.Reconstruction(rec), pd.DataFrame(), 0), args[1]))
-    result = repair.repair_stage(_repair_files(database, images, run, files, order, out), 1, options,
+    result = repair.repair_stage(_repair_files(database, images, run, files, order, out), options,
                                  MappingOptions.from_config(), RepairOptions.from_config())
     assert result.repair_decision == "rejected" and result.repair_path == "none"
     assert "refined: the groups moved" in result.repair

@@ -283,9 +283,10 @@ def test_on_a_demo_like_run_the_stage_check_equals_every_point_into_every_image(
         return checks[-1][0]
 
     monkeypatch.setattr(stage, "reprojection_check", both)
-    stage.validate_run("square", "incremental-seed0", model, tmp_path / "run" / "reconstruction.json",
-                       tiny_scene / "labels", {"masks": str(tiny_scene / "labels"), "classes": "cityscapes"},
-                       stage.ValidationOutputs.in_folder(tmp_path / "run"), stage.ValidationOptions.from_config())
+    files = stage.ValidateFiles(scene="square", run="incremental-seed0", model=model,
+                                result=tmp_path / "run" / "reconstruction.json", labels=tiny_scene / "labels")
+    stage.validate_run(files, stage.ValidationOutputs.in_folder(tmp_path / "run"),
+                       {"masks": str(tiny_scene / "labels"), "classes": "cityscapes"}, stage.ValidationOptions.from_config())
     (near, everywhere), = checks
     pd.testing.assert_frame_equal(near.points, everywhere.points)
     pd.testing.assert_frame_equal(near.images, everywhere.images)

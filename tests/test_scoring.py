@@ -5,6 +5,7 @@ import pandas as pd
 import pycolmap
 import pytest
 
+from semval.evaluation.files import ScoreFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import (
     CAMERA_ERROR_COLUMNS,
@@ -87,6 +88,13 @@ def _sizes(run):
     return {im.name: (run.cameras[1].width, run.cameras[1].height) for im in run.images.values()}
 
 
+
+def _files(tmp_path, model, observations, gt=None, points=False):
+    """Run ``r`` of scene ``s`` scored into tmp_path (GT model tmp_path/gt unless given)."""
+    return ScoreFiles(scene="s", run="r", model=model, observations=observations,
+                      ground_truth=tmp_path / "gt" if gt is None else gt, output=tmp_path / "scoring.parquet",
+                      points=tmp_path / "gt_points.parquet" if points else None)
+
 def test_a_swapped_observation_makes_both_tracks_erroneous():
     gt, points = _gt_and_points()
     run = _run(gt, points, swap=(3, 4, 17))
@@ -165,8 +173,8 @@ def test_stage_fractions_and_validators(tmp_path):
     run.write_binary(str(tmp_path / "sparse"))
     gt.write_binary(str(tmp_path / "gt"))
     obs.to_parquet(tmp_path / "observations.parquet")
-    frame = score_run("s", "r", tmp_path / "sparse", tmp_path / "observations.parquet", tmp_path / "gt",
-                      tmp_path / "scoring.parquet", EvaluationOptions.from_config())
+    frame = score_run(_files(tmp_path, tmp_path / "sparse", tmp_path / "observations.parquet"),
+                      EvaluationOptions.from_config())
     assert pd.read_parquet(tmp_path / "scoring.parquet").stage.tolist() == \
         ["raw", "consistent", "static", "validated"]
     assert frame.gt_fraction_within.notna().all()
@@ -189,8 +197,7 @@ def test_score_run_rejects_ground_truth_without_common_image_names(tmp_path):
     run, gt = model("a.jpg", tmp_path / "run"), model("other.jpg", tmp_path / "gt")
     pd.DataFrame({"point3D_id": []}).to_parquet(tmp_path / "obs.parquet")
     with pytest.raises(InputError, match="no image names in common"):
-        score_run("s", "r", run, tmp_path / "obs.parquet", gt, tmp_path / "scoring.parquet",
-                  EvaluationOptions.from_config())
+        score_run(_files(tmp_path, run, tmp_path / "obs.parquet", gt), EvaluationOptions.from_config())
     assert not (tmp_path / "scoring.parquet").exists()
 
 
@@ -209,8 +216,8 @@ def test_score_run_writes_the_camera_summary_and_the_raw_points_verdict(tmp_path
         model.write_binary(str(tmp_path / name))
     obs = _obs(run)
     obs.to_parquet(tmp_path / "observations.parquet")
-    score_run("s", "r", tmp_path / "sparse", tmp_path / "observations.parquet", tmp_path / "gt",
-              tmp_path / "scoring.parquet", EvaluationOptions.from_config(), tmp_path / "gt_points.parquet")
+    score_run(_files(tmp_path, tmp_path / "sparse", tmp_path / "observations.parquet", points=True),
+              EvaluationOptions.from_config())
     table = pd.read_parquet(tmp_path / "scoring.parquet")
     assert tuple(table.columns) == SCORING_COLUMNS and set(CAMERA_ERROR_COLUMNS) < set(table.columns)
     raw = table[table.stage == "raw"].iloc[0]
@@ -236,7 +243,7 @@ def test_a_failed_run_writes_an_empty_points_verdict(tmp_path):
     (tmp_path / "gt").mkdir()
     gt.write_binary(str(tmp_path / "gt"))
     pd.DataFrame({"point3D_id": []}).to_parquet(tmp_path / "obs.parquet")
-    score_run("s", "r", tmp_path / "sparse", tmp_path / "obs.parquet", tmp_path / "gt", tmp_path / "scoring.parquet",
-              EvaluationOptions.from_config(), tmp_path / "gt_points.parquet")
+    score_run(_files(tmp_path, tmp_path / "sparse", tmp_path / "obs.parquet", points=True),
+              EvaluationOptions.from_config())
     points_table = pd.read_parquet(tmp_path / "gt_points.parquet")
     assert points_table.empty and tuple(points_table.columns) == GT_POINT_COLUMNS

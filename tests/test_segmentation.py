@@ -584,6 +584,13 @@ def test_png_writing_survives_pycolmap_imported_after_semval(tmp_path):
     assert semval.__version__
 
 
+def _chunk(images, manifest, chunk, chunks, folder):
+    from semval.semantics.files import SegmentFiles
+
+    return SegmentFiles(images=images, manifest=manifest, chunk=chunk, chunks=chunks, output_dir=folder,
+                        output=folder.with_suffix(".parquet"), threads=1)
+
+
 def test_more_images_than_the_planned_chunks_is_one_line_naming_the_fix(tmp_path):
     """Chunks are planned from the config before ingest; a manifest that needs more (a video
     header that undercounted) fails on the last planned chunk, and a chunk past the end of a
@@ -603,9 +610,9 @@ def test_more_images_than_the_planned_chunks_is_one_line_naming_the_fix(tmp_path
     pd.DataFrame({"name": names, "width": 8, "height": 8, "sha1": ""}).to_csv(manifest, index=False)
     seg = {"masks": str(masks), "classes": "cityscapes", "chunk_size": 2}
     with pytest.raises(InputError, match=r"5 images need 3 chunks, 2 were planned.*set max_frames"):
-        segment_stage(seg, images, manifest, 1, 2, tmp_path / "c1", tmp_path / "c1.parquet", 1)
-    table = segment_stage(seg, images, manifest, 3, 4, tmp_path / "c3", tmp_path / "c3.parquet", 1)
+        segment_stage(_chunk(images, manifest, 1, 2, tmp_path / "c1"), seg)
+    table = segment_stage(_chunk(images, manifest, 3, 4, tmp_path / "c3"), seg)
     assert table.empty and pd.read_parquet(tmp_path / "c3.parquet").empty
-    first = segment_stage(seg, images, manifest, 0, 3, tmp_path / "c0", tmp_path / "c0.parquet", 1)
+    first = segment_stage(_chunk(images, manifest, 0, 3, tmp_path / "c0"), seg)
     assert sorted(first.image_name.unique()) == names[:2]
     assert sorted(p.name for p in (tmp_path / "c0" / "labels").iterdir()) == names[:2]

@@ -82,6 +82,7 @@ def test_reason_is_a_string_on_every_row():
 def test_run_level_values_are_on_every_stage_row(tmp_path):
     from semval.evaluation.scoring import CAMERA_ERROR_COLUMNS
     from semval.io import write_model
+    from semval.report.files import StatisticsFiles
     from semval.report.run_statistics import run_statistics
     from semval.sfm.mapping import RunResult, write_run_result
 
@@ -104,9 +105,10 @@ def test_run_level_values_are_on_every_stage_row(tmp_path):
         scoring[column] = float(i + 1)
     scoring.to_parquet(tmp_path / "scoring.parquet")
 
-    frame = run_statistics("s", "r", tmp_path / "sparse", tmp_path / "reconstruction.json", tmp_path / "out.parquet",
-                           [tmp_path / "validation.parquet"], "none", tmp_path / "reg.parquet",
-                           tmp_path / "scoring.parquet")
+    frame = run_statistics(StatisticsFiles(scene="s", run="r", model=tmp_path / "sparse",
+                                           result=tmp_path / "reconstruction.json", output=tmp_path / "out.parquet",
+                                           stage_tables=[tmp_path / "validation.parquet"], gating="none",
+                                           registration=tmp_path / "reg.parquet", scoring=tmp_path / "scoring.parquet"))
     assert frame.stage.tolist()[0] == "raw" and len(frame) == 6
     run_level = ["other_models", "mapping_seconds", "repair", "repair_path", "gating", "suspected_misregistered_images",
                  "registration_groups", "ambiguous_images", "outside_image", "unknown_label", *CAMERA_ERROR_COLUMNS]

@@ -10,7 +10,7 @@ from hand_models import HEIGHT, hand_model, image_name
 
 from semval.classes import CITYSCAPES_ID
 from semval.statistics import model_statistics
-from semval.validation.stage import ValidationOptions, ValidationOutputs, validate_run
+from semval.validation.stage import ValidateFiles, ValidationOptions, ValidationOutputs, validate_run
 
 BUILDING, CAR, ROAD = CITYSCAPES_ID["building"], CITYSCAPES_ID["car"], CITYSCAPES_ID["road"]
 
@@ -43,8 +43,8 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
     model, result = _run(tmp_path, rec)
     # In an 8-pixel-wide image every keypoint is near a class edge: here every label votes.
     options = ValidationOptions.from_config({"label_boundary_fraction": 0})
-    frame = validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
-                         ValidationOutputs.in_folder(tmp_path / "run"), options)
+    frame = validate_run(ValidateFiles(scene="s", run="incremental-seed3", model=model, result=result, labels=labels),
+                         ValidationOutputs.in_folder(tmp_path / "run"), {"masks": str(labels)}, options)
     rows = frame.set_index("stage")
     assert list(rows.index) == ["consistent", "static", "unoccluded", "validated", "reprojection"]
     assert rows.loc["consistent", "points"] == 4 and rows.loc["consistent", "violation_points"] == 2
@@ -71,8 +71,8 @@ def test_validate_stage_on_a_hand_built_run(tmp_path):
 
 def test_a_failed_run_still_gets_its_outputs(tmp_path):
     model, result = _run(tmp_path, None, status="failed")
-    frame = validate_run("s", "global-seed0", model, result, tmp_path / "labels", {},
-                         ValidationOutputs.in_folder(tmp_path / "run"), ValidationOptions.from_config())
+    frame = validate_run(ValidateFiles(scene="s", run="global-seed0", model=model, result=result, labels=tmp_path / "labels"),
+                         ValidationOutputs.in_folder(tmp_path / "run"), {}, ValidationOptions.from_config())
     assert (frame.status == "failed").all() and (frame.points == 0).all()
     assert frame.reason.iloc[0] == "registered no images"
     for name in ("observations.parquet", "labelled_points.csv", "points_raw.ply", "validation.parquet"):
@@ -104,6 +104,6 @@ def test_reprojection_uses_the_occlusion_tolerance(tmp_path, monkeypatch):
     monkeypatch.setattr(stage, "reprojection_check", spy)
     for fraction in (0.05, 0.2):
         options = ValidationOptions.from_config({"occlusion_tolerance_fraction": fraction})
-        validate_run("s", "incremental-seed3", model, result, labels, {"masks": str(labels)},
-                     ValidationOutputs.in_folder(tmp_path / f"run-{fraction}"), options)
+        validate_run(ValidateFiles(scene="s", run="incremental-seed3", model=model, result=result, labels=labels),
+                     ValidationOutputs.in_folder(tmp_path / f"run-{fraction}"), {"masks": str(labels)}, options)
         assert np.isclose(seen["tolerance"], fraction * seen["median"]) and seen["median"] > 0

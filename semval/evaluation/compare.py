@@ -39,14 +39,13 @@ the top run's cameras are outside the threshold.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pycolmap
 
 from semval import logger
 from semval.evaluation.cameras import align_to, camera_poses
+from semval.evaluation.files import CompareFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.io import read_manifest, write_table
 
@@ -200,19 +199,18 @@ def tied_ranks(folded: np.ndarray, score: np.ndarray, tolerance: float) -> np.nd
     return ranks
 
 
-def compare_scene(scene: str, models: dict[str, Path], statistics: list[Path], pairs_out: Path,
-                  ranking_out: Path, manifest: Path, options: EvaluationOptions) -> tuple[pd.DataFrame, pd.DataFrame]:
+def compare_scene(files: CompareFiles, options: EvaluationOptions) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The compare_runs stage: the pairwise table and the ranking of one scene's runs."""
     from semval.sfm.mapping import load_model
 
-    loaded = {run: load_model(path) for run, path in models.items()}
-    pairs = pairwise(scene, loaded, options.threshold_fraction)
-    stats = pd.concat([pd.read_parquet(p) for p in statistics], ignore_index=True) if statistics \
+    loaded = {run: load_model(path) for run, path in files.models().items()}
+    pairs = pairwise(files.scene, loaded, options.threshold_fraction)
+    stats = pd.concat([pd.read_parquet(p) for p in files.statistics], ignore_index=True) if files.statistics \
         else pd.DataFrame(columns=["scene", "run", "stage", "status", "registered_images", "points"])
-    images = len(read_manifest(manifest))
+    images = len(read_manifest(files.manifest))
     ranking = rank_runs(stats, images, options.gt_best_tolerance, options.score_tie_tolerance)
-    write_table(pairs, pairs_out)
-    write_table(ranking, ranking_out)
+    write_table(pairs, files.pairs)
+    write_table(ranking, files.ranking)
     logger.info("ranking\n%s", ranking_text(ranking))
     return pairs, ranking
 

@@ -34,6 +34,7 @@ import pandas as pd
 import pycolmap
 
 from semval import logger
+from semval.evaluation.files import ScoreFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.io import write_table
 from semval.stages import BY_NAME, in_report_order
@@ -231,20 +232,20 @@ def _stage_row(stage: str, validator: str | None, verdict: pd.DataFrame) -> dict
             "gt_erroneous_fraction": wrong / evaluable if evaluable else np.nan}
 
 
-def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_truth: Path,
-              output: Path, options: EvaluationOptions, points_output: Path | None = None) -> pd.DataFrame:
+def score_run(files: ScoreFiles, options: EvaluationOptions) -> pd.DataFrame:
     """The score_run stage: camera errors (semval.evaluation.cameras) and the per-stage scoring
-    table; with ``points_output`` also the raw model's per-point verdict (``GT_POINT_COLUMNS``,
+    table; with ``files.points`` also the raw model's per-point verdict (``GT_POINT_COLUMNS``,
     one row per point, none for a failed run)."""
     from semval.evaluation.cameras import camera_errors
     from semval.evaluation.ground_truth import check_common_images, load_ground_truth
     from semval.sfm.mapping import load_model
 
-    gt = load_ground_truth(ground_truth)
-    rec = load_model(model_dir)
+    scene, run = files.scene, files.run
+    gt = load_ground_truth(files.ground_truth)
+    rec = load_model(files.model)
     if rec is not None:
-        check_common_images(gt, [image.name for image in rec.images.values()], Path(ground_truth))
-    obs = pd.read_parquet(observations)
+        check_common_images(gt, [image.name for image in rec.images.values()], Path(files.ground_truth))
+    obs = pd.read_parquet(files.observations)
     if rec is None or obs.empty:
         frame = pd.DataFrame([{"stage": "raw", "points": 0, "gt_evaluable_points": 0,
                                "gt_erroneous_points": 0, "gt_erroneous_fraction": np.nan}])
@@ -263,9 +264,9 @@ def score_run(scene: str, run: str, model_dir: Path, observations: Path, ground_
     for column in CAMERA_ERROR_COLUMNS:
         frame[column] = summary.get(column.removeprefix("gt_"), np.nan)
     frame = frame.reindex(columns=list(SCORING_COLUMNS))
-    write_table(frame, output)
-    if points_output is not None:
-        write_table(points[list(GT_POINT_COLUMNS)], points_output)
+    write_table(frame, files.output)
+    if files.points is not None:
+        write_table(points[list(GT_POINT_COLUMNS)], files.points)
     raw = frame.iloc[0]
     logger.info(f"{scene}/{run}: {raw.gt_erroneous_points} of {raw.gt_evaluable_points} points "
                 f"GT-erroneous ({raw.gt_erroneous_fraction:.3f}); "

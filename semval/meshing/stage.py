@@ -19,6 +19,7 @@ import pycolmap
 
 from semval import logger
 from semval.config import options_from_config
+from semval.evaluation.options import EvaluationOptions
 from semval.io import write_table
 from semval.meshing import FUSED_STAGE, MESH_STAGES, mesh_file_names
 from semval.meshing.delaunay import carved_surface
@@ -184,11 +185,12 @@ def _meshes_and_scores(scene: str, run: str, clouds: dict[str, StageCloud], trut
     return rows
 
 
-def mesh_run(scene: str, run: str, files: MeshFiles, options: MeshingOptions,
-             threshold_fraction: float) -> pd.DataFrame:
-    """The mesh stage: every stage's meshes under ``files.output_dir``, their scores in ``files.table``."""
+def mesh_run(files: MeshFiles, options: MeshingOptions, evaluation: EvaluationOptions) -> pd.DataFrame:
+    """The mesh stage: every stage's meshes under ``files.output_dir``, their scores in
+    ``files.table`` (``evaluation``: its camera threshold, for the GT mesh's cameras)."""
     from semval.sfm.mapping import load_model
 
+    scene, run = files.scene, files.run
     rec = load_model(files.model)
     obs = pd.read_parquet(files.observations)
     rows = []
@@ -200,7 +202,7 @@ def mesh_run(scene: str, run: str, files: MeshFiles, options: MeshingOptions,
         clouds = {stage: stage_cloud(obs, centres, stage) for stage in MESH_STAGES}
         if files.fused is not None:
             clouds[FUSED_STAGE] = model_cloud(pycolmap.Reconstruction(str(files.fused)))
-        truth = ground_truth_surface(rec, files, threshold_fraction, options.samples)
+        truth = ground_truth_surface(rec, files, evaluation.threshold_fraction, options.samples)
         with single_threaded_open3d():  # the rule's one thread; jobs run side by side
             rows = _meshes_and_scores(scene, run, clouds, truth, files, options)
     frame = pd.DataFrame(rows)

@@ -6,13 +6,28 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from semval.stage_files import path_field
+from semval.stage_files import path_field, value_field
+
+
+@dataclass(frozen=True, kw_only=True)
+class CaptureOrderFiles:
+    """A scene's matched database and images, and what its capture order is said to be."""
+
+    scene: str = value_field("the scene's name")
+    source: str = value_field("where the images came from", choices=("images", "video", "synthetic"))
+    matching: str = value_field("how the scene was matched", choices=("exhaustive", "sequential"))
+    order: str = value_field("the scene's `order:` (auto: decide from evidence)")
+    database: Path = path_field("the scene's matched database")
+    images: Path = path_field("the scene's ingested images (EXIF times)")
+    output: Path = path_field("capture_order.json (written)")
 
 
 @dataclass(frozen=True, kw_only=True)
 class RegistrationFiles:
     """What the registration stage reads and writes for one run."""
 
+    scene: str = value_field("the scene's name")
+    run: str = value_field("the run's id")
     database: Path = path_field("the database the run was mapped from")
     model: Path = path_field("the run's raw model")
     reprojection: Path = path_field("the run's reprojection_images.parquet")
@@ -43,17 +58,20 @@ class RepairFiles:
     output_result: Path = path_field("the repaired run's reconstruction.json")
     table: Path = path_field("repair.parquet: removed pairs and why")
     output_database: Path = path_field("the database the repaired run was made from")
+    threads: int = value_field("mapping threads", type=int)
 
     def verdict(self) -> tuple[Path, Path, Path]:
         return self.registration, self.pairs, self.groups
 
     @classmethod
-    def in_folders(cls, run: Path, repaired: Path, verdict: tuple[Path, Path, Path], database: Path,
-                   images: Path, capture_order: Path) -> RepairFiles:
+    def in_folders(cls, run: Path, repaired: Path, verdict: tuple[Path, Path, Path], scene: tuple[Path, Path, Path],
+                   threads: int) -> RepairFiles:
         """The workflow's layout: the run's model and record in ``run``, its verdict's three
-        files, the repaired run's in ``repaired``."""
+        files, the repaired run's in ``repaired``; ``scene``: its database, images and
+        capture_order.json."""
         table, pairs, groups = verdict
+        database, images, capture_order = scene
         return cls(database=database, images=images, model=run / "sparse", result=run / "reconstruction.json",
                    registration=table, pairs=pairs, groups=groups, capture_order=capture_order,
                    output=repaired / "sparse", output_result=repaired / "reconstruction.json",
-                   table=repaired / "repair.parquet", output_database=repaired / "database.db")
+                   table=repaired / "repair.parquet", output_database=repaired / "database.db", threads=threads)

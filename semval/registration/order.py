@@ -33,6 +33,7 @@ import pandas as pd
 from semval import logger
 from semval.config import options_from_config
 from semval.io import InputError, write_text
+from semval.registration.files import CaptureOrderFiles
 from semval.sfm.database import verified_pair_counts
 
 ORDER_EVIDENCE = ("video", "sequential", "exif", "names", "none")
@@ -181,16 +182,16 @@ def decide_order(source: str, matching: str, forced: str, names: list[str], pair
     return CaptureOrder(order, False, [] if order == "none" else names, evidence)
 
 
-def capture_order_stage(scene: str, source: str, matching: str, forced: str, database: Path, image_dir: Path,
-                        output: Path, opts: OrderOptions) -> CaptureOrder:
+def capture_order_stage(files: CaptureOrderFiles, options: OrderOptions) -> CaptureOrder:
     """The capture_order stage: ``capture_order.json`` of one scene from its database and
-    images; ``source`` images | video | synthetic, ``forced`` the scene's ``order:``."""
+    images; ``files.order`` is the scene's ``order:`` (auto: decide from the evidence)."""
+    forced = files.order
     if forced not in ("auto", *ORDER_EVIDENCE):
         raise InputError(f"order '{forced}': use auto or one of {', '.join(ORDER_EVIDENCE)}")
-    names, pairs = verified_pair_counts(database)
-    times = capture_times(image_dir, names) if source == "images" else {}
-    decision = decide_order(source, matching, forced, names, pairs, times, opts)
-    write_text(Path(output), decision.to_json())
-    logger.info("%s: capture order %s%s (%s)", scene, decision.order, " (forced by the scene's order key)"
+    names, pairs = verified_pair_counts(files.database)
+    times = capture_times(files.images, names) if files.source == "images" else {}
+    decision = decide_order(files.source, files.matching, forced, names, pairs, times, options)
+    write_text(Path(files.output), decision.to_json())
+    logger.info("%s: capture order %s%s (%s)", files.scene, decision.order, " (forced by the scene's order key)"
                 if decision.forced else "", ", ".join(f"{k} {v}" for k, v in decision.evidence.items()))
     return decision

@@ -215,8 +215,7 @@ def repair_verdict(raw: RunEvidence, repaired: RunEvidence) -> str:
     return ""
 
 
-def repair_stage(files: RepairFiles, threads: int, options: RegistrationOptions, mapping: MappingOptions,
-                 repair: RepairOptions):
+def repair_stage(files: RepairFiles, options: RegistrationOptions, mapping: MappingOptions, repair: RepairOptions):
     """The repair stage: ``{run}-repaired``, the raw model refined with its groups moved by
     their corrections (:mod:`semval.registration.refine`), or else mapped again with the run's
     mapper and seed, each from a copy of the database without the pairs the verdict blames and
@@ -236,7 +235,7 @@ def repair_stage(files: RepairFiles, threads: int, options: RegistrationOptions,
         result = replace(base, repair=f"nothing to repair ({why}): raw model copied", repair_decision="copied",
                          repair_path="none")
     else:
-        result, removed = _repair(files, rec, verdict, poses, removed, base, threads, options, mapping, repair)
+        result, removed = _repair(files, rec, verdict, poses, removed, base, files.threads, options, mapping, repair)
     write_table(removed.assign(repair_path=result.repair_path), files.table)
     if result.repair_decision != "kept":
         copy_database(files.database, files.output_database)

@@ -43,6 +43,7 @@ import pycolmap
 from semval import logger
 from semval.config import options_from_config
 from semval.evaluation.cameras import XYZ, Alignment, align_to, camera_errors
+from semval.evaluation.options import EvaluationOptions
 from semval.io import write_table, write_text
 from semval.registration.conflicts import conflicts_by_image, overlap_table
 from semval.registration.files import RegistrationFiles
@@ -836,9 +837,10 @@ def read_verdict(table: Path, pairs: Path, groups: Path) -> Verdict:
                    record.get("order", "names" if record["ordered"] else "none"), record.get("conflicting_pairs"))
 
 
-def registration_stage(scene: str, run: str, files: RegistrationFiles, options: RegistrationOptions,
-                       threshold_fraction: float) -> Verdict:
-    """The registration stage: the run's per-image verdict and the evidence behind it."""
+def registration_stage(files: RegistrationFiles, options: RegistrationOptions, evaluation: EvaluationOptions
+                       ) -> Verdict:
+    """The registration stage: the run's per-image verdict and the evidence behind it
+    (``evaluation``: its camera threshold, for the GT columns)."""
     from semval.evaluation.ground_truth import load_ground_truth
     from semval.sfm.mapping import load_model
 
@@ -850,11 +852,11 @@ def registration_stage(scene: str, run: str, files: RegistrationFiles, options: 
     gt = load_ground_truth(Path(files.ground_truth)) if files.ground_truth else None
     verdict = judge(files.database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
                     gt=gt, observations=occluded if "occluded" in occluded else None,
-                    threshold_fraction=threshold_fraction, order=CaptureOrder.read(files.capture_order))
+                    threshold_fraction=evaluation.threshold_fraction, order=CaptureOrder.read(files.capture_order))
     write_verdict(verdict, *files.verdict())
     flagged = int(verdict.images["misregistered"].sum())
     logger.info("%s/%s: %d group(s), %d of %d registered images suspected mis-registered; capture order: %s%s "
-                "(%.2f s)", scene, run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
+                "(%.2f s)", files.scene, files.run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
                 verdict.order, "" if verdict.ordered else " (no sequence verdict: image groups not formed)",
                 verdict.seconds)
     return verdict

@@ -90,12 +90,12 @@ def header_comments(gt: bool) -> list[str]:
             else "no ground truth: no gt_erroneous field"]
 
 
-def points_all_stage(model_dir: Path, observations: Path, gt_points: Path | None, output: Path) -> int:
+def points_all_stage(model: Path, observations: Path, gt_points: Path | None, output: Path) -> int:
     """The points_all stage: write the run's points_all.ply; return how many points it holds."""
     from semval.sfm.mapping import load_model
 
     verdict = pd.read_parquet(gt_points) if gt_points is not None else None
-    vertices = point_cloud(load_model(model_dir), pd.read_parquet(observations), verdict)
+    vertices = point_cloud(load_model(model), pd.read_parquet(observations), verdict)
     write_ply(output, header_comments(verdict is not None), vertices)
     logger.info("%s: %d points%s", output, len(vertices),
                 "" if verdict is None else f", {int((vertices['gt_erroneous'] == 1).sum())} GT-erroneous")

@@ -9,6 +9,7 @@ import pandas as pd
 
 from semval.io import write_table
 from semval.registration.verdict import gt_scores
+from semval.report.files import StatisticsFiles
 from semval.statistics import rows_to_frame, statistics_row
 
 # Figures of the run's observation table (the validate stage puts them on its stage rows).
@@ -20,11 +21,9 @@ OBSERVATION_TABLE_COLUMNS: tuple[str, ...] = ("outside_image", "unknown_label")
 SCORING_COUNTS = {"flagged_points": "gt_flagged_points", "true_positives": "gt_true_positives"}
 
 
-def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, output: Path,
-                   stage_tables: list[Path], gating: str, registration: Path,
-                   scoring: Path | None = None, mesh: Path | None = None) -> pd.DataFrame:
+def run_statistics(files: StatisticsFiles) -> pd.DataFrame:
     """The statistics stage: the run's ``raw`` row followed by the rows of the validated
-    stages (``stage_tables``). Values of the run as a whole (mapping, the verdict's suspected
+    stages (``files.stage_tables``). Values of the run as a whole (mapping, the verdict's suspected
     mis-registered images, with ``scoring`` the GT camera errors, the observation table's
     figures) are on every row, so a filter on one stage loses nothing; ``scoring`` (the run's
     GT scoring table, scenes with ground truth) adds per stage the GT-erroneous points and
@@ -32,34 +31,34 @@ def run_statistics(scene: str, run: str, model_dir: Path, result_path: Path, out
     F-score, area and free-space share on the raw and validated rows."""
     from semval.sfm.mapping import load_model, read_run_result
 
-    result = read_run_result(result_path)
-    rec = load_model(model_dir)
-    stage_rows = [r for table in stage_tables for r in pd.read_parquet(table).to_dict("records")]
-    run_level = {"gating": gating, "reason": result.reason, "other_models": result.other_models,
+    result = read_run_result(files.result)
+    rec = load_model(files.model)
+    stage_rows = [r for table in files.stage_tables for r in pd.read_parquet(table).to_dict("records")]
+    run_level = {"gating": files.gating, "reason": result.reason, "other_models": result.other_models,
                  "mapping_seconds": result.seconds, "repair": result.repair, "repair_path": result.repair_path,
                  "model_seed": result.seed if result.model_seed is None else result.model_seed,
-                 **registration_columns(pd.read_parquet(registration)),
+                 **registration_columns(pd.read_parquet(files.registration)),
                  **{c: stage_rows[0][c] for c in OBSERVATION_TABLE_COLUMNS
                     if stage_rows and c in stage_rows[0]}}
     by_stage = {}
-    if scoring is not None:
+    if files.scoring is not None:
         from semval.evaluation.scoring import camera_error_columns, statistics_extra
 
-        scores = pd.read_parquet(scoring)
+        scores = pd.read_parquet(files.scoring)
         if rec is not None:
             run_level.update(camera_error_columns(scores))
         by_stage = statistics_extra(scores)
         counts = scores.set_index("stage")[[c for c in SCORING_COUNTS if c in scores]]
         for stage, values in counts.rename(columns=SCORING_COUNTS).to_dict("index").items():
             by_stage.setdefault(stage, {}).update(values)
-    if mesh is not None:
-        for stage, values in mesh_statistics(mesh).items():
+    if files.mesh is not None:
+        for stage, values in mesh_statistics(files.mesh).items():
             by_stage.setdefault(stage, {}).update(values)
-    raw = statistics_row(rec, scene=scene, run=run, mapper=result.mapper, seed=result.seed,
+    raw = statistics_row(rec, scene=files.scene, run=files.run, mapper=result.mapper, seed=result.seed,
                          stage="raw", status=result.status)
     rows = [{**r, **run_level, **by_stage.get(r["stage"], {})} for r in [raw, *stage_rows]]
     frame = rows_to_frame(rows)
-    write_table(frame, output)
+    write_table(frame, files.output)
     return frame
 
 

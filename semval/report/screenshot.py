@@ -131,4 +131,5 @@ def small_screenshot(page: Path, output: Path, width: int, height: int, max_byte
         raise BrowserError(f"{output}: the screenshot stays above {max_bytes} bytes even at half size")
     Path(output).parent.mkdir(parents=True, exist_ok=True)
     write_bytes(Path(output), data)
+    print(f"{output}: {len(data) / 1000:.0f} kB", flush=True)
     return Path(output), len(data)

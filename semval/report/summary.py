@@ -28,3 +28,12 @@ def summarise(results: Path) -> str:
     lines.append(raw[cols].to_string(index=False, float_format=format_number))
     return "\n".join(lines)
 
+
+
+def print_summary(results: Path) -> None:
+    """The lines ``make demo`` ends with: where everything is, each run's headline figures and
+    every scene's ranking."""
+    from semval.report.html import ranking_summary
+
+    print(summarise(results), flush=True)
+    print(ranking_summary(results), flush=True)

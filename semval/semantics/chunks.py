@@ -9,6 +9,7 @@ import pandas as pd
 from semval import logger
 from semval.io import InputError, atomic_directory, link_or_copy, read_manifest, write_table
 from semval.semantics.config import SegmentationConfig
+from semval.semantics.files import SegmentFiles
 from semval.semantics.stage import OUTPUT_DIRS, chunk_items, merge_fraction_tables, segment_chunk
 
 
@@ -18,29 +19,30 @@ def chunk_count(image_count: int, seg_cfg: dict) -> int:
     return max(1, -(-image_count // size))
 
 
-def segment_stage(seg_cfg: dict, image_dir: Path, manifest: Path, chunk: int, planned: int,
-                  output_dir: Path, output: Path, threads: int) -> pd.DataFrame:
-    """Label chunk ``chunk`` of the manifest into output_dir/{labels,confidence,labels_vis}.
+def segment_stage(files: SegmentFiles, segmentation: dict) -> pd.DataFrame:
+    """Label chunk ``files.chunk`` of the manifest into files.output_dir/{labels,confidence,labels_vis}
+    (``segmentation``: the scene's resolved segmentation block).
 
     The chunks are planned from the image count known before ingest; a chunk past the
     manifest's end (images skipped as corrupt, a video shorter than its header said) is an
     empty table, and images past the planned chunks are an error naming the fix.
     """
-    names = read_manifest(manifest)["name"].tolist()
-    config = SegmentationConfig.from_mapping(seg_cfg)
+    names = read_manifest(files.manifest)["name"].tolist()
+    config = SegmentationConfig.from_mapping(segmentation)
     chunks = chunk_items(names, config.chunk_size)
+    chunk, planned = files.chunk, files.chunks
     if chunk == planned - 1 and len(chunks) > planned:
-        raise InputError(f"{manifest}: {len(names)} images need {len(chunks)} chunks, {planned} were "
+        raise InputError(f"{files.manifest}: {len(names)} images need {len(chunks)} chunks, {planned} were "
                          "planned from the config (a video's header undercounts?); set max_frames")
-    paths = [Path(image_dir) / n for n in chunks[chunk]] if chunk < len(chunks) else []
-    with atomic_directory(Path(output_dir)) as tmp:  # a failed or killed job leaves no partial chunk
-        table = segment_chunk(paths, tmp, seg_cfg, threads)
-    write_table(table, Path(output))
+    paths = [Path(files.images) / n for n in chunks[chunk]] if chunk < len(chunks) else []
+    with atomic_directory(Path(files.output_dir)) as tmp:  # a failed or killed job leaves no partial chunk
+        table = segment_chunk(paths, tmp, segmentation, files.threads)
+    write_table(table, Path(files.output))
     logger.info("chunk %d: %d images", chunk, len(paths))
     return table
 
 
-def merge_stage(tables: list[Path], output: Path, labels: Path, confidence: Path, labels_vis: Path
+def merge_stage(chunks: list[Path], output: Path, labels: Path, confidence: Path, labels_vis: Path
                 ) -> pd.DataFrame:
     """The scene's class fractions per image and its labels/, confidence/ and labels_vis/ folders.
 
@@ -48,10 +50,10 @@ def merge_stage(tables: list[Path], output: Path, labels: Path, confidence: Path
     segment rule's two outputs). The scene folders hold hard links to the chunks' files (a
     copy where the filesystem has none), each folder written complete or not at all.
     """
-    merged = merge_fraction_tables(tables)
+    merged = merge_fraction_tables(chunks)
     for name, final in zip(OUTPUT_DIRS, (labels, confidence, labels_vis)):
         with atomic_directory(Path(final)) as tmp:
-            for table in tables:
+            for table in chunks:
                 folder = Path(table).with_suffix("") / name
                 for source in sorted(folder.iterdir()) if folder.is_dir() else ():
                     link_or_copy(source, tmp / source.name)

@@ -19,6 +19,7 @@ import pycolmap
 from semval import logger
 from semval.config import options_from_config
 from semval.io import InputError, atomic_file, failed_write, read_manifest, write_text
+from semval.sfm.files import FeaturesFiles
 
 # single_camera -> COLMAP's camera mode (AUTO: a camera per EXIF make, model, focal length
 # and image size; an image without them gets its own)
@@ -402,31 +403,30 @@ def scene_options(scene_cfg: dict) -> FeatureOptions:
     return opts
 
 
-def extract_stage(scene_cfg: dict, image_dir: Path, manifest: Path, chunk: int, chunks: int, output: Path) -> None:
+def extract_stage(scene_config: dict, images: Path, manifest: Path, chunk: int, chunks: int, output: Path) -> None:
     """One ``extract_features`` job: chunk ``chunk`` of ``chunks`` of the manifest's images."""
     names = chunk_names(read_manifest(manifest)["name"].tolist(), chunk, chunks)
-    extract_chunk(image_dir, names, output, scene_options(scene_cfg))
+    extract_chunk(images, names, output, scene_options(scene_config))
     logger.info("chunk %d of %d: %d images", chunk, chunks, len(names))
 
 
-def features_stage(scene: str, scene_cfg: dict, database: Path, summary_path: Path, threads: int,
-                   chunks: list[Path] | None = None, image_dir: Path | None = None,
-                   manifest: Path | None = None) -> dict:
+def features_stage(files: FeaturesFiles, scene_config: dict) -> dict:
     """The features stage: the scene's matched database and a JSON summary of it.
 
     The workflow extracts in ``extract_features`` jobs and passes their databases as
-    ``chunks``; without them (the stage run by hand) the manifest's images in ``image_dir``
-    are extracted here first, in ``threads`` chunks at once. Matching runs in ``threads``
-    processes (_match_in_blocks).
+    ``files.chunks``; without them (the stage run by hand) the manifest's images are
+    extracted here first, in ``files.threads`` chunks at once. Matching runs in
+    ``files.threads`` processes (_match_in_blocks).
     """
-    if not chunks and (image_dir is None or manifest is None):
+    if not files.chunks and (files.images is None or files.manifest is None):
         raise InputError("the features stage needs the chunk databases, or the images and their manifest")
-    opts = scene_options(scene_cfg)
-    if chunks:
-        summary = match_chunks(chunks, database, opts, threads)
+    opts = scene_options(scene_config)
+    if files.chunks:
+        summary = match_chunks(files.chunks, files.database, opts, files.threads)
     else:
-        summary = build_database(image_dir, read_manifest(manifest)["name"].tolist(), database, opts, threads)
-    summary["scene"] = scene
-    write_text(Path(summary_path), json.dumps(summary, indent=2))
-    logger.info("%s: %s", scene, summary)
+        summary = build_database(files.images, read_manifest(files.manifest)["name"].tolist(), files.database, opts,
+                                 files.threads)
+    summary["scene"] = files.scene
+    write_text(Path(files.summary), json.dumps(summary, indent=2))
+    logger.info("%s: %s", files.scene, summary)
     return summary

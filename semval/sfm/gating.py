@@ -46,6 +46,7 @@ from semval.io import InputError, atomic_file, write_table
 from semval.semantics.config import SegmentationConfig
 from semval.semantics.outputs import label_loader
 from semval.sfm.database import verified_pair_counts
+from semval.sfm.files import GateFiles
 
 MODES = ("exact", "group")
 REASONS = ("unlabelled", "label_mismatch", "dynamic", "pair_below_minimum")
@@ -344,16 +345,16 @@ class GatingOptions:
         return options_from_config(cls, "gating", block)
 
 
-def gate_stage(database: Path, labels_dir: Path, seg_cfg: dict, options: GatingOptions,
-               output_database: Path, stats_path: Path, pairs_path: Path, scene: str = "") -> pd.DataFrame:
-    """The gate stage: the gated database, its one-row statistics table and its pair table."""
-    classes, groups = SegmentationConfig.from_mapping(seg_cfg).label_space()
-    mode = options.mode
-    row, pairs = gate_database(database, labels_dir, classes, groups, mode, output_database,
+def gate_stage(files: GateFiles, segmentation: dict, options: GatingOptions) -> pd.DataFrame:
+    """The gate stage: the gated database, its one-row statistics table and its pair table
+    (``segmentation``: the scene's resolved segmentation block, for its label space)."""
+    classes, groups = SegmentationConfig.from_mapping(segmentation).label_space()
+    mode, scene = options.mode, files.scene
+    row, pairs = gate_database(files.database, files.labels, classes, groups, mode, files.output,
                                options.min_num_inliers, scene)
     stats = pd.DataFrame([row], columns=list(STATS_COLUMNS))
-    write_table(stats, Path(stats_path))
-    write_table(pairs.assign(scene=scene), Path(pairs_path))
+    write_table(stats, Path(files.stats))
+    write_table(pairs.assign(scene=scene), Path(files.pairs))
     logger.info(f"{scene} ({mode}): pairs {row['pairs_before']} -> {row['pairs_after']}, "
                 f"matches {row['matches_before']} -> {row['matches_after']} "
                 f"(unlabelled {row['dropped_unlabelled']}, label mismatch {row['dropped_label_mismatch']}, "

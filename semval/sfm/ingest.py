@@ -282,22 +282,22 @@ def source_keys(scene_cfg: dict) -> tuple[str, ...]:
     return next(keys for source, keys in SOURCE_KEYS.items() if source in scene_cfg)
 
 
-def ingest_scene(scene: str, scene_cfg: dict, images_out: Path, manifest_path: Path,
-                 synthetic_dir: Path | None = None) -> pd.DataFrame:
-    """The ingest stage: one scene's source into ``images_out`` plus its manifest."""
-    scene_cfg = block_defaults("scene", scene_cfg)
+def ingest_scene(scene: str, scene_config: dict, images: Path, manifest: Path,
+                 synthetic: Path | None = None) -> pd.DataFrame:
+    """The ingest stage: one scene's source (its block ``scene_config``) into ``images`` plus
+    its ``manifest``; ``synthetic``: the rendered scene of a synthetic one."""
+    scene_cfg = block_defaults("scene", scene_config)
     if "synthetic" in scene_cfg:
-        if synthetic_dir is None:
+        if synthetic is None:
             raise InputError(f"scenes.{scene}.synthetic: the rendered scene folder is missing")
-        manifest = ingest_folder(Path(synthetic_dir) / "images", images_out, single_camera=True)
+        table = ingest_folder(Path(synthetic) / "images", images, single_camera=True)
     elif "video" in scene_cfg:
-        manifest = ingest_video(Path(scene_cfg["video"]), images_out, scene_cfg.get("fps"),
-                                scene_cfg.get("max_frames"))
+        table = ingest_video(Path(scene_cfg["video"]), images, scene_cfg.get("fps"), scene_cfg.get("max_frames"))
     elif "images" in scene_cfg:
-        manifest = ingest_folder(Path(scene_cfg["images"]), images_out,
-                                 single_camera=scene_cfg["single_camera"], on_corrupt=scene_cfg["on_corrupt"])
+        table = ingest_folder(Path(scene_cfg["images"]), images,
+                              single_camera=scene_cfg["single_camera"], on_corrupt=scene_cfg["on_corrupt"])
     else:
         raise InputError(f"scenes.{scene}: give one source, `images:`, `video:` or `synthetic:`")
-    write_manifest(manifest, manifest_path)
-    logger.info("%s: %d images", scene, len(manifest))
-    return manifest
+    write_manifest(table, manifest)
+    logger.info("%s: %d images", scene, len(table))
+    return table

@@ -18,6 +18,7 @@ from tqdm import tqdm
 from semval import logger
 from semval.config import options_from_config
 from semval.io import InputError, atomic_directory, write_model, write_text
+from semval.sfm.files import ReconstructFiles
 
 MAPPERS = ("incremental", "global")
 GLOBAL_RETRY_SEED_STEP = 1000  # a global run's retry k maps with seed + 1000 k
@@ -254,10 +255,9 @@ def load_model(path: Path) -> pycolmap.Reconstruction | None:
     return pycolmap.Reconstruction(str(path))
 
 
-def reconstruct_stage(database: Path, image_dir: Path, output: Path, result_path: Path,
-                      mapper: str, seed: int, threads: int, options: MappingOptions) -> RunResult:
+def reconstruct_stage(files: ReconstructFiles, options: MappingOptions) -> RunResult:
     """The reconstruct stage: one run's model and its ``reconstruction.json``."""
-    result = reconstruct(database, image_dir, output, mapper, seed, threads, options)
-    write_run_result(result, result_path)
-    logger.info("%s seed %d: %s %s", mapper, seed, result.status, result.reason)
+    result = reconstruct(files.database, files.images, files.output, files.mapper, files.seed, files.threads, options)
+    write_run_result(result, files.result)
+    logger.info("%s seed %d: %s %s", files.mapper, files.seed, result.status, result.reason)
     return result

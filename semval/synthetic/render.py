@@ -246,16 +246,15 @@ def image_names(opts: SyntheticOptions) -> list[str]:
     return [f"frame_{i:0{digits}d}.jpg" for i in range(opts.num_images)]
 
 
-def render_scene(opts: SyntheticOptions, out_dir: Path) -> dict:
+def render_scene(options: SyntheticOptions, output: Path) -> dict:
     """Render every frame and write images/, labels/, gt_sparse/ (text), mesh.ply, scene.json."""
-    out_dir = Path(out_dir)
-    with atomic_directory(out_dir) as tmp:
+    with atomic_directory(Path(output)) as tmp:
         (tmp / "images").mkdir()
         (tmp / "labels").mkdir()
-        scene = build_scene(opts)
-        cam = camera_intrinsics(opts)
-        poses = camera_path(opts)
-        names = image_names(opts)
+        scene = build_scene(options)
+        cam = camera_intrinsics(options)
+        poses = camera_path(options)
+        names = image_names(options)
         frames = enumerate(zip(poses, names))
         for i, ((rot, centre), name) in tqdm(frames, total=len(names), desc="render", unit="image",
                                              mininterval=5.0):
@@ -266,7 +265,7 @@ def render_scene(opts: SyntheticOptions, out_dir: Path) -> dict:
         (tmp / "gt_sparse").mkdir()
         gt.write_text(str(tmp / "gt_sparse"))
         o3d.io.write_triangle_mesh(str(tmp / "mesh.ply"), scene.static_mesh)
-        info = {"options": asdict(opts), "images": names,
-                "distinguishing": [DISTINGUISHING_KINDS[i % 4] for i in range(opts.distinguishing_objects)]}
+        info = {"options": asdict(options), "images": names,
+                "distinguishing": [DISTINGUISHING_KINDS[i % 4] for i in range(options.distinguishing_objects)]}
         (tmp / "scene.json").write_text(json.dumps(info, indent=2))
     return info

@@ -32,7 +32,7 @@ from semval.validation.observations import (
     write_observations,
 )
 from semval.validation.occlusion import OcclusionOptions, cast_occlusion
-from semval.validation.outputs import ValidationOutputs
+from semval.validation.outputs import ValidateFiles, ValidationOutputs
 from semval.validation.ply import write_flagged_ply, write_labelled_ply
 from semval.validation.points import triangulation_angles
 from semval.validation.reprojection import ReprojectionOptions, reprojection_check
@@ -90,11 +90,12 @@ def sky_ids(classes, dynamic: list[int]) -> tuple[int, ...]:
     return tuple(i for i in dynamic if classes[i] == "sky")
 
 
-def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, labels_dir: Path,
-                 seg_cfg: dict | None, outputs: ValidationOutputs, options: ValidationOptions
-                 ) -> pd.DataFrame:
-    """Write the run's observation table, labelled CSV, corrected models, PLYs and stage rows."""
-    result = read_run_result(result_path)
+def validate_run(files: ValidateFiles, outputs: ValidationOutputs, segmentation: dict | None,
+                 options: ValidationOptions) -> pd.DataFrame:
+    """Write the run's observation table, labelled CSV, corrected models, PLYs and stage rows
+    (``segmentation``: the scene's resolved segmentation block, for its label space)."""
+    scene, run, model_dir = files.scene, files.run, files.model
+    result = read_run_result(files.result)
     rec = load_model(model_dir)
     fields = dict(scene=scene, run=run, mapper=result.mapper, seed=result.seed)
     if rec is None:  # a failed run: empty outputs, rows that say so
@@ -115,8 +116,8 @@ def validate_run(scene: str, run: str, model_dir: Path, result_path: Path, label
         return frame
 
     fields["status"] = result.status  # a partial run's stages are partial too
-    classes, groups = SegmentationConfig.from_mapping(seg_cfg or {}).label_space()
-    labels = label_loader(Path(labels_dir))
+    classes, groups = SegmentationConfig.from_mapping(segmentation or {}).label_space()
+    labels = label_loader(Path(files.labels))
     partition = group_partition(classes, groups)
     evidence = options.evidence(partition)
     table = build_observations(model_dir, labels, classes, partition=partition)  # read in bulk from its files
