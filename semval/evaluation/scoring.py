@@ -27,6 +27,7 @@ recall and F1 are measured against the raw GT-erroneous points (evaluable points
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -85,6 +86,106 @@ def run_image_sizes(rec: pycolmap.Reconstruction | None) -> dict[str, tuple[int,
             for im in rec.images.values()}
 
 
+@dataclass
+class _GTViews:
+    """A run's observations in GT images, grouped by image (``rows_of``): the keypoints at
+    the GT camera's resolution (``xy``), undistorted by it (``normalised``), and each image's
+    GT projection."""
+
+    point_codes: np.ndarray  # (obs,) index into point_ids
+    point_ids: np.ndarray
+    image_codes: np.ndarray  # (obs,) index into image_names
+    image_names: np.ndarray
+    xy: np.ndarray
+    normalised: np.ndarray
+    projections: np.ndarray  # (images, 3, 4) GT cam_from_world
+    order: np.ndarray
+    bounds: np.ndarray
+
+    def rows_of(self, k: int) -> np.ndarray:
+        return self.order[self.bounds[k]:self.bounds[k + 1]]
+
+
+def _gt_views(obs: pd.DataFrame, cams: dict[str, tuple[np.ndarray, pycolmap.Camera]],
+              image_sizes: dict[str, tuple[int, int]] | None) -> _GTViews:
+    sub = obs.loc[pd.Index(obs["image_name"].to_numpy()).isin(list(cams)), ["point3D_id", "image_name", "x", "y"]]
+    xy = sub[["x", "y"]].to_numpy(dtype=np.float64).copy()
+    pts_codes, pts_ids = point_codes(sub)
+    img_codes, img_names = pd.factorize(sub["image_name"].to_numpy(), sort=False)
+    order = np.argsort(img_codes, kind="stable")
+    views = _GTViews(pts_codes, pts_ids, img_codes, img_names, xy, np.zeros((len(sub), 2)),
+                     np.zeros((len(img_names), 3, 4)), order,
+                     np.searchsorted(img_codes[order], np.arange(len(img_names) + 1)))
+    # One Python step per image (not per point): rescale, undistort with the GT camera.
+    for k, name in enumerate(img_names):
+        rows = views.rows_of(k)
+        matrix, camera = cams[name]
+        views.projections[k] = matrix
+        if image_sizes and name in image_sizes:
+            w, h = image_sizes[name]
+            if w and h and (w, h) != (camera.width, camera.height):
+                xy[rows] *= [camera.width / w, camera.height / h]
+        views.normalised[rows] = camera.cam_from_img(xy[rows])
+    return views
+
+
+def _conditioned_projections(projections: np.ndarray) -> np.ndarray:
+    """The projections from a world frame centred and scaled by the GT cameras (the linear
+    triangulation's conditioning)."""
+    if len(projections):
+        centres = np.stack([-P[:, :3].T @ P[:, 3] for P in projections])
+        centre = centres.mean(axis=0)
+        scale = max(float(np.linalg.norm(centres - centre, axis=1).max()), 1e-9)
+    else:
+        centre, scale = np.zeros(3), 1.0
+    world_from_norm = np.eye(4)
+    world_from_norm[:3, :3] *= scale
+    world_from_norm[:3, 3] = centre
+    return projections @ world_from_norm
+
+
+def _triangulated(views: _GTViews, P: np.ndarray, evaluable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every evaluable track's linear (DLT) triangulation in the frame of ``P`` (per
+    observation), and whether it is finite."""
+    n = len(views.point_ids)
+    rows1 = views.normalised[:, :1] * P[:, 2] - P[:, 0]
+    rows2 = views.normalised[:, 1:] * P[:, 2] - P[:, 1]
+    outer = (rows1[:, :, None] * rows1[:, None, :] + rows2[:, :, None] * rows2[:, None, :]).reshape(-1, 16)
+    normal = np.stack([np.bincount(views.point_codes, weights=outer[:, k], minlength=n) for k in range(16)],
+                      axis=1).reshape(-1, 4, 4)
+    _, vectors = np.linalg.eigh(normal[evaluable])
+    homog = np.zeros((n, 4))
+    homog[evaluable] = vectors[:, :, 0]
+    w = homog[:, 3]
+    finite = evaluable & (np.abs(w) > 1e-12 * np.linalg.norm(homog, axis=1).clip(1e-300))
+    X = np.zeros((n, 3))
+    X[finite] = homog[finite, :3] / w[finite, None]
+    return X, finite
+
+
+def _max_errors(views: _GTViews, cams: dict[str, tuple[np.ndarray, pycolmap.Camera]], P: np.ndarray,
+                X: np.ndarray, finite: np.ndarray, counts: np.ndarray) -> np.ndarray:
+    """Per track, the largest GT reprojection error (px) of its points ``X``; inf where the
+    triangulation is not finite or a point lies behind a camera."""
+    Xh = np.concatenate([X, np.ones((len(X), 1))], axis=1)
+    cam_pts = np.einsum("nij,nj->ni", P, Xh[views.point_codes])  # in cam frame (scale-free rows)
+    depth_ok = cam_pts[:, 2] > 1e-9
+    err = np.full(len(views.point_codes), np.inf)
+    for k, name in enumerate(views.image_names):
+        rows = views.rows_of(k)
+        rows = rows[depth_ok[rows] & finite[views.point_codes[rows]]]
+        if len(rows):
+            _, camera = cams[name]
+            projected = camera.img_from_cam(cam_pts[rows], check_cheirality=False)
+            err[rows] = np.linalg.norm(projected - views.xy[rows], axis=1)
+    by_point = np.argsort(views.point_codes, kind="stable")
+    starts = np.searchsorted(views.point_codes[by_point], np.arange(len(views.point_ids)))
+    per_point = np.full(len(views.point_ids), -np.inf)
+    present = counts > 0
+    per_point[present] = np.maximum.reduceat(err[by_point], starts[present])
+    return np.where(finite, per_point, np.inf)
+
+
 def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: float,
                     image_sizes: dict[str, tuple[int, int]] | None = None) -> pd.DataFrame:
     """Per point of ``obs`` (columns point3D_id, image_name, x, y): GT triangulation verdict.
@@ -94,77 +195,18 @@ def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: f
     ``gt_erroneous``. ``image_sizes`` (run image name -> width, height) rescales keypoints
     to the GT camera's resolution when they differ.
     """
-    point_ids_all = pd.unique(obs["point3D_id"].to_numpy())
     cams = _gt_cameras(gt)
-    names = obs["image_name"].to_numpy()
-    in_gt = pd.Index(names).isin(list(cams))
-    sub = obs.loc[in_gt, ["point3D_id", "image_name", "x", "y"]]
-    n_obs = len(sub)
-    xy = sub[["x", "y"]].to_numpy(dtype=np.float64).copy()
-    pts_codes, pts_ids = point_codes(sub)
-    img_codes, img_names = pd.factorize(sub["image_name"].to_numpy(), sort=False)
-    projections = np.zeros((len(img_names), 3, 4))
-    normalised = np.zeros((n_obs, 2))
-    # One Python step per image (not per point): rescale, undistort with the GT camera.
-    order = np.argsort(img_codes, kind="stable")
-    bounds = np.searchsorted(img_codes[order], np.arange(len(img_names) + 1))
-    for k, name in enumerate(img_names):
-        rows = order[bounds[k]:bounds[k + 1]]
-        matrix, camera = cams[name]
-        projections[k] = matrix
-        if image_sizes and name in image_sizes:
-            w, h = image_sizes[name]
-            if w and h and (w, h) != (camera.width, camera.height):
-                xy[rows] *= [camera.width / w, camera.height / h]
-        normalised[rows] = camera.cam_from_img(xy[rows])
-    # Condition the world frame: centre and scale by the GT cameras of the tracks.
-    if len(img_names):
-        centres = np.stack([-P[:, :3].T @ P[:, 3] for P in projections])
-        centre = centres.mean(axis=0)
-        scale = max(float(np.linalg.norm(centres - centre, axis=1).max()), 1e-9)
-    else:
-        centre, scale = np.zeros(3), 1.0
-    world_from_norm = np.eye(4)
-    world_from_norm[:3, :3] *= scale
-    world_from_norm[:3, 3] = centre
-    proj_n = projections @ world_from_norm  # cam_from_normalised_world
-    P = proj_n[img_codes]  # (obs, 3, 4)
-    rows1 = normalised[:, :1] * P[:, 2] - P[:, 0]
-    rows2 = normalised[:, 1:] * P[:, 2] - P[:, 1]
-    outer = (rows1[:, :, None] * rows1[:, None, :] + rows2[:, :, None] * rows2[:, None, :]).reshape(-1, 16)
-    normal = np.stack([np.bincount(pts_codes, weights=outer[:, k], minlength=len(pts_ids)) for k in range(16)],
-                      axis=1).reshape(-1, 4, 4)
-    counts = np.bincount(pts_codes, minlength=len(pts_ids))
+    views = _gt_views(obs, cams, image_sizes)
+    P = _conditioned_projections(views.projections)[views.image_codes]  # (obs, 3, 4)
+    counts = np.bincount(views.point_codes, minlength=len(views.point_ids))
     evaluable = counts >= 2
-    max_err = np.full(len(pts_ids), np.inf)
+    max_err = np.full(len(views.point_ids), np.inf)
     if evaluable.any():
-        _, vectors = np.linalg.eigh(normal[evaluable])
-        homog = np.zeros((len(pts_ids), 4))
-        homog[evaluable] = vectors[:, :, 0]
-        w = homog[:, 3]
-        finite = evaluable & (np.abs(w) > 1e-12 * np.linalg.norm(homog, axis=1).clip(1e-300))
-        X = np.zeros((len(pts_ids), 3))
-        X[finite] = homog[finite, :3] / w[finite, None]
-        Xh = np.concatenate([X, np.ones((len(X), 1))], axis=1)
-        cam_pts = np.einsum("nij,nj->ni", P, Xh[pts_codes])  # in cam frame (scale-free rows)
-        depth_ok = cam_pts[:, 2] > 1e-9
-        err = np.full(n_obs, np.inf)
-        for k, name in enumerate(img_names):
-            rows = order[bounds[k]:bounds[k + 1]]
-            rows = rows[depth_ok[rows] & finite[pts_codes[rows]]]
-            if len(rows):
-                _, camera = cams[name]
-                projected = camera.img_from_cam(cam_pts[rows], check_cheirality=False)
-                err[rows] = np.linalg.norm(projected - xy[rows], axis=1)
-        by_point = np.argsort(pts_codes, kind="stable")
-        starts = np.searchsorted(pts_codes[by_point], np.arange(len(pts_ids)))
-        per_point = np.full(len(pts_ids), -np.inf)
-        present = counts > 0
-        per_point[present] = np.maximum.reduceat(err[by_point], starts[present])
-        max_err = np.where(finite, per_point, np.inf)
+        X, finite = _triangulated(views, P, evaluable)
+        max_err = _max_errors(views, cams, P, X, finite, counts)
     verdict = pd.DataFrame({"gt_observations": counts, "gt_evaluable": evaluable,
-                            "gt_max_error": max_err}, index=pd.Index(pts_ids, name="point3D_id"))
-    verdict = verdict.reindex(pd.Index(point_ids_all, name="point3D_id"))
+                            "gt_max_error": max_err}, index=pd.Index(views.point_ids, name="point3D_id"))
+    verdict = verdict.reindex(pd.Index(pd.unique(obs["point3D_id"].to_numpy()), name="point3D_id"))
     verdict["gt_observations"] = verdict["gt_observations"].fillna(0).astype(int)
     verdict["gt_evaluable"] = verdict["gt_evaluable"].fillna(False).astype(bool)
     verdict["gt_max_error"] = verdict["gt_max_error"].fillna(np.inf)

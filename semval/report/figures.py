@@ -203,118 +203,149 @@ def _label_handles(points: pd.DataFrame, names: dict[int, str], palette: np.ndar
             for i in sorted(present.index)]
 
 
+@dataclass
+class _Plan:
+    """A top-down scene in plot coordinates: the points and cameras in the ground frame, the
+    box they are drawn in, and each camera's colour."""
+
+    xy: np.ndarray  # the (sampled) points
+    cams: np.ndarray  # camera centres, clipped to the box
+    cams_out: np.ndarray  # which were beyond it
+    heads: np.ndarray  # heading arrows, 5% of the box
+    gt: np.ndarray  # each camera's GT centre (NaN without)
+    gt_only: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    camera_colour: np.ndarray
+    unit: str
+
+    @classmethod
+    def of(cls, scene: TopDownScene, xyz: np.ndarray) -> _Plan:
+        spread = np.vstack([scene.centres, scene.gt_only,
+                            scene.gt_centres[np.isfinite(scene.gt_centres).all(axis=1)]])
+        frame = ground_frame(scene.up, spread if scene.in_gt_frame else scene.centres, xyz, scene.in_gt_frame)
+        xy = xyz @ frame[:2].T
+        cams = scene.centres @ frame[:2].T
+        heads = scene.views @ frame[:2].T
+        gt = scene.gt_centres @ frame[:2].T
+        gt_only = scene.gt_only @ frame[:2].T
+        lo, hi = _limits(np.vstack([cams, gt[np.isfinite(gt).all(axis=1)], gt_only]), xy)
+        cams_shown, cams_out = _clip(cams, lo, hi)
+        norms = np.linalg.norm(heads, axis=1, keepdims=True)
+        heads = np.divide(heads, norms, out=np.zeros_like(heads), where=norms > 1e-9) * 0.05 * float((hi - lo).max())
+        if scene.in_gt_frame:
+            colour = np.where(scene.off[:, None], np.array([[0.85, 0.1, 0.1]]), np.array([[0.0, 0.55, 0.2]]))
+        else:
+            colour = np.where(scene.suspected[:, None], np.array([[0.95, 0.45, 0.0]]), np.array([[0.0, 0.0, 0.0]]))
+        return cls(xy, cams_shown, cams_out, heads, gt, gt_only, lo, hi, colour,
+                   "m, GT frame" if scene.in_gt_frame else "model units")
+
+
+def _draw_cameras(ax, plan: _Plan, in_gt_frame: bool) -> None:
+    """The cameras with their headings, GT positions and error lines, on the box's limits."""
+    from matplotlib.collections import LineCollection
+
+    finite_gt = np.isfinite(plan.gt).all(axis=1)
+    if in_gt_frame and finite_gt.any():
+        gt_shown, _ = _clip(plan.gt[finite_gt], plan.lo, plan.hi)
+        ends = np.stack([plan.cams[finite_gt], gt_shown], axis=1)
+        ax.add_collection(LineCollection(ends, colors="0.35", linewidths=0.6, zorder=3))
+        ring = ax.scatter(gt_shown[:, 0], gt_shown[:, 1], s=30, facecolors="none", edgecolors="k",
+                          linewidths=0.8, zorder=4)
+        ring.set_gid("cameras")
+    if len(plan.gt_only):
+        shown, _ = _clip(plan.gt_only, plan.lo, plan.hi)
+        missing = ax.scatter(shown[:, 0], shown[:, 1], s=30, facecolors="none", edgecolors="0.5",
+                             linestyle="--", linewidths=0.8, zorder=4)
+        missing.set_gid("cameras")
+    inside, colour = ~plan.cams_out, plan.camera_colour
+    quiver = ax.quiver(plan.cams[inside, 0], plan.cams[inside, 1], plan.heads[inside, 0], plan.heads[inside, 1],
+                       color=colour[inside], angles="xy", scale_units="xy", scale=1, width=0.004, zorder=5)
+    quiver.set_gid("headings")
+    dots = ax.scatter(plan.cams[inside, 0], plan.cams[inside, 1], s=14, c=colour[inside], zorder=6)
+    dots.set_gid("cameras")
+    if plan.cams_out.any():
+        border = ax.scatter(plan.cams[plan.cams_out, 0], plan.cams[plan.cams_out, 1], s=60, marker="X",
+                            c=colour[plan.cams_out], edgecolors="k", linewidths=0.6, zorder=7)
+        border.set_gid("cameras")
+    ax.set_xlim(plan.lo[0], plan.hi[0])
+    ax.set_ylim(plan.lo[1], plan.hi[1])
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel(f"x ({plan.unit})")
+    ax.set_ylabel(f"y ({plan.unit})")
+
+
+def _draw_verdict(ax, points: pd.DataFrame, xy: np.ndarray, labels: np.ndarray, palette: np.ndarray,
+                  with_gt: bool) -> list:
+    """The right panel's points: by GT verdict (with GT) or by what validation removed; its
+    legend handles."""
+    from matplotlib.lines import Line2D
+
+    if with_gt:
+        verdict = points["gt_erroneous"].to_numpy(dtype=float)
+        colours = np.where(np.isnan(verdict)[:, None], np.array([[0.75, 0.85, 1.0]]),
+                           np.where((verdict == 1)[:, None], np.array([[0.85, 0.1, 0.1]]), np.array([[0.6, 0.6, 0.6]])))
+        order = np.argsort(np.nan_to_num(verdict, nan=-1))
+        ax.scatter(xy[order, 0], xy[order, 1], c=colours[order], s=1.5, linewidths=0)
+        wrong = int(np.nansum(verdict))
+        ax.set_title(f"GT-erroneous points: {wrong:,} of {int(np.isfinite(verdict).sum()):,} evaluable")
+        return [Line2D([], [], ls="", marker="o", color=(0.85, 0.1, 0.1), label="GT-erroneous point"),
+                Line2D([], [], ls="", marker="o", color="0.6", label="GT-correct point"),
+                Line2D([], [], ls="", marker="o", color=(0.75, 0.85, 1.0), label="not evaluable")]
+    removed = points.removed.to_numpy(dtype=bool) if len(points) else np.zeros(0, bool)
+    colours = np.where(removed[:, None], np.array([REMOVED_COLOUR]), palette[labels] if len(labels) else
+                       np.zeros((0, 3)))
+    order = np.argsort(removed)
+    ax.scatter(xy[order, 0], xy[order, 1], c=colours[order], s=1.5, linewidths=0)
+    ax.set_title(f"validated: {int(removed.sum()):,} points removed (red)")
+    return [Line2D([], [], ls="", marker="o", color=REMOVED_COLOUR, label="removed by validation")]
+
+
+def _camera_handles(scene: TopDownScene, plan: _Plan) -> list:
+    from matplotlib.lines import Line2D
+
+    if scene.in_gt_frame:
+        within = f" (< {scene.threshold:.3g} m)" if scene.threshold else ""
+        handles = [
+            Line2D([], [], ls="", marker="o", color=(0.0, 0.55, 0.2), label=f"camera within GT threshold{within}"),
+            Line2D([], [], ls="", marker="o", color=(0.85, 0.1, 0.1), label="camera off (beyond threshold)"),
+            Line2D([], [], ls="", marker="o", mfc="none", color="k", label="GT camera"),
+            Line2D([], [], color="0.35", lw=0.8, label="error: camera to its GT position")]
+        if len(plan.gt_only):
+            handles.append(Line2D([], [], ls="", marker="o", mfc="none", color="0.5",
+                                  label="GT camera not registered"))
+    else:
+        handles = [Line2D([], [], ls="", marker="o", color="k", label="camera (arrow: heading)"),
+                   Line2D([], [], ls="", marker="o", color=(0.95, 0.45, 0.0), label="camera the verdict suspects")]
+    if plan.cams_out.any():
+        handles.append(Line2D([], [], ls="", marker="X", color="0.3",
+                              label=f"{int(plan.cams_out.sum())} camera(s) beyond the border, clipped"))
+    return handles
+
+
 def top_down_figure(scene: TopDownScene, title: str = "", label_names: dict[int, str] | None = None,
                     palette: np.ndarray | None = None) -> plt.Figure:
     """Two panels of one run seen from above: points by majority label with the cameras, their
     headings and (with GT) the GT cameras and error lines; and the points coloured by GT verdict
     (with GT) or by what validation removed. Every camera is inside the axes: cameras beyond the
     bulk are drawn on the border with their own marker."""
-    from matplotlib.lines import Line2D
-
     points = scene.points
     if len(points) > MAX_PLOTTED_POINTS:
         points = points.sample(MAX_PLOTTED_POINTS, random_state=0)
-    xyz = points[["X", "Y", "Z"]].to_numpy(dtype=float)
-    spread = np.vstack([scene.centres, scene.gt_only, scene.gt_centres[np.isfinite(scene.gt_centres).all(axis=1)]])
-    frame = ground_frame(scene.up, spread if scene.in_gt_frame else scene.centres, xyz, scene.in_gt_frame)
-    xy = xyz @ frame[:2].T
-    cams = scene.centres @ frame[:2].T
-    heads = scene.views @ frame[:2].T
-    gt = scene.gt_centres @ frame[:2].T
-    gt_only = scene.gt_only @ frame[:2].T
-    finite_gt = np.isfinite(gt).all(axis=1)
-    lo, hi = _limits(np.vstack([cams, gt[finite_gt], gt_only]), xy)
-    span = float((hi - lo).max())
-    cams_shown, cams_out = _clip(cams, lo, hi)
-    norms = np.linalg.norm(heads, axis=1, keepdims=True)
-    heads = np.divide(heads, norms, out=np.zeros_like(heads), where=norms > 1e-9) * 0.05 * span
+    plan = _Plan.of(scene, points[["X", "Y", "Z"]].to_numpy(dtype=float))
     palette = palette if palette is not None else label_palette(pd.DataFrame(columns=["label_id", "label"]))
-    label_names = label_names or {}
     labels = points.label_id.to_numpy(dtype=int) if len(points) else np.zeros(0, int)
-    width, height = hi - lo
+    width, height = plan.hi - plan.lo
     aspect = float(np.clip(height / max(width, 1e-9), 0.45, 1.6))
-    fig, axes = plt.subplots(1, 2, figsize=(13, 1.0 + 4.4 * aspect), sharex=True, sharey=True,
-                             layout="constrained")
-    unit = "m, GT frame" if scene.in_gt_frame else "model units"
-    if scene.in_gt_frame:
-        camera_colour = np.where(scene.off[:, None], np.array([[0.85, 0.1, 0.1]]), np.array([[0.0, 0.55, 0.2]]))
-    else:
-        camera_colour = np.where(scene.suspected[:, None], np.array([[0.95, 0.45, 0.0]]), np.array([[0.0, 0.0, 0.0]]))
-
-    def cameras(ax) -> None:
-        if scene.in_gt_frame and finite_gt.any():
-            gt_shown, _ = _clip(gt[finite_gt], lo, hi)
-            ends = np.stack([cams_shown[finite_gt], gt_shown], axis=1)
-            from matplotlib.collections import LineCollection
-
-            ax.add_collection(LineCollection(ends, colors="0.35", linewidths=0.6, zorder=3))
-            ring = ax.scatter(gt_shown[:, 0], gt_shown[:, 1], s=30, facecolors="none", edgecolors="k",
-                              linewidths=0.8, zorder=4)
-            ring.set_gid("cameras")
-        if len(gt_only):
-            shown, _ = _clip(gt_only, lo, hi)
-            missing = ax.scatter(shown[:, 0], shown[:, 1], s=30, facecolors="none", edgecolors="0.5",
-                                 linestyle="--", linewidths=0.8, zorder=4)
-            missing.set_gid("cameras")
-        inside = ~cams_out
-        quiver = ax.quiver(cams_shown[inside, 0], cams_shown[inside, 1], heads[inside, 0], heads[inside, 1],
-                           color=camera_colour[inside], angles="xy", scale_units="xy", scale=1, width=0.004,
-                           zorder=5)
-        quiver.set_gid("headings")
-        dots = ax.scatter(cams_shown[inside, 0], cams_shown[inside, 1], s=14, c=camera_colour[inside], zorder=6)
-        dots.set_gid("cameras")
-        if cams_out.any():
-            border = ax.scatter(cams_shown[cams_out, 0], cams_shown[cams_out, 1], s=60, marker="X",
-                                c=camera_colour[cams_out], edgecolors="k", linewidths=0.6, zorder=7)
-            border.set_gid("cameras")
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal", adjustable="box")
-        ax.set_xlabel(f"x ({unit})")
-        ax.set_ylabel(f"y ({unit})")
-
-    left, right = axes
-    left.scatter(xy[:, 0], xy[:, 1], c=palette[labels] if len(labels) else "k", s=1.5, linewidths=0)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 1.0 + 4.4 * aspect), sharex=True, sharey=True,
+                                      layout="constrained")
+    left.scatter(plan.xy[:, 0], plan.xy[:, 1], c=palette[labels] if len(labels) else "k", s=1.5, linewidths=0)
     left.set_title(f"points by majority label, cameras with headings ({len(scene.points):,} points)")
-    cameras(left)
-    if scene.in_gt_frame and "gt_erroneous" in points:
-        verdict = points["gt_erroneous"].to_numpy(dtype=float)
-        colours = np.where(np.isnan(verdict)[:, None], np.array([[0.75, 0.85, 1.0]]),
-                           np.where((verdict == 1)[:, None], np.array([[0.85, 0.1, 0.1]]), np.array([[0.6, 0.6, 0.6]])))
-        order = np.argsort(np.nan_to_num(verdict, nan=-1))
-        right.scatter(xy[order, 0], xy[order, 1], c=colours[order], s=1.5, linewidths=0)
-        wrong = int(np.nansum(verdict))
-        right.set_title(f"GT-erroneous points: {wrong:,} of {int(np.isfinite(verdict).sum()):,} evaluable")
-        point_handles = [Line2D([], [], ls="", marker="o", color=(0.85, 0.1, 0.1), label="GT-erroneous point"),
-                         Line2D([], [], ls="", marker="o", color="0.6", label="GT-correct point"),
-                         Line2D([], [], ls="", marker="o", color=(0.75, 0.85, 1.0), label="not evaluable")]
-    else:
-        removed = points.removed.to_numpy(dtype=bool) if len(points) else np.zeros(0, bool)
-        colours = np.where(removed[:, None], np.array([REMOVED_COLOUR]), palette[labels] if len(labels) else
-                           np.zeros((0, 3)))
-        order = np.argsort(removed)
-        right.scatter(xy[order, 0], xy[order, 1], c=colours[order], s=1.5, linewidths=0)
-        right.set_title(f"validated: {int(removed.sum()):,} points removed (red)")
-        point_handles = [Line2D([], [], ls="", marker="o", color=REMOVED_COLOUR, label="removed by validation")]
-    cameras(right)
-    if scene.in_gt_frame:
-        within = f" (< {scene.threshold:.3g} m)" if scene.threshold else ""
-        camera_handles = [
-            Line2D([], [], ls="", marker="o", color=(0.0, 0.55, 0.2), label=f"camera within GT threshold{within}"),
-            Line2D([], [], ls="", marker="o", color=(0.85, 0.1, 0.1), label="camera off (beyond threshold)"),
-            Line2D([], [], ls="", marker="o", mfc="none", color="k", label="GT camera"),
-            Line2D([], [], color="0.35", lw=0.8, label="error: camera to its GT position")]
-        if len(gt_only):
-            camera_handles.append(Line2D([], [], ls="", marker="o", mfc="none", color="0.5",
-                                         label="GT camera not registered"))
-    else:
-        camera_handles = [Line2D([], [], ls="", marker="o", color="k", label="camera (arrow: heading)"),
-                          Line2D([], [], ls="", marker="o", color=(0.95, 0.45, 0.0),
-                                 label="camera the verdict suspects")]
-    if cams_out.any():
-        camera_handles.append(Line2D([], [], ls="", marker="X", color="0.3",
-                                     label=f"{int(cams_out.sum())} camera(s) beyond the border, clipped"))
-    fig.legend(handles=camera_handles + point_handles + _label_handles(points, label_names, palette),
+    _draw_cameras(left, plan, scene.in_gt_frame)
+    point_handles = _draw_verdict(right, points, plan.xy, labels, palette,
+                                  scene.in_gt_frame and "gt_erroneous" in points)
+    _draw_cameras(right, plan, scene.in_gt_frame)
+    fig.legend(handles=_camera_handles(scene, plan) + point_handles + _label_handles(points, label_names or {}, palette),
                loc="outside right upper", fontsize=7, frameon=False)
     fig.suptitle(title)
     return fig

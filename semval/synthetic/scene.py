@@ -115,15 +115,29 @@ def build_scene(opts: SyntheticOptions) -> Scene:
             static += coloured
         return gid
 
+    kinds = [DISTINGUISHING_KINDS[i % len(DISTINGUISHING_KINDS)] for i in range(opts.distinguishing_objects)]
     if opts.layout == "street":
         front = _street_facades(opts, rng, textures, add, wall_h, ppm)
-        kinds = [DISTINGUISHING_KINDS[i % len(DISTINGUISHING_KINDS)] for i in range(opts.distinguishing_objects)]
         _ground(opts, rng, textures, add, ppm)
         _distinguishing_objects(kinds, front, half, rng, textures, add,
                                 lambda pos, yaw, tex: _place_car(add, pos, yaw, tex))
         return _finish(opts, rng, raycaster, materials, textures, static, front)
 
-    # Facades: wall k faces the square's centre; its texture runs left to right as seen from inside.
+    _square_facades(opts, rng, textures, add, "graffiti" in kinds)
+    sidewalk = _ground(opts, rng, textures, add, ppm)
+
+    def place_car(pos, yaw, tex):
+        _place_car(add, pos, yaw, tex)
+
+    _parked_cars(opts, rng, textures, place_car, half - sidewalk - 1.1)
+    _distinguishing_objects(kinds, half, half, rng, textures, add, place_car)
+    return _finish(opts, rng, raycaster, materials, textures, static, half)
+
+
+def _square_facades(opts: SyntheticOptions, rng, textures: list, add, graffiti_on_wall_0: bool) -> None:
+    """The square's four walls, wall k facing the centre, its texture running left to right as
+    seen from inside; with duplicate_facades walls 2 (and 3) copy walls 0 (and 1)."""
+    half, wall_h, ppm = opts.size / 2, opts.floors * FACADE_HEIGHT_FLOORS, opts.texture_px_per_m
     styles = [_random_style(rng, opts.size) for _ in range(4)]
     copied = {2, 3} if opts.duplicate_facades is True else {2} if opts.duplicate_facades == "pair" else set()
     for k in copied:
@@ -135,12 +149,9 @@ def build_scene(opts: SyntheticOptions) -> Scene:
             continue
         textures.append(facade_texture(rng, styles[k], opts.size, wall_h, opts.floors, ppm))
         facade_textures.append(len(textures) - 1)
-
-    kinds = [DISTINGUISHING_KINDS[i % len(DISTINGUISHING_KINDS)] for i in range(opts.distinguishing_objects)]
-    if "graffiti" in kinds:  # graffiti only on wall 0: its copy on wall 2 stays clean
+    if graffiti_on_wall_0:  # graffiti only on wall 0: its copy on wall 2 stays clean
         textures.append(graffiti(rng, textures[facade_textures[0]], ppm, wall_h))
         facade_textures[0] = len(textures) - 1
-
     for k in range(4):
         angle = k * math.pi / 2  # wall 0 at +y, wall 1 at -x, wall 2 at -y, wall 3 at +x
         inward = -np.array([-math.sin(angle), math.cos(angle), 0.0])
@@ -151,31 +162,26 @@ def build_scene(opts: SyntheticOptions) -> Scene:
         add(mesh, Material("facade", facade_textures[k], CITYSCAPES_ID["building"], origin=origin,
                            axes=np.stack([left_to_right, inward, [0, 0, 1]]), wall_height=wall_h))
 
-    sidewalk = _ground(opts, rng, textures, add, ppm)
 
-    # Parked cars: symmetric pairs when duplicated (the copy is rotated 180 degrees with the square).
-    def place_car(pos, yaw, tex):
-        _place_car(add, pos, yaw, tex)
-
+def _parked_cars(opts: SyntheticOptions, rng, textures: list, place_car, kerb: float) -> None:
+    """Cars parked ``kerb`` from the centre along walls 0 and 1 and opposite them: symmetric
+    pairs when the facades are duplicated (the copy rotated 180 degrees with the square)."""
+    half = opts.size / 2
     for i in range(opts.parked_cars):
         tex_rgb = rng.uniform(0.1, 0.9, 3)
         textures.append(object_texture(rng, tex_rgb, stripes=True))
         tex = len(textures) - 1
         along = float(rng.uniform(-half + 4, half - 4))
         side_angle = (i % 2) * math.pi / 2
-        pos = _rotate2d([along, half - sidewalk - 1.1], side_angle)
+        pos = _rotate2d([along, kerb], side_angle)
         place_car(pos, side_angle, tex)
         mirrored = _rotate2d(pos, math.pi)
         if opts.duplicate_facades:
             place_car(mirrored, side_angle + math.pi, tex)
         else:
             textures.append(object_texture(rng, rng.uniform(0.1, 0.9, 3), stripes=True))
-            other = _rotate2d([float(rng.uniform(-half + 4, half - 4)), half - sidewalk - 1.1],
-                              side_angle + math.pi)
+            other = _rotate2d([float(rng.uniform(-half + 4, half - 4)), kerb], side_angle + math.pi)
             place_car(other, side_angle + math.pi, len(textures) - 1)
-
-    _distinguishing_objects(kinds, half, half, rng, textures, add, place_car)
-    return _finish(opts, rng, raycaster, materials, textures, static, half)
 
 
 def _place_car(add, pos, yaw, tex) -> None:

@@ -150,46 +150,8 @@ def build_observations(
         raise InputError(f"at most {UNLABELLED_ID} classes fit uint8 label ids, got {len(class_names)}")
     data = model if isinstance(model, ModelObservations) else read_model_observations(model)
     n_obs = data.num_observations
-    label_id = np.full(n_obs, UNLABELLED_ID, dtype=np.uint8)
-    confidence = np.full(n_obs, np.nan, dtype=np.float32) if confidences is not None else None
-    inside = np.zeros(n_obs, dtype=bool)
-    boundary = np.full(n_obs, np.nan, dtype=np.float32) if partition is not None else None
-    unknown_label = 0
-
-    bounds = np.searchsorted(data.image_index, np.arange(len(data.image_ids) + 1))
-    observed = [i for i in range(len(data.image_ids)) if bounds[i + 1] > bounds[i]]
-    names = [data.image_names[i] for i in observed]
-    for i, label_map, confidence_map in zip(
-        observed, _maps_in_order(labels, names), _maps_in_order(confidences, names)
-    ):
-        rows = slice(bounds[i], bounds[i + 1])
-        width, height = (int(v) for v in data.image_sizes[i])
-        if label_map.shape != (height, width):
-            raise InputError(
-                f"label map of {data.image_names[i]} has shape {label_map.shape}, the image is "
-                f"{width}x{height}; label maps must be one channel at the image's resolution")
-        x, y = data.xy[rows, 0], data.xy[rows, 1]
-        in_image = (x >= 0) & (x < width) & (y >= 0) & (y < height)
-        inside[rows] = in_image
-        col = np.floor(x[in_image]).astype(np.intp)
-        row = np.floor(y[in_image]).astype(np.intp)
-        values = label_map[row, col]
-        known = values < len(class_names)
-        unknown_label += int(np.count_nonzero(~known))
-        image_labels = np.full(len(x), UNLABELLED_ID, dtype=np.uint8)
-        image_labels[np.flatnonzero(in_image)[known]] = values[known]
-        label_id[rows] = image_labels
-        if boundary is not None:
-            image_boundary = np.full(len(x), np.nan, dtype=np.float32)
-            image_boundary[in_image] = group_boundary_distance(label_map, partition)[row, col] / max(width, height)
-            boundary[rows] = image_boundary
-        if confidence is not None:
-            if confidence_map.shape != (height, width):
-                raise InputError(f"confidence map of {data.image_names[i]} is not {width}x{height}")
-            image_confidence = np.full(len(x), np.nan, dtype=np.float32)
-            image_confidence[in_image] = confidence_map[row, col]
-            confidence[rows] = image_confidence
-
+    samples = _sample_maps(data, labels, len(class_names), confidences, partition)
+    label_id, confidence, boundary = samples.label_id, samples.confidence, samples.boundary
     point_row = _rows_of_points(data.points3D_id, data.point3D_id)
     xyz = data.points_xyz[point_row]
     label_codes = np.where(label_id == UNLABELLED_ID, len(class_names), label_id)
@@ -209,7 +171,63 @@ def build_observations(
         columns["boundary_distance"] = boundary
     frame = pd.DataFrame(columns, copy=False)
     return ObservationTable(
-        frame=frame, outside_image=int(n_obs - np.count_nonzero(inside)), unknown_label=unknown_label)
+        frame=frame, outside_image=int(n_obs - np.count_nonzero(samples.inside)), unknown_label=samples.unknown_label)
+
+
+@dataclass
+class _Samples:
+    """Per observation, what its image's maps say at its keypoint's pixel."""
+
+    label_id: np.ndarray  # uint8, UNLABELLED_ID outside the image or for an unknown class id
+    confidence: np.ndarray | None
+    boundary: np.ndarray | None  # distance to another class group, a share of the image's longer side
+    inside: np.ndarray  # the keypoint lies inside its image
+    unknown_label: int  # pixels whose class id is not one of the classes
+
+
+def _sample_maps(data: ModelObservations, labels: PixelMaps, num_classes: int, confidences: PixelMaps | None,
+                 partition: np.ndarray | None) -> _Samples:
+    """Every image's label map (and confidence map, boundary distances) sampled at its
+    observations' keypoints, one image at a time in the observations' order."""
+    n_obs = data.num_observations
+    out = _Samples(np.full(n_obs, UNLABELLED_ID, dtype=np.uint8),
+                   np.full(n_obs, np.nan, dtype=np.float32) if confidences is not None else None,
+                   np.full(n_obs, np.nan, dtype=np.float32) if partition is not None else None,
+                   np.zeros(n_obs, dtype=bool), 0)
+    bounds = np.searchsorted(data.image_index, np.arange(len(data.image_ids) + 1))
+    observed = [i for i in range(len(data.image_ids)) if bounds[i + 1] > bounds[i]]
+    names = [data.image_names[i] for i in observed]
+    for i, label_map, confidence_map in zip(
+        observed, _maps_in_order(labels, names), _maps_in_order(confidences, names)
+    ):
+        rows = slice(bounds[i], bounds[i + 1])
+        width, height = (int(v) for v in data.image_sizes[i])
+        if label_map.shape != (height, width):
+            raise InputError(
+                f"label map of {data.image_names[i]} has shape {label_map.shape}, the image is "
+                f"{width}x{height}; label maps must be one channel at the image's resolution")
+        x, y = data.xy[rows, 0], data.xy[rows, 1]
+        in_image = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+        out.inside[rows] = in_image
+        col = np.floor(x[in_image]).astype(np.intp)
+        row = np.floor(y[in_image]).astype(np.intp)
+        values = label_map[row, col]
+        known = values < num_classes
+        out.unknown_label += int(np.count_nonzero(~known))
+        image_labels = np.full(len(x), UNLABELLED_ID, dtype=np.uint8)
+        image_labels[np.flatnonzero(in_image)[known]] = values[known]
+        out.label_id[rows] = image_labels
+        if out.boundary is not None:
+            image_boundary = np.full(len(x), np.nan, dtype=np.float32)
+            image_boundary[in_image] = group_boundary_distance(label_map, partition)[row, col] / max(width, height)
+            out.boundary[rows] = image_boundary
+        if out.confidence is not None:
+            if confidence_map.shape != (height, width):
+                raise InputError(f"confidence map of {data.image_names[i]} is not {width}x{height}")
+            image_confidence = np.full(len(x), np.nan, dtype=np.float32)
+            image_confidence[in_image] = confidence_map[row, col]
+            out.confidence[rows] = image_confidence
+    return out
 
 
 def group_boundary_distance(label_map: np.ndarray, partition: np.ndarray) -> np.ndarray:

@@ -151,6 +151,91 @@ def robust_z(scores: np.ndarray, min_spread: float) -> np.ndarray:
     return (scores - median) / spread
 
 
+class _ConflictCounts:
+    """Expected and conflicting views per point and per image. The rays of several images are
+    cast at once against the occluders (chunks of ``options.chunk_rays``), not image by image."""
+
+    def __init__(self, xyz: np.ndarray, num_images: int, scene: OccluderScene | None, tolerance: float,
+                 options: ReprojectionOptions):
+        self.xyz, self.scene, self.tolerance, self.options = xyz, scene, tolerance, options
+        self.point_expected = np.zeros(len(xyz), np.int64)
+        self.point_conflicts = np.zeros(len(xyz), np.int64)
+        self.image_expected = np.zeros(num_images, np.int64)
+        self.image_conflicts = np.zeros(num_images, np.int64)
+        self.pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # image row, points, centre, conflict
+        self.pending_rays = 0
+
+    def add(self, row: int, idx: np.ndarray, centre: np.ndarray, conflict: np.ndarray) -> None:
+        self.pending.append((row, idx, centre, conflict))
+        self.pending_rays += len(idx)
+        if self.pending_rays >= self.options.chunk_rays:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.pending:
+            return
+        rows = np.concatenate([np.full(len(p), k, np.int64) for k, p, _, _ in self.pending])
+        idx = np.concatenate([p for _, p, _, _ in self.pending])
+        conflict = np.concatenate([c for _, _, _, c in self.pending])
+        starts = np.concatenate([np.broadcast_to(c, (len(p), 3)) for _, p, c, _ in self.pending])
+        visible = np.ones(len(idx), dtype=bool)
+        if self.scene is not None:
+            visible = ~self.scene.occluded(starts, self.xyz[idx], self.tolerance, self.options.max_skips)
+        self.point_expected += np.bincount(idx[visible], minlength=len(self.xyz))
+        self.point_conflicts += np.bincount(idx[visible & conflict], minlength=len(self.xyz))
+        self.image_expected += np.bincount(rows[visible], minlength=len(self.image_expected))
+        self.image_conflicts += np.bincount(rows[visible & conflict], minlength=len(self.image_expected))
+        self.pending, self.pending_rays = [], 0
+
+
+@dataclass(frozen=True)
+class _PixelEvidence:
+    """Which pixel labels count as evidence: known classes not ignored, compared by class
+    group, away from another group's edge (``min_boundary``, a share of the image size)."""
+
+    labels: PixelMaps
+    usable: np.ndarray  # (256,) bool per label id
+    group_of: np.ndarray  # (256,) class group per label id
+    min_boundary: float
+
+    @classmethod
+    def of(cls, labels: PixelMaps, num_classes: int, ignore_ids: Collection[int],
+           evidence: LabelEvidence | None) -> _PixelEvidence:
+        usable = np.ones(256, dtype=bool)
+        usable[num_classes:] = False
+        usable[[i for i in ignore_ids if 0 <= i < 256]] = False
+        partition = evidence.partition if evidence is not None else None
+        return cls(labels, usable, partition if partition is not None else np.arange(256, dtype=np.uint8),
+                   evidence.min_boundary_distance if evidence is not None else 0.0)
+
+    def in_view(self, image: pycolmap.Image, camera: pycolmap.Camera, xyz: np.ndarray,
+                candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The candidates (indices into ``xyz``) in front of the image and inside its frame on
+        a pixel that is evidence, and the class group of each one's pixel."""
+        cam_xyz = image.cam_from_world() * xyz[candidates]
+        front = np.flatnonzero(cam_xyz[:, 2] > 1e-9)
+        if len(front) == 0:
+            return candidates[:0], np.zeros(0, np.int64)
+        uv = np.asarray(camera.img_from_cam(cam_xyz[front], check_cheirality=False)).reshape(-1, 2)
+        inside = np.isfinite(uv).all(axis=1)
+        inside[inside] = ((uv[inside, 0] >= 0) & (uv[inside, 0] < camera.width)
+                          & (uv[inside, 1] >= 0) & (uv[inside, 1] < camera.height))
+        idx, uv = candidates[front[inside]], uv[inside]
+        if len(idx) == 0:
+            return idx, np.zeros(0, np.int64)
+        label_map = _label_map(self.labels, image.name)
+        if label_map.shape != (camera.height, camera.width):
+            raise ValueError(f"label map of {image.name} has shape {label_map.shape}, "
+                             f"the image is {camera.width}x{camera.height}")
+        row, col = np.floor(uv[:, 1]).astype(np.intp), np.floor(uv[:, 0]).astype(np.intp)
+        pixel = label_map[row, col]
+        usable = self.usable[pixel]
+        if self.min_boundary > 0:
+            distance = group_boundary_distance(label_map, self.group_of)[row, col]
+            usable &= distance >= self.min_boundary * max(camera.width, camera.height)
+        return idx[usable], self.group_of[pixel[usable]].astype(np.int64)
+
+
 def reprojection_check(
     obs: pd.DataFrame,
     rec: pycolmap.Reconstruction,
@@ -173,83 +258,37 @@ def reprojection_check(
     images projected into (default: all registered). Each image is asked only about the
     points near what it observes (:class:`PointNeighbourhoods`, ``options.neighbourhood_fraction``).
     """
-    partition = evidence.partition if evidence is not None else None
-    min_boundary = evidence.min_boundary_distance if evidence is not None else 0.0
+    pixels = _PixelEvidence.of(labels, num_classes, ignore_ids, evidence)
     active_rows = np.ones(len(obs), bool) if active is None else np.asarray(active, bool)
-    points = majority_points(obs, active, active_rows & reliable_votes(obs, min_boundary), partition)
+    points = majority_points(obs, active, active_rows & reliable_votes(obs, pixels.min_boundary),
+                             evidence.partition if evidence is not None else None)
     judged = points.label_id != UNLABELLED_ID
     xyz, point_label = points.xyz[judged], points.label_id[judged].astype(np.int64)
-    group_of = partition if partition is not None else np.arange(256, dtype=np.uint8)
-    num_points = len(xyz)
     image_ids = list(rec.reg_image_ids()) if images is None else list(images)
-    usable_label = np.ones(256, dtype=bool)
-    usable_label[num_classes:] = False
-    usable_label[[i for i in ignore_ids if 0 <= i < 256]] = False
     scale = median_distance(obs, CameraCentres.from_reconstruction(rec))
     cell = options.neighbourhood_fraction * scale if scale > 0 else np.inf
     neighbourhood = PointNeighbourhoods(obs, image_ids, xyz, cell)
 
-    point_expected = np.zeros(num_points, np.int64)
-    point_conflicts = np.zeros(num_points, np.int64)
-    image_expected = np.zeros(len(image_ids), np.int64)
-    image_conflicts = np.zeros(len(image_ids), np.int64)
-    pending: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # image row, points, centre, conflict
-    pending_rays = 0
-
-    def flush() -> None:
-        nonlocal pending, pending_rays
-        if not pending:
-            return
-        rows = np.concatenate([np.full(len(p), k, np.int64) for k, p, _, _ in pending])
-        idx = np.concatenate([p for _, p, _, _ in pending])
-        conflict = np.concatenate([c for _, _, _, c in pending])
-        starts = np.concatenate([np.broadcast_to(c, (len(p), 3)) for _, p, c, _ in pending])
-        visible = np.ones(len(idx), dtype=bool)
-        if scene is not None:
-            visible = ~scene.occluded(starts, xyz[idx], tolerance, options.max_skips)
-        point_expected[:] += np.bincount(idx[visible], minlength=num_points)
-        point_conflicts[:] += np.bincount(idx[visible & conflict], minlength=num_points)
-        image_expected[:] += np.bincount(rows[visible], minlength=len(image_ids))
-        image_conflicts[:] += np.bincount(rows[visible & conflict], minlength=len(image_ids))
-        pending, pending_rays = [], 0
-
+    counts = _ConflictCounts(xyz, len(image_ids), scene, tolerance, options)
     for k, image_id in enumerate(image_ids):
-        candidates = neighbourhood(k)
         image = rec.image(image_id)
-        camera = rec.camera(image.camera_id)
-        cam_xyz = image.cam_from_world() * xyz[candidates]
-        front = np.flatnonzero(cam_xyz[:, 2] > 1e-9)
-        if len(front) == 0:
-            continue
-        uv = np.asarray(camera.img_from_cam(cam_xyz[front], check_cheirality=False)).reshape(-1, 2)
-        inside = np.isfinite(uv).all(axis=1)
-        inside[inside] = ((uv[inside, 0] >= 0) & (uv[inside, 0] < camera.width)
-                          & (uv[inside, 1] >= 0) & (uv[inside, 1] < camera.height))
-        idx, uv = candidates[front[inside]], uv[inside]
-        if len(idx) == 0:
-            continue
-        label_map = _label_map(labels, image.name)
-        if label_map.shape != (camera.height, camera.width):
-            raise ValueError(f"label map of {image.name} has shape {label_map.shape}, "
-                             f"the image is {camera.width}x{camera.height}")
-        row, col = np.floor(uv[:, 1]).astype(np.intp), np.floor(uv[:, 0]).astype(np.intp)
-        pixel = label_map[row, col]
-        usable = usable_label[pixel]
-        if min_boundary > 0:
-            distance = group_boundary_distance(label_map, group_of)[row, col]
-            usable &= distance >= min_boundary * max(camera.width, camera.height)
-        idx, pixel = idx[usable], group_of[pixel[usable]].astype(np.int64)
-        pending.append((k, idx, image.projection_center(), pixel != point_label[idx]))
-        pending_rays += len(idx)
-        if pending_rays >= options.chunk_rays:
-            flush()
-    flush()
+        idx, group = pixels.in_view(image, rec.camera(image.camera_id), xyz, neighbourhood(k))
+        if len(idx):
+            counts.add(k, idx, image.projection_center(), group != point_label[idx])
+    counts.flush()
+    return _result(obs, rec, points.point3D_id[judged], point_label, image_ids, counts, options, active,
+                   float(tolerance))
 
+
+def _result(obs: pd.DataFrame, rec: pycolmap.Reconstruction, point_ids: np.ndarray, point_label: np.ndarray,
+            image_ids: list[int], counts: _ConflictCounts, options: ReprojectionOptions, active: np.ndarray | None,
+            tolerance: float) -> ReprojectionResult:
+    """The point and image tables of the counts, with their flags, and the drop mask."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.where(point_expected > 0, point_conflicts / point_expected, np.nan)
-        score = np.where(image_expected > 0, image_conflicts / image_expected, np.nan)
-    point_flag = (point_expected >= options.min_views) & (ratio > options.point_threshold)
-    judged_image = image_expected >= options.min_image_points
+        ratio = np.where(counts.point_expected > 0, counts.point_conflicts / counts.point_expected, np.nan)
+        score = np.where(counts.image_expected > 0, counts.image_conflicts / counts.image_expected, np.nan)
+    point_flag = (counts.point_expected >= options.min_views) & (ratio > options.point_threshold)
+    judged_image = counts.image_expected >= options.min_image_points
     z = robust_z(np.where(judged_image, score, np.nan), options.min_spread)
     outlier = judged_image & (np.nan_to_num(z, nan=-np.inf) > options.image_z)
 
@@ -257,20 +296,19 @@ def reprojection_check(
                                weights=None if active is None else np.asarray(active, float))
     obs_count = pd.Series(observations, index=pd.unique(obs["point3D_id"].to_numpy()))
     point_table = pd.DataFrame({
-        "point3D_id": points.point3D_id[judged],
+        "point3D_id": point_ids,
         "label_id": point_label.astype(np.uint8),
-        "observations": obs_count.reindex(points.point3D_id[judged]).to_numpy().astype(np.int64),
-        "expected": point_expected, "conflicts": point_conflicts,
+        "observations": obs_count.reindex(point_ids).to_numpy().astype(np.int64),
+        "expected": counts.point_expected, "conflicts": counts.point_conflicts,
         "conflict_ratio": ratio, "flagged": point_flag,
     })
     image_table = pd.DataFrame({
         "image_id": np.asarray(image_ids, dtype=np.int64),
         "image_name": [rec.image(i).name for i in image_ids],
-        "expected": image_expected, "conflicts": image_conflicts,
+        "expected": counts.image_expected, "conflicts": counts.image_conflicts,
         "conflict_score": score, "robust_z": z, "outlier": outlier,
     })
-    flagged_ids = point_table["point3D_id"].to_numpy()[point_flag]
-    drop = np.isin(obs["point3D_id"].to_numpy(), flagged_ids)
+    drop = np.isin(obs["point3D_id"].to_numpy(), point_ids[point_flag])
     if active is not None:
         drop &= np.asarray(active, dtype=bool)
-    return ReprojectionResult(point_table, image_table, drop, float(tolerance))
+    return ReprojectionResult(point_table, image_table, drop, tolerance)
