@@ -18,6 +18,7 @@ from conftest import ROOT, TINY_SYNTHETIC
 
 import semval.sfm.gating as gating
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID
+from semval.sfm.database import database_match_matrix, match_matrix
 from semval.sfm.files import GateFiles
 from semval.sfm.gating import (
     gate_matches,
@@ -25,7 +26,6 @@ from semval.sfm.gating import (
     keypoint_labels,
     label_codes,
     match_matrices,
-    match_matrix,
 )
 
 SEMVAL = Path(sys.executable).with_name("semval")
@@ -207,7 +207,7 @@ def test_match_matrices_before_and_after(hand_scene, tmp_path):
     assert before.loc["im1.jpg", "im2.jpg"] == 20 and after.loc["im1.jpg", "im2.jpg"] == 0
     assert after.to_numpy().sum() == 2 * 20 and np.all(np.diag(before) == 0)
     assert list(match_matrix(pairs).index) == ["im0.jpg", "im1.jpg", "im2.jpg"]
-    assert gating.database_match_matrix(tmp_path / "gated-exact.db").loc["im0.jpg", "im1.jpg"] == 20
+    assert database_match_matrix(tmp_path / "gated-exact.db").loc["im0.jpg", "im1.jpg"] == 20
 
 
 def test_gate_matches_is_vectorised_over_pairs():

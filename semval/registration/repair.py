@@ -30,12 +30,13 @@ import pandas as pd
 import pycolmap
 
 from semval import logger
-from semval.io import atomic_directory, atomic_file, write_model, write_table
+from semval.io import atomic_directory, write_model, write_table
 from semval.registration.files import RepairFiles
 from semval.registration.order import CaptureOrder
 from semval.registration.pairs import Pose, epipolar_agreement, model_poses, normalised, read_pairs
 from semval.registration.refine import RepairOptions, refine
 from semval.registration.verdict import RegistrationOptions, Verdict, judge, read_verdict
+from semval.sfm.database import copy_database, edited_copy
 from semval.sfm.features import match_listed_pairs
 from semval.sfm.mapping import (
     MappingOptions,
@@ -160,8 +161,7 @@ def edit_database(database: Path, out: Path, removed: pd.DataFrame, added: Calla
     matches and two-view geometries and with the pairs ``added(copy)`` lists matched (listed
     before the removal, so that no removed pair comes back as never matched); returns the
     verified pairs left and the pairs matched."""
-    with atomic_file(Path(out)) as tmp:
-        shutil.copyfile(database, tmp)
+    with edited_copy(database, out) as tmp:
         pairs = added(tmp)
         with pycolmap.Database.open(str(tmp)) as db:
             for i, j in removed[["image_id1", "image_id2"]].itertuples(index=False):
@@ -357,10 +357,3 @@ def refuted_rows(refuted: pd.DataFrame, verdict: Verdict) -> pd.DataFrame:
              f"contradicted by the refined model (agree {r.agree:.2f}, transfer {r.transfer:.2f})")
             for r in refuted.itertuples()]
     return pd.DataFrame(rows, columns=list(REPAIR_COLUMNS))
-
-
-def copy_database(database: Path, output: Path) -> None:
-    """The unchanged database of a run with nothing to repair: a copy, not a link, as COLMAP
-    writes to every database it opens and the scene's must stay untouched."""
-    with atomic_file(Path(output)) as tmp:
-        shutil.copyfile(database, tmp)

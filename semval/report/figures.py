@@ -36,7 +36,6 @@ from matplotlib.colors import LogNorm  # noqa: E402
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for  # noqa: E402
 from semval.evaluation.cameras import Alignment  # noqa: E402
 from semval.runs import run_sort_key  # noqa: E402
-from semval.sfm.database import verified_pair_counts  # noqa: E402
 from semval.validation.points import effective_drop, first_rows, flagged_points, label_votes, point_codes  # noqa: E402
 
 MAX_PLOTTED_POINTS = 60_000
@@ -349,16 +348,6 @@ def top_down_figure(scene: TopDownScene, title: str = "", label_names: dict[int,
                loc="outside right upper", fontsize=7, frameon=False)
     fig.suptitle(title)
     return fig
-
-
-def match_matrix(database: Path) -> tuple[list[str], np.ndarray]:
-    """Image names (sorted) and the inlier-match count of every verified pair (symmetric)."""
-    names, pairs = verified_pair_counts(database)
-    index = {name: i for i, name in enumerate(names)}
-    matrix = np.zeros((len(names), len(names)), dtype=np.int64)
-    i, j = pairs["image_name1"].map(index).to_numpy(), pairs["image_name2"].map(index).to_numpy()
-    matrix[i, j] = matrix[j, i] = pairs["inliers"].to_numpy()
-    return names, matrix
 
 
 def match_matrix_figure(names: list[str], matrix: np.ndarray, title: str = "") -> plt.Figure:

@@ -527,8 +527,11 @@ def matches_html(files: SceneFiles, out: Path) -> str:
     database = files.dir / "database.db"
     if not database.exists():
         return _note("no database")
-    names, matrix = fg.match_matrix(database)
-    return _img(fg.save_png(fg.match_matrix_figure(names, matrix, f"{files.dir.name}: verified matches"),
+    from semval.sfm.database import database_match_matrix
+
+    matrix = database_match_matrix(database)
+    return _img(fg.save_png(fg.match_matrix_figure(list(matrix.index), matrix.to_numpy(),
+                                                   f"{files.dir.name}: verified matches"),
                             out / "matches.png"), "match matrix")
 
 

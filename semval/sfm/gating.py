@@ -29,7 +29,6 @@ The ``gate`` rule (workflow/rules/gating.smk) calls :func:`gate_stage` through `
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -42,10 +41,10 @@ import pycolmap
 from semval import logger
 from semval.classes import UNLABELLED_ID
 from semval.config import options_from_config
-from semval.io import InputError, atomic_file, write_table
+from semval.io import InputError, write_table
 from semval.semantics.config import SegmentationConfig
 from semval.semantics.outputs import label_loader
-from semval.sfm.database import verified_pair_counts
+from semval.sfm.database import edited_copy, match_matrix
 from semval.sfm.files import GateFiles
 
 MODES = ("exact", "group")
@@ -316,8 +315,7 @@ def gate_database(database: Path, labels_dir: Path, class_names: Sequence[str],
         raise InputError(f"{database}: database missing; run the features stage")
     min_num_inliers = default_min_num_inliers() if min_num_inliers is None else int(min_num_inliers)
     codes, dynamic = label_codes(class_names, groups, mode)
-    with atomic_file(output_database) as tmp:
-        shutil.copyfile(database, tmp)
+    with edited_copy(database, output_database) as tmp:
         with pycolmap.Database.open(str(tmp)) as db:
             t0 = time.perf_counter()
             matches = read_scene_matches(db, labels_dir)
@@ -363,30 +361,7 @@ def gate_stage(files: GateFiles, segmentation: dict, options: GatingOptions) -> 
     return stats
 
 
-# --- the report's match matrix -----------------------------------------------------------------
-
-def match_matrix(pairs: pd.DataFrame, column: str = "inliers_after",
-                 image_names: Sequence[str] | None = None) -> pd.DataFrame:
-    """Images x images inlier counts (symmetric, 0 where no pair) from a pair table.
-
-    ``column``: ``inliers_before`` or ``inliers_after``; ``image_names`` fixes the order
-    (default: every image named in the table, sorted).
-    """
-    if image_names is None:
-        image_names = sorted(set(pairs["image_name1"]) | set(pairs["image_name2"]))
-    names = list(image_names)
-    index = {n: i for i, n in enumerate(names)}
-    matrix = np.zeros((len(names), len(names)), dtype=np.int64)
-    i = pairs["image_name1"].map(index)
-    j = pairs["image_name2"].map(index)
-    known = (i.notna() & j.notna()).to_numpy()
-    i = i[known].astype(np.intp).to_numpy()
-    j = j[known].astype(np.intp).to_numpy()
-    values = pairs[column].to_numpy()[known]
-    matrix[i, j] = values
-    matrix[j, i] = values
-    return pd.DataFrame(matrix, index=names, columns=names)
-
+# --- the report's match matrices --------------------------------------------------------------
 
 def match_matrices(pairs: pd.DataFrame, image_names: Sequence[str] | None = None,
                    ) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -395,12 +370,6 @@ def match_matrices(pairs: pd.DataFrame, image_names: Sequence[str] | None = None
         image_names = sorted(set(pairs["image_name1"]) | set(pairs["image_name2"]))
     return (match_matrix(pairs, "inliers_before", image_names),
             match_matrix(pairs, "inliers_after", image_names))
-
-
-def database_match_matrix(database: Path) -> pd.DataFrame:
-    """Images x images inlier counts read from a database (read from a private copy)."""
-    names, pairs = verified_pair_counts(database)
-    return match_matrix(pairs.rename(columns={"inliers": "inliers_after"}), "inliers_after", names)
 
 
 # --- command line ------------------------------------------------------------------------------
