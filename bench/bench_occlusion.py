@@ -41,9 +41,10 @@ import pandas as pd
 import pycolmap
 
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE
-from semval.evaluation.cameras import align_to, camera_poses, scene_extent
+from semval.evaluation.cameras import align_to, camera_poses
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes
+from semval.scale import box_diagonal
 from semval.semantics.outputs import label_loader
 from semval.synthetic.render import _rays, camera_intrinsics, camera_path
 from semval.synthetic.scene import SyntheticOptions, build_scene
@@ -223,7 +224,7 @@ def square_runs(args):
         common = run_poses.index.intersection(gt_poses.index)
         tgt = np.stack(gt_poses.loc[common, "centre"].to_numpy())
         alignment = align_to(np.stack(run_poses.loc[common, "centre"].to_numpy()), tgt,
-                             0.05 * scene_extent(tgt))
+                             0.05 * box_diagonal(tgt))
         yield sparse.parent, rec, obs, gt, alignment
 
 

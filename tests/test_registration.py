@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from semval.registration.pairs import Pose, epipolar_agreement, normalised
-from semval.registration.verdict import gt_scores, robust_extent, verdict_scores
+from semval.registration.verdict import ROBUST_PERCENTILE, gt_scores, verdict_scores
+from semval.scale import box_diagonal
 
 
 def _rot_z(deg):
@@ -39,7 +40,7 @@ def test_epipolar_agreement_true_pose_and_flipped_pose():
 def test_robust_extent_ignores_a_camera_thrown_far_away():
     c = np.c_[np.cos(np.linspace(0, 6, 36)) * 4, np.sin(np.linspace(0, 6, 36)) * 4, np.zeros(36)]
     far = np.vstack([c, [[1e5, 0, 0]]])
-    assert robust_extent(far) < 20
+    assert box_diagonal(far, ROBUST_PERCENTILE) < 20
 
 
 def test_verdict_scores_even_split_scores_best_tied_reference():

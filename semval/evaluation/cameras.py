@@ -8,6 +8,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.scale import box_diagonal
+
 XYZ = ("x", "y", "z")
 
 
@@ -48,13 +50,6 @@ def camera_poses(rec: pycolmap.Reconstruction) -> pd.DataFrame:
         rows.append((image.name, image.projection_center(), image.viewing_direction(), -rotation[1], rotation))
     frame = pd.DataFrame(rows, columns=["image_name", "centre", "view", "up", "cam_from_world_R"])
     return frame.set_index("image_name")
-
-
-def scene_extent(centres: np.ndarray) -> float:
-    """Diagonal of the camera centres' bounding box (the unit of relative thresholds)."""
-    if len(centres) < 2:
-        return 0.0
-    return float(np.linalg.norm(centres.max(axis=0) - centres.min(axis=0)))
 
 
 def align_to(src: np.ndarray, tgt: np.ndarray, threshold: float, seed: int = 0) -> Alignment | None:
@@ -137,7 +132,7 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
     common = run.index.intersection(truth.index)
     names = truth.index.union(run.index)
     gt_centres = _stacked(truth, "centre", names)
-    threshold = threshold_fraction * scene_extent(gt_centres[names.isin(truth.index)])
+    threshold = threshold_fraction * box_diagonal(gt_centres[names.isin(truth.index)])
     per_image = pd.DataFrame({"image_name": names, "centre_error": np.nan, "rotation_error_deg": np.nan,
                               **_columns("aligned_", np.full((len(names), 3), np.nan)),
                               **_columns("aligned_view_", np.full((len(names), 3), np.nan)),

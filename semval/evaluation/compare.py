@@ -48,6 +48,7 @@ from semval.evaluation.cameras import align_to, camera_poses
 from semval.evaluation.files import CompareFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.io import read_manifest, write_table
+from semval.scale import median_radius
 
 PAIR_COLUMNS = ("scene", "run_a", "run_b", "shared_images", "inliers", "median_relative_error",
                 "max_relative_error", "fraction_within", "agree")
@@ -57,14 +58,6 @@ RANKING_COLUMNS = ("scene", "run", "status", "registered_images", "scene_images"
                    "registered_fraction", "raw_points", "flagged_fraction", "violation_fraction",
                    "occluded_fraction", "suspected_misregistered_images", "score", "rank", "gt_fraction_within",
                    "gt_median_centre_error", "gt_images_off", "gt_best", "top_is_gt_best")
-
-
-def robust_diameter(centres: np.ndarray) -> float:
-    """Twice the median distance of the centres from their median: the size of a run that up to
-    half of its cameras, however far off, cannot change."""
-    if len(centres) < 2:
-        return 0.0
-    return 2.0 * float(np.median(np.linalg.norm(centres - np.median(centres, axis=0), axis=1)))
 
 
 def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction | None,
@@ -81,7 +74,7 @@ def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction |
         return out
     src = np.stack(pa.loc[shared, "centre"].to_numpy())
     tgt = np.stack(pb.loc[shared, "centre"].to_numpy())
-    extent = robust_diameter(tgt)
+    extent = 2.0 * median_radius(tgt)
     if extent <= 0:
         return out
     alignment = align_to(src, tgt, threshold_fraction * extent)

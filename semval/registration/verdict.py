@@ -49,6 +49,7 @@ from semval.registration.conflicts import conflicts_by_image, overlap_table
 from semval.registration.files import RegistrationFiles
 from semval.registration.order import CaptureOrder, OrderOptions, decide_order
 from semval.registration.pairs import Pose, model_poses, pair_table, point_array, read_pairs
+from semval.scale import box_diagonal
 
 
 @dataclass(frozen=True)
@@ -98,12 +99,9 @@ class Verdict:
 
 # --------------------------------------------------------------------------- geometry
 
-
-def robust_extent(xyz: np.ndarray) -> float:
-    """Diagonal of the 5-95 percentile box (a camera thrown km away must not set the unit)."""
-    if len(xyz) < 2:
-        return 0.0
-    return float(np.linalg.norm(np.percentile(xyz, 95, axis=0) - np.percentile(xyz, 5, axis=0)))
+# The verdict's unit of length: the diagonal of the 5-95 percentile box of the points (or
+# cameras), which a camera thrown km away must not set (semval.scale).
+ROBUST_PERCENTILE = 5.0
 
 
 def _correspondences(rec: pycolmap.Reconstruction, poses: dict, matches, names, pairs_between):
@@ -287,7 +285,7 @@ class _Junctions:
                  opts: RegistrationOptions):
         self.ev, self.seg_of, self.near, self.opts = ev, seg_of, near, opts
         self.verified, self.by_name = ev.verified(opts), ev.by_name
-        self.extent_points = robust_extent(ev.points[1]) if len(ev.points[1]) else 1.0
+        self.extent_points = box_diagonal(ev.points[1], ROBUST_PERCENTILE) if len(ev.points[1]) else 1.0
 
     def __call__(self, r: int, t: int) -> np.ndarray | None:
         """ref_from_group similarity mapping segment t into segment r's frame, or None."""
@@ -487,7 +485,7 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     # The extent of the segments of several frames: frames the mapper threw kilometres away are
     # segments of their own, and three of a 36-frame street's set the 95th percentile alone.
     framed = [n for seg in segments if len(seg) > 1 for n in seg] or [n for seg in segments for n in seg]
-    extent = robust_extent(np.stack([ev.poses[n].centre for n in framed]))
+    extent = box_diagonal(np.stack([ev.poses[n].centre for n in framed]), ROBUST_PERCENTILE)
     consistent, near_mass = set(), {}  # near_mass: segment pair -> [consistent, contradicted] inliers
     for r in ev.table.itertuples():
         a, b = seg_of.get(r.image_name1), seg_of.get(r.image_name2)

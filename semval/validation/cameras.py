@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.scale import median_depth
+
 
 @dataclass(frozen=True)
 class CameraCentres:
@@ -50,5 +52,4 @@ def median_distance(obs: pd.DataFrame, centres: CameraCentres) -> float:
     """Median camera-to-point distance over the observations (the model's length unit)."""
     if len(obs) == 0:
         return 0.0
-    xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)
-    return float(np.median(np.linalg.norm(xyz - centres.lookup(obs["image_id"].to_numpy()), axis=1)))
+    return median_depth(obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64), centres.lookup(obs["image_id"].to_numpy()))

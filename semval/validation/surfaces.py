@@ -34,6 +34,7 @@ import open3d as o3d
 import pandas as pd
 
 from semval.classes import UNLABELLED_ID
+from semval.scale import median_radius
 from semval.validation.ply import label_colours, write_ply
 from semval.validation.points import first_rows, label_votes
 
@@ -195,14 +196,6 @@ def majority_points(obs: pd.DataFrame, active: np.ndarray | None = None,
                           votes.majority[present].astype(np.uint8))
 
 
-def point_scale(xyz: np.ndarray) -> float:
-    """Median distance of the points to their median point: a robust scene size."""
-    if len(xyz) == 0:
-        return 1.0
-    scale = float(np.median(np.linalg.norm(xyz - np.median(xyz, axis=0), axis=1)))
-    return scale if scale > 0 else 1.0
-
-
 # --------------------------------------------------------------------------- planes
 
 
@@ -275,7 +268,7 @@ def extract_planes(xyz: np.ndarray, labels: np.ndarray, options: PlaneOptions,
     """Iterative RANSAC planes of ``xyz``, each bounded by its inliers and labelled by their majority."""
     xyz = np.asarray(xyz, dtype=np.float64)
     labels = np.asarray(labels)
-    scale = scale or point_scale(xyz)
+    scale = scale or median_radius(xyz) or 1.0
     threshold = options.distance_fraction * scale
     cell = options.cell_fraction * scale
     o3d.utility.random.seed(options.seed)
@@ -316,7 +309,7 @@ def mesh_surface(xyz: np.ndarray, labels: np.ndarray, scale: float | None = None
     labels = np.asarray(labels).astype(np.int64)
     if len(xyz) < 4:
         return empty_surfaces("mesh")
-    scale = scale or point_scale(xyz)
+    scale = scale or median_radius(xyz) or 1.0
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     if options.method == "alpha":
         mesh = o3d.geometry.TriangleMesh.create_from_point_cloud_alpha_shape(
