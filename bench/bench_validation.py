@@ -42,7 +42,6 @@ from semval.validation.observations import (
     build_observations,
     read_model_observations,
     write_labelled_points_csv,
-    write_observations,
 )
 from semval.validation.ply import write_labelled_ply
 from semval.validation.stage import ValidationOptions, sky_ids
@@ -200,8 +199,8 @@ def run_scale(scale: int, args: argparse.Namespace, cells: np.ndarray, labels_di
     core_steps = [name for name in timer.wall if name not in ("consistency", "motion_removal")]
     obs = table.frame
     extras = Timer()
-    with extras.step("parquet"):
-        write_observations(obs, run_dir / "observations.parquet")
+    with extras.step("parquet"):  # the table's own columns: the cost of the write, not the file's layout
+        write_table(obs, run_dir / "observations.parquet")
     with extras.step("csv"):
         write_labelled_points_csv(obs, run_dir / "labelled_points.csv")
     with extras.step("ply_raw_and_validated"):

@@ -25,7 +25,10 @@ from semval.io import InputError
 from semval.semantics.outputs import label_loader
 from semval.validation.observations import (
     OBSERVATION_COLUMNS,
+    OBSERVATIONS_FILE_DTYPES,
+    VALIDATION_DTYPES,
     build_observations,
+    empty_observations,
     group_boundary_distance,
     read_observations,
     write_labelled_points_csv,
@@ -129,8 +132,25 @@ def test_wrong_sized_or_missing_label_maps_are_refused():
         build_observations(rec, labels, CLASS_NAMES)
 
 
-def test_csv_matches_parquet(tmp_path):
+def test_observations_file_has_every_column_or_is_not_written(tmp_path):
+    """observations.parquet carries every column in every run, a failed one's too: readers
+    need not ask which columns a file has."""
+    empty = empty_observations()
+    assert tuple(empty.columns) == tuple(OBSERVATIONS_FILE_DTYPES) and len(empty) == 0
+    assert {"occluded", "drop_validated", "drop_reprojection", "boundary_distance"} <= set(empty.columns)
+    write_observations(empty, tmp_path / "empty.parquet")
+    back = pd.read_parquet(tmp_path / "empty.parquet")
+    assert back["drop_validated"].dtype == bool and back["point3D_id"].dtype == np.int64
     frame = build_observations(edge_model(), column_label_maps(COLUMN_LABELS), CLASS_NAMES).frame
+    with pytest.raises(ValueError, match="lacks boundary_distance, occluded, drop_consistent"):
+        write_observations(frame, tmp_path / "observations.parquet")
+    assert not (tmp_path / "observations.parquet").exists()
+
+
+def test_csv_matches_parquet(tmp_path):
+    frame = build_observations(edge_model(), column_label_maps(COLUMN_LABELS), CLASS_NAMES,
+                               partition=np.arange(256, dtype=np.uint8)).frame
+    frame = frame.assign(**{column: np.zeros(len(frame), bool) for column in VALIDATION_DTYPES})
     write_observations(frame, tmp_path / "observations.parquet")
     write_labelled_points_csv(frame, tmp_path / "labelled_points.csv")
     parquet = read_observations(tmp_path / "observations.parquet")

@@ -10,7 +10,7 @@ from hand_models import BUILDING, CAR, CLASS_NAMES, ROAD, SKY, WIDTH, hand_model
 
 from semval.report.point_cloud import points_all_stage
 from semval.stages import CHECKED_STAGES
-from semval.validation.observations import OBSERVATION_COLUMNS, build_observations
+from semval.validation.observations import build_observations, empty_observations
 
 LABEL_OF_COLUMN = [ROAD, BUILDING, CAR, SKY, ROAD, BUILDING, CAR, SKY]
 X_OF_LABEL = {ROAD: 0.5, BUILDING: 1.5, CAR: 2.5, SKY: 3.5}
@@ -47,7 +47,8 @@ def run_files(tmp_path):
     obs = build_observations(rec, labels, CLASS_NAMES).frame
     point, image = obs["point3D_id"].to_numpy(), obs["image_name"].astype(str).to_numpy()
     # consistency drops point 1's road observation (2 stay) and one of point 2's (1 stays: gone);
-    # motion removes point 3; reprojection drops one observation of point 4; no occlusion column.
+    # motion removes point 3; reprojection drops one observation of point 4; nothing is occluded.
+    obs["occluded"] = obs["drop_unoccluded"] = np.zeros(len(obs), bool)
     obs["drop_consistent"] = ((point == 1) & (image == image_name(2))) | ((point == 2) & (image == image_name(1)))
     obs["drop_static"] = point == 3
     obs["drop_reprojection"] = (point == 4) & (image == image_name(0))
@@ -99,7 +100,7 @@ def test_without_ground_truth_there_is_no_gt_field(run_files):
 
 def test_a_failed_run_gives_an_empty_cloud(tmp_path):
     (tmp_path / "sparse").mkdir()
-    pd.DataFrame(columns=list(OBSERVATION_COLUMNS)).to_parquet(tmp_path / "observations.parquet")
+    empty_observations().to_parquet(tmp_path / "observations.parquet")
     assert points_all_stage(tmp_path / "sparse", tmp_path / "observations.parquet", None,
                             tmp_path / "points_all.ply") == 0
     assert len(_read_ply(tmp_path / "points_all.ply")[1]) == 0

@@ -37,7 +37,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow.parquet as pq
 import pycolmap
 
 from semval import logger
@@ -559,7 +558,7 @@ def image_cues(ev: Evidence, link_far: dict, semantic: pd.DataFrame | None, obse
     img["semantic_score"] = (img["image_name"].map(semantic.set_index("image_name")["conflict_score"]).astype(float)
                              if semantic is not None and len(semantic) else np.nan)
     img["occlusion_score"] = (img["image_name"].map(observations.groupby("image_name")["occluded"].mean())
-                              .astype(float) if observations is not None and "occluded" in observations else np.nan)
+                              .astype(float) if observations is not None else np.nan)
     img["registered"] = img["image_name"].isin(ev.poses)
     centres, views = np.full((len(img), 3), np.nan), np.full((len(img), 3), np.nan)
     for k, name in enumerate(img["image_name"]):
@@ -844,12 +843,10 @@ def registration_stage(files: RegistrationFiles, options: RegistrationOptions, e
 
     rec = load_model(files.model)
     semantic = pd.read_parquet(files.reprojection)
-    # only the occlusion cue's two columns (a failed run's empty table has no ``occluded``)
-    columns = [c for c in ("image_name", "occluded") if c in pq.read_schema(files.observations).names]
-    occluded = pd.read_parquet(files.observations, columns=columns)
+    occluded = pd.read_parquet(files.observations, columns=["image_name", "occluded"])  # the occlusion cue
     gt = load_ground_truth(Path(files.ground_truth)) if files.ground_truth else None
     verdict = judge(files.database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
-                    gt=gt, observations=occluded if "occluded" in occluded else None,
+                    gt=gt, observations=occluded,
                     threshold_fraction=evaluation.threshold_fraction, order=CaptureOrder.read(files.capture_order))
     write_verdict(verdict, *files.verdict())
     flagged = int(verdict.images["misregistered"].sum())

@@ -61,8 +61,6 @@ def point_cloud(rec: pycolmap.Reconstruction | None, obs: pd.DataFrame,
     vertices["label"][seen] = label_votes(obs).majority[row[seen]]
     drop_mask, flag_mask = np.zeros(len(obs_ids), np.uint8), np.zeros(len(obs_ids), np.uint8)
     for bit, stage in enumerate(CHECKED_STAGES):
-        if f"drop_{stage}" not in obs:
-            continue
         drop = obs[f"drop_{stage}"].to_numpy(dtype=bool)
         removed = ~flagged_points(codes, ~effective_drop(obs, drop), len(obs_ids))
         drop_mask |= removed.astype(np.uint8) << bit

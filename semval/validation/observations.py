@@ -31,13 +31,26 @@ import pycolmap
 from semval.classes import UNLABELLED_ID
 from semval.io import InputError, atomic_file, write_table
 from semval.model_files import read_binary_observations
+from semval.stages import CHECKED_STAGES
 
 UNLABELLED = "unlabelled"
 
-OBSERVATION_COLUMNS: tuple[str, ...] = (
-    "point3D_id", "image_id", "image_name", "point2D_idx", "x", "y", "X", "Y", "Z",
-    "label_id", "label", "confidence", "boundary_distance",
-)
+# The observation table build_observations makes: one row per observation of a 3D point
+# (``confidence`` only with confidence maps, ``boundary_distance`` with a class partition).
+OBSERVATION_DTYPES: dict[str, object] = {
+    "point3D_id": np.int64, "image_id": np.uint32, "image_name": "category", "point2D_idx": np.uint32,
+    "x": np.float64, "y": np.float64, "X": np.float64, "Y": np.float64, "Z": np.float64,
+    "label_id": np.uint8, "label": "category", "confidence": np.float32, "boundary_distance": np.float32,
+}
+OBSERVATION_COLUMNS: tuple[str, ...] = tuple(OBSERVATION_DTYPES)
+
+# What the validate stage adds: whether the observation's ray is occluded (the occlusion
+# check) and, per checked stage, whether the stage drops the observation.
+VALIDATION_DTYPES: dict[str, object] = {"occluded": bool, **{f"drop_{stage}": bool for stage in CHECKED_STAGES}}
+
+# observations.parquet: every column in every run's file, a failed run's too (no confidences).
+OBSERVATIONS_FILE_DTYPES: dict[str, object] = {
+    **{c: t for c, t in OBSERVATION_DTYPES.items() if c != "confidence"}, **VALIDATION_DTYPES}
 
 # Appendix "Semantically Labelled 3D Points" layout: CSV column <- observation column.
 LABELLED_POINTS_COLUMNS: dict[str, str] = {
@@ -245,8 +258,17 @@ def group_boundary_distance(label_map: np.ndarray, partition: np.ndarray) -> np.
     return cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
+def empty_observations() -> pd.DataFrame:
+    """observations.parquet of a run without a model: every column, no row."""
+    return pd.DataFrame({column: pd.Series(dtype=dtype) for column, dtype in OBSERVATIONS_FILE_DTYPES.items()})
+
+
 def write_observations(frame: pd.DataFrame, path: Path) -> None:
-    """Write ``observations.parquet`` atomically (categorical columns stay categorical)."""
+    """Write ``observations.parquet`` atomically (categorical columns stay categorical); a
+    table without every column of ``OBSERVATIONS_FILE_DTYPES`` is a bug, not a file."""
+    missing = [column for column in OBSERVATIONS_FILE_DTYPES if column not in frame]
+    if missing:
+        raise ValueError(f"{path}: the observation table lacks {', '.join(missing)}")
     write_table(frame, path)
 
 

@@ -26,8 +26,8 @@ from semval.stages import CORRECTED_STAGES
 from semval.statistics import rows_to_frame, statistics_row
 from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import (
-    OBSERVATION_COLUMNS,
     build_observations,
+    empty_observations,
     write_labelled_points_csv,
     write_observations,
 )
@@ -99,7 +99,7 @@ def validate_run(files: ValidateFiles, outputs: ValidationOutputs, segmentation:
     rec = load_model(model_dir)
     fields = dict(scene=scene, run=run, mapper=result.mapper, seed=result.seed)
     if rec is None:  # a failed run: empty outputs, rows that say so
-        empty = pd.DataFrame(columns=list(OBSERVATION_COLUMNS))
+        empty = empty_observations()
         write_observations(empty, outputs.observations)
         write_labelled_points_csv(empty, outputs.csv)
         for stage in CORRECTED_STAGES:
