@@ -140,7 +140,7 @@ def _built(tmp_path, monkeypatch):
 def test_report_renders_every_section(tmp_path, monkeypatch):
     results, index, drawn = _built(tmp_path, monkeypatch)
     page = index.read_text()
-    for key in SECTIONS:
+    for key in (section.key for section in SECTIONS):
         assert f"id='tiny-{key}'" in page, key
     # the verdict panel says in words which run is folded, which images, and the ranking
     assert "folded: 2 images in another group" in page and "im3.jpg..im4.jpg" in page
@@ -196,7 +196,7 @@ def test_report_of_a_scene_without_inputs_still_has_every_section(tmp_path):
     (results / "empty" / "runs").mkdir(parents=True)
     page = build_report(results, tmp_path / "index.html", tmp_path / "figures", results / "statistics.parquet",
                         ["empty"], _provenance(results)).read_text()
-    for key in SECTIONS:
+    for key in (section.key for section in SECTIONS):
         assert f"id='empty-{key}'" in page, key
     assert "this scene has no ground truth" in page
 

@@ -152,7 +152,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tiny_workflow, tmp_path):
     assert "data:image/png;base64," in index
     from semval.report.html import SECTIONS
 
-    assert all(f"id='tiny-{key}'" in index for key in SECTIONS)
+    assert all(f"id='tiny-{section.key}'" in index for section in SECTIONS)
     assert "Gated vs ungated runs" in index and "inliers after gating" not in index  # titles are in PNGs
     assert (res / "report" / "figures" / "tiny" / "matches-after-gating.png").exists()
     # Snakemake's own report collects the same figures.

@@ -22,6 +22,8 @@ from __future__ import annotations
 import base64
 import html
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,9 +34,6 @@ from semval.io import write_text
 from semval.report.tables import format_number
 from semval.runs import gated_twin, run_sort_key
 from semval.stages import FUNNEL_LABELS
-
-SECTIONS = ("verdict", "top-down", "funnel", "segmentation", "ground-truth", "surfaces", "variability",
-            "matches", "gating", "ranking")
 
 # Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
 GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "gt_fraction_within",
@@ -395,39 +394,51 @@ def capture_order_sentence(record: dict) -> str:
     return f"Capture order: {order} ({why})."
 
 
+@dataclass(frozen=True)
+class SceneContext:
+    """What a scene's sections are drawn from, loaded once: its files, every run's observation
+    table and its points per label and stage, the provenance record, the figures' folder."""
+
+    files: SceneFiles
+    observations: dict[str, pd.DataFrame]
+    counts: dict[str, pd.DataFrame]
+    provenance: dict
+    out: Path
+
+    @classmethod
+    def load(cls, results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,
+             provenance: dict) -> SceneContext:
+        from semval.report import figures as fg
+
+        files = SceneFiles(results, scene, statistics)
+        observations = {run: pd.read_parquet(path) for run in files.runs
+                        if (path := files.run_dir(run) / "observations.parquet").exists()}
+        counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated"))
+                  for run, obs in observations.items() if len(obs)}
+        return cls(files, observations, counts, provenance, Path(figures) / scene)
+
+    @property
+    def aligned(self) -> bool:
+        return any(self.files.alignment(r) for r in self.files.runs)
+
+
 def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,
                   provenance: dict) -> str:
     """The HTML of one scene's section (figures written under ``figures/{scene}/``): its files
-    read once (SceneFiles), then each subsection in the page's order."""
-    from semval.report import figures as fg
-
-    files = SceneFiles(results, scene, statistics)
-    out = Path(figures) / scene
-    observations = {run: pd.read_parquet(path) for run in files.runs
-                    if (path := files.run_dir(run) / "observations.parquet").exists()}
-    counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated")) for run, obs in observations.items()
-              if len(obs)}
-    aligned = any(files.alignment(r) for r in files.runs)
-    subsections = [
-        ("top-down", "Top-down views" + (" in the GT frame" if aligned else ""), top_down_html(files, observations, out)),
-        ("funnel", "What each validator removes", funnel_html(files, counts, provenance, out)),
-        ("segmentation", "Segmentation", segmentation_html(files, counts, provenance, out)),
-        ("ground-truth", "Ground truth: erroneous points and validators' precision / recall", ground_truth_html(files, out)),
-        ("surfaces", "Surfaces: Poisson and Delaunay meshes of the raw and validated points", surfaces_html(files, out)),
-        ("variability", "Run variability (each run aligned to each other run)", variability_html(files, out)),
-        ("matches", "Match matrix", matches_html(files, out)),
-        ("gating", "Semantic match gating: matches before and after, gated vs ungated runs", gated_html(files, out)),
-        ("ranking", "Run ranking (no ground truth used)", ranking_html(files)),
-    ]
+    read once (SceneContext), then each section of SECTIONS in order, the verdict first."""
+    context = SceneContext.load(results, scene, statistics, figures, provenance)
+    verdict, *rest = SECTIONS
     parts = [f"<section id='scene-{html.escape(scene)}'><h2>Scene <code>{html.escape(scene)}</code></h2>",
-             f"<div id='{html.escape(scene)}-verdict'>", verdict_html(files), "</div>"]
-    for key, title, body in subsections:
-        parts += [f"<h3 id='{html.escape(scene)}-{key}'>{html.escape(title)}</h3>", body]
+             f"<div id='{html.escape(scene)}-{verdict.key}'>", verdict.body(context), "</div>"]
+    for section in rest:
+        parts += [f"<h3 id='{html.escape(scene)}-{section.key}'>{html.escape(section.heading(context))}</h3>",
+                  section.body(context)]
     parts.append("</section>")
     return "\n".join(parts)
 
 
-def verdict_html(files: SceneFiles) -> str:
+def verdict_html(context: SceneContext) -> str:
+    files = context.files
     if not files.runs:
         return _note("no runs")
     panel, css, lead = verdict_panel(files)
@@ -436,9 +447,10 @@ def verdict_html(files: SceneFiles) -> str:
                                   "ranking below, computed without ground truth)", css)])
 
 
-def top_down_html(files: SceneFiles, observations: dict[str, pd.DataFrame], out: Path) -> str:
+def top_down_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
+    files, observations, out = context.files, context.observations, context.out
     parts = []
     for run, obs in observations.items():
         view = fg.top_down_scene(obs, files.model(run), files.verdicts.get(run), files.alignment(run),
@@ -449,9 +461,10 @@ def top_down_html(files: SceneFiles, observations: dict[str, pd.DataFrame], out:
     return "\n".join(parts) or _note("no observation tables (failed or missing runs)")
 
 
-def funnel_html(files: SceneFiles, counts: dict, provenance: dict, out: Path) -> str:
+def funnel_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
+    files, counts, provenance, out = context.files, context.counts, context.provenance, context.out
     scene = files.dir.name
     parts = []
     if files.runs and len(files.statistics):
@@ -468,9 +481,10 @@ def funnel_html(files: SceneFiles, counts: dict, provenance: dict, out: Path) ->
     return "\n".join(parts)
 
 
-def segmentation_html(files: SceneFiles, counts: dict, provenance: dict, out: Path) -> str:
+def segmentation_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
+    files, counts, provenance, out = context.files, context.counts, context.provenance, context.out
     scene = files.dir.name
     source = label_source(provenance, scene)
     parts = [f"<p>{html.escape(source)}.</p>"]
@@ -496,9 +510,10 @@ def segmentation_html(files: SceneFiles, counts: dict, provenance: dict, out: Pa
     return "\n".join(parts)
 
 
-def ground_truth_html(files: SceneFiles, out: Path) -> str:
+def ground_truth_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
+    files, out = context.files, context.out
     scoring = [t for run in files.runs if (t := _read(files.run_dir(run) / "scoring.parquet")) is not None]
     if not scoring:
         return _note("this scene has no ground truth")
@@ -509,10 +524,11 @@ def ground_truth_html(files: SceneFiles, out: Path) -> str:
                                        out / "precision_recall.png"), "precision and recall")])
 
 
-def variability_html(files: SceneFiles, out: Path) -> str:
+def variability_html(context: SceneContext) -> str:
     from semval.evaluation.compare import variability_matrices
     from semval.report import figures as fg
 
+    files, out = context.files, context.out
     pairs = _read(files.dir / "comparison" / "pairs.parquet")
     if pairs is None or not len(pairs):
         return _note("fewer than two runs to compare")
@@ -521,28 +537,30 @@ def variability_html(files: SceneFiles, out: Path) -> str:
                             out / "variability.png"), "run variability heatmap")
 
 
-def matches_html(files: SceneFiles, out: Path) -> str:
+def matches_html(context: SceneContext) -> str:
     from semval.report import figures as fg
+    from semval.sfm.database import database_match_matrix
 
+    files, out = context.files, context.out
     database = files.dir / "database.db"
     if not database.exists():
         return _note("no database")
-    from semval.sfm.database import database_match_matrix
-
     matrix = database_match_matrix(database)
     return _img(fg.save_png(fg.match_matrix_figure(list(matrix.index), matrix.to_numpy(),
                                                    f"{files.dir.name}: verified matches"),
                             out / "matches.png"), "match matrix")
 
 
-def gated_html(files: SceneFiles, out: Path) -> str:
+def gated_html(context: SceneContext) -> str:
+    files, out = context.files, context.out
     gating_pairs = _read(files.dir / "gating_pairs.parquet")
     if gating_pairs is None or not len(gating_pairs):
         return _note("no gated runs (runs.gating has no 'semantic')")
     return gating_html(files.dir.name, gating_pairs, _read(files.dir / "gating.parquet"), files.statistics, out)
 
 
-def ranking_html(files: SceneFiles) -> str:
+def ranking_html(context: SceneContext) -> str:
+    files = context.files
     if files.ranking is None or not len(files.ranking):
         return _note("no ranking")
     return _table_html(ranking_table(files.ranking), "Runs the verdict suspects of a fold rank last; "
@@ -550,12 +568,13 @@ def ranking_html(files: SceneFiles) -> str:
                        "flags); scores within evaluation.score_tie_tolerance share a rank")
 
 
-def surfaces_html(files: SceneFiles, out: Path) -> str:
+def surfaces_html(context: SceneContext) -> str:
     """The mesh table and the meshes seen from above (runs with a mesh.parquet)."""
     from semval.meshing.stage import MESHER_METHODS
     from semval.report import figures as fg
     from semval.report import surfaces as sf
 
+    files, out = context.files, context.out
     tables = {run: t for run in files.runs if (t := _read(files.run_dir(run) / "mesh.parquet")) is not None}
     if not tables:
         return _note("no meshes (meshing.enabled is off, or no run has a model)")
@@ -578,6 +597,34 @@ def surfaces_html(files: SceneFiles, out: Path) -> str:
                                 "by height", truth, "m, GT frame" if all(in_gt) else "model units")
     parts.append(_img(fg.save_png(figure, out / "surfaces.png", dpi=80), "meshes seen from above"))
     return "\n".join(parts)
+
+
+@dataclass(frozen=True)
+class Section:
+    """One section of a scene: its anchor (``{scene}-{key}``), heading and body."""
+
+    key: str
+    title: str | Callable[[SceneContext], str]
+    body: Callable[[SceneContext], str]
+
+    def heading(self, context: SceneContext) -> str:
+        return self.title(context) if callable(self.title) else self.title
+
+
+# A scene's sections in the page's order; the verdict panel comes first, without a heading.
+SECTIONS: tuple[Section, ...] = (
+    Section("verdict", "", verdict_html),
+    Section("top-down", lambda context: "Top-down views" + (" in the GT frame" if context.aligned else ""),
+            top_down_html),
+    Section("funnel", "What each validator removes", funnel_html),
+    Section("segmentation", "Segmentation", segmentation_html),
+    Section("ground-truth", "Ground truth: erroneous points and validators' precision / recall", ground_truth_html),
+    Section("surfaces", "Surfaces: Poisson and Delaunay meshes of the raw and validated points", surfaces_html),
+    Section("variability", "Run variability (each run aligned to each other run)", variability_html),
+    Section("matches", "Match matrix", matches_html),
+    Section("gating", "Semantic match gating: matches before and after, gated vs ungated runs", gated_html),
+    Section("ranking", "Run ranking (no ground truth used)", ranking_html),
+)
 
 
 def _ratio_with_n(value, part, whole) -> str:
