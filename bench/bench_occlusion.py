@@ -40,15 +40,15 @@ import open3d as o3d
 import pandas as pd
 import pycolmap
 
+from semval.cameras import CameraCentres, ModelCameras, median_distance
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE
-from semval.evaluation.cameras import align_to, camera_poses
+from semval.evaluation.cameras import align_to
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import gt_point_errors, precision_recall, run_image_sizes
 from semval.scale import box_diagonal
 from semval.semantics.outputs import label_loader
 from semval.synthetic.render import _rays, camera_intrinsics, camera_path
 from semval.synthetic.scene import SyntheticOptions, build_scene
-from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import build_observations
 from semval.validation.occlusion import OcclusionOptions, cast_occlusion, occluded_observations
 from semval.validation.reprojection import reprojection_check
@@ -128,7 +128,7 @@ def precision_part(args) -> dict:
     for run_dir, rec, obs, _gt, alignment in square_runs(args):
         if alignment is None:
             continue
-        scale = median_distance(obs, CameraCentres.from_reconstruction(rec))
+        scale = median_distance(obs, ModelCameras.of(rec).by_id())
         points = majority_points(obs)
         chosen = np.isin(points.label_id, OPAQUE)
         gt_mesh = opaque_reference(o3d.io.read_triangle_mesh(str(args.square / "synthetic" / "mesh.ply")))
@@ -220,7 +220,7 @@ def square_runs(args):
             continue
         rec = pycolmap.Reconstruction(str(sparse))
         obs = build_observations(rec, label_loader(args.square / "synthetic" / "labels"), CITYSCAPES_CLASSES).frame
-        run_poses, gt_poses = camera_poses(rec), camera_poses(gt)
+        run_poses, gt_poses = ModelCameras.of(rec).table(), ModelCameras.of(gt).table()
         common = run_poses.index.intersection(gt_poses.index)
         tgt = np.stack(gt_poses.loc[common, "centre"].to_numpy())
         alignment = align_to(np.stack(run_poses.loc[common, "centre"].to_numpy()), tgt,
@@ -243,7 +243,7 @@ def doppelganger_part(args) -> dict:
         if alignment is None:
             print(f"  {run_dir.name}: no alignment to GT; skipped")
             continue
-        centres = CameraCentres.from_reconstruction(rec)
+        centres = ModelCameras.of(rec).by_id()
         start = time.perf_counter()
         surfaces = build_surfaces(obs, OPAQUE, WORKFLOW.planes(), scale=median_distance(obs, centres))
         surface_s = time.perf_counter() - start
@@ -257,7 +257,7 @@ def doppelganger_part(args) -> dict:
         erroneous = pd.Series(gt_error, index=points.point3D_id)
         occ_ids = pd.unique(obs["point3D_id"].to_numpy()[occ_drop])
         rep_ids = repro.points["point3D_id"].to_numpy()[repro.points["flagged"].to_numpy()]
-        run_poses, gt_poses = camera_poses(rec), camera_poses(gt)
+        run_poses, gt_poses = ModelCameras.of(rec).table(), ModelCameras.of(gt).table()
         outliers = repro.images.loc[repro.images["outlier"], "image_name"].tolist()
         centre_err = {name: float(np.linalg.norm(alignment.apply(run_poses.loc[name, "centre"][None])[0]
                                                  - gt_poses.loc[name, "centre"]))
@@ -335,7 +335,7 @@ def tolerance_sweep(obs: pd.DataFrame, rec: pycolmap.Reconstruction, gt: pycolma
     """Flagged points, precision, recall and F1 of the occlusion check per tolerance fraction
     and flagging rule (``validation.occlusion_min_fraction``; None: any occluded observation)."""
 
-    centres = CameraCentres.from_reconstruction(rec)
+    centres = ModelCameras.of(rec).by_id()
     surfaces = build_surfaces(obs, opaque, WORKFLOW.planes(), scale=median_distance(obs, centres))
     truth = gt_point_errors(obs, gt, EvaluationOptions.from_config().max_reprojection_error, run_image_sizes(rec))
     codes, ids = pd.factorize(obs["point3D_id"].to_numpy(), sort=False)

@@ -46,8 +46,8 @@ import pycolmap
 from synthetic_model import model_from_observations
 
 import semval.validation.stage as stage
+from semval.cameras import ModelCameras, median_distance
 from semval.classes import CITYSCAPES_ID, UNLABELLED_ID
-from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.points import reliable_votes
 from semval.validation.reprojection import PointNeighbourhoods, reprojection_check
 from semval.validation.surfaces import majority_points
@@ -272,7 +272,7 @@ def projections(obs: pd.DataFrame, rec: pycolmap.Reconstruction, options, active
     points = majority_points(obs, active, votes, evidence.partition)
     xyz = points.xyz[points.label_id != UNLABELLED_ID]
     image_ids = list(rec.reg_image_ids())
-    cell = options.neighbourhood_fraction * median_distance(obs, CameraCentres.from_reconstruction(rec))
+    cell = options.neighbourhood_fraction * median_distance(obs, ModelCameras.of(rec).by_id())
     neighbourhood = PointNeighbourhoods(obs, image_ids, xyz, cell)
     return int(sum(len(neighbourhood(k)) for k in range(len(image_ids)))), len(image_ids) * len(xyz)
 

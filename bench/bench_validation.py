@@ -33,11 +33,11 @@ import numpy as np
 import pycolmap
 from synthetic_model import model_from_observations
 
+from semval.cameras import ModelCameras
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, CITYSCAPES_PALETTE
 from semval.io import write_table
 from semval.semantics.outputs import label_loader
 from semval.statistics import rows_to_frame, statistics_row
-from semval.validation.cameras import CameraCentres
 from semval.validation.observations import (
     build_observations,
     read_model_observations,
@@ -155,7 +155,7 @@ def validate_run(raw_dir: Path, run_dir: Path, label_of_image: Callable[[str], n
     with timer.step("consistency"):
         consistent = semantic_consistency(obs, min_track_length=2)
     with timer.step("sky_at_infinity"):  # the widest ray angle of every point (motion removal's sky rule)
-        sky = ValidationOptions.from_config({}).sky(obs, CameraCentres.from_reconstruction(rec),
+        sky = ValidationOptions.from_config({}).sky(obs, ModelCameras.of(rec).by_id(),
                                                     sky_ids(CITYSCAPES_CLASSES, dynamic))
     with timer.step("motion_removal"):
         static = motion_removal(obs, dynamic, sky=sky)

@@ -7,8 +7,8 @@ import open3d as o3d
 import pandas as pd
 import pytest
 
+from semval.cameras import CameraCentres, ModelCameras
 from semval.classes import CITYSCAPES_ID
-from semval.validation.cameras import CameraCentres
 from semval.validation.occlusion import (
     OccluderScene,
     OcclusionOptions,
@@ -133,7 +133,7 @@ def test_default_tolerance_scales_with_the_model():
 
 def test_camera_centres_come_from_the_pycolmap_pose():
     rec = hand_model([[(0, 1.0, 1.0), (1, 2.0, 2.0)]], num_images=3)  # image i: cam_from_world t = (i, 0, 0)
-    centres = CameraCentres.from_reconstruction(rec)
+    centres = ModelCameras.of(rec).by_id()
     assert np.allclose(centres.lookup(np.array([3, 1])), [[-2.0, 0, 0], [0.0, 0, 0]])
 
 

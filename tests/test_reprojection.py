@@ -11,9 +11,9 @@ import open3d as o3d
 import pandas as pd
 import pycolmap
 
+from semval.cameras import ModelCameras, median_distance
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_GROUPS, CITYSCAPES_ID, group_partition
 from semval.validation import stage
-from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import build_observations
 from semval.validation.occlusion import OccluderScene
 from semval.validation.reprojection import PointNeighbourhoods, ReprojectionOptions, reprojection_check, robust_z
@@ -207,7 +207,7 @@ def test_along_a_street_each_image_is_asked_about_its_surroundings_with_the_same
     assert (near.points["expected"] > near.points["observations"]).mean() > 0.5  # asked beyond their tracks
     # ...while each image was asked about its part of the street only
     points = majority_points(obs)
-    cell = OPTIONS.neighbourhood_fraction * median_distance(obs, CameraCentres.from_reconstruction(rec))
+    cell = OPTIONS.neighbourhood_fraction * median_distance(obs, ModelCameras.of(rec).by_id())
     neighbourhoods = PointNeighbourhoods(obs, list(rec.reg_image_ids()), points.xyz, cell)
     asked = sum(len(neighbourhoods(k)) for k in range(rec.num_reg_images()))
     assert asked < 0.6 * rec.num_reg_images() * len(points.xyz)

@@ -86,7 +86,7 @@ def test_reprojection_uses_the_occlusion_tolerance(tmp_path, monkeypatch):
     """One config key, validation.occlusion_tolerance_fraction, sets what both checks count as
     occluded: the reprojection check gets the occlusion check's tolerance in model units."""
     import semval.validation.stage as stage
-    from semval.validation.cameras import CameraCentres, median_distance
+    from semval.cameras import ModelCameras, median_distance
 
     labels = tmp_path / "labels"
     labels.mkdir()
@@ -98,7 +98,7 @@ def test_reprojection_uses_the_occlusion_tolerance(tmp_path, monkeypatch):
     real = stage.reprojection_check
 
     def spy(obs, rec, labels, scene, tolerance, options, **kwargs):
-        seen["tolerance"], seen["median"] = tolerance, median_distance(obs, CameraCentres.from_reconstruction(rec))
+        seen["tolerance"], seen["median"] = tolerance, median_distance(obs, ModelCameras.of(rec).by_id())
         return real(obs, rec, labels, scene, tolerance, options, **kwargs)
 
     monkeypatch.setattr(stage, "reprojection_check", spy)

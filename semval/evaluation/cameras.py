@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.cameras import ModelCameras
 from semval.scale import box_diagonal
 
 XYZ = ("x", "y", "z")
@@ -39,19 +40,6 @@ class Alignment:
                    int(record["inliers"]))
 
 
-def camera_poses(rec: pycolmap.Reconstruction) -> pd.DataFrame:
-    """Name, centre, viewing direction (optical axis in world coordinates), the image's up
-    direction in world coordinates (COLMAP's camera y axis points down the image) and the
-    cam_from_world rotation of every registered image."""
-    rows = []
-    for image_id in rec.reg_image_ids():
-        image = rec.image(image_id)
-        rotation = image.cam_from_world().rotation.matrix()
-        rows.append((image.name, image.projection_center(), image.viewing_direction(), -rotation[1], rotation))
-    frame = pd.DataFrame(rows, columns=["image_name", "centre", "view", "up", "cam_from_world_R"])
-    return frame.set_index("image_name")
-
-
 def align_to(src: np.ndarray, tgt: np.ndarray, threshold: float, seed: int = 0) -> Alignment | None:
     """LO-RANSAC similarity tgt_from_src over corresponding centres (robust to bad images)."""
     if len(src) < 3:
@@ -79,7 +67,7 @@ def _collinear(centres: np.ndarray, ratio: float = 0.05) -> bool:
 
 
 def gt_alignment(run: pd.DataFrame, truth: pd.DataFrame, threshold: float) -> Alignment | None:
-    """gt_from_run over the images' centres (``camera_poses`` rows of the same images). Centres
+    """gt_from_run over the images' centres (``ModelCameras.table`` rows of the same images). Centres
     on a line leave the rotation about it free (the similarity cannot be estimated), so there
     the points four thresholds ahead of each camera along its optical axis are added, at the
     run's scale (the median ratio of each camera's distance to its nearest GT neighbour, in
@@ -127,8 +115,8 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
     holds the ``alignment`` (gt_from_run, None when it failed) so that the run's 3D points can
     be mapped into the GT frame with the very similarity the errors were measured after.
     """
-    run = camera_poses(rec)
-    truth = camera_poses(gt)
+    run = ModelCameras.of(rec).table()
+    truth = ModelCameras.of(gt).table()
     common = run.index.intersection(truth.index)
     names = truth.index.union(run.index)
     gt_centres = _stacked(truth, "centre", names)

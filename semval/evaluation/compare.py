@@ -44,7 +44,8 @@ import pandas as pd
 import pycolmap
 
 from semval import logger
-from semval.evaluation.cameras import align_to, camera_poses
+from semval.cameras import ModelCameras
+from semval.evaluation.cameras import align_to
 from semval.evaluation.files import CompareFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.io import read_manifest, write_table
@@ -67,7 +68,7 @@ def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction |
              "max_relative_error": np.nan, "fraction_within": np.nan, "agree": False}
     if a is None or b is None:
         return empty
-    pa, pb = camera_poses(a), camera_poses(b)
+    pa, pb = ModelCameras.of(a).table(), ModelCameras.of(b).table()
     shared = pa.index.intersection(pb.index)
     out = {**empty, "shared_images": len(shared)}
     if len(shared) < 3:

@@ -18,6 +18,7 @@ import pandas as pd
 import pycolmap
 
 from semval import logger
+from semval.cameras import CameraCentres, ModelCameras
 from semval.config import options_from_config
 from semval.evaluation.options import EvaluationOptions
 from semval.io import write_table
@@ -26,7 +27,6 @@ from semval.meshing.delaunay import carved_surface
 from semval.meshing.files import MeshFiles
 from semval.meshing.poisson import median_spacing, oriented_cloud, poisson_surface
 from semval.meshing.scoring import free_space_share, gt_scores, seen_surface, triangle_areas
-from semval.validation.cameras import CameraCentres
 from semval.validation.ply import write_ply
 from semval.validation.points import effective_drop, point_codes
 from semval.validation.surfaces import single_threaded_open3d
@@ -93,7 +93,8 @@ def model_cloud(rec: pycolmap.Reconstruction) -> StageCloud:
     """The points of a model and their rays (each track element: image centre -> point)."""
     ids = list(rec.points3D)
     points = np.array([rec.points3D[i].xyz for i in ids]).reshape(-1, 3)
-    centre = {image_id: rec.image(image_id).projection_center() for image_id in rec.reg_image_ids()}
+    cameras = ModelCameras.of(rec)
+    centre = dict(zip(cameras.image_ids.tolist(), cameras.centres))
     starts, rows = [], []
     for row, point_id in enumerate(ids):
         for element in rec.points3D[point_id].track.elements:
@@ -198,7 +199,7 @@ def mesh_run(files: MeshFiles, options: MeshingOptions, evaluation: EvaluationOp
         for name in mesh_file_names(files.fused is not None).values():
             write_mesh(o3d.geometry.TriangleMesh(), files.output_dir / name, f"semval {name}: the run has no model")
     else:
-        centres = CameraCentres.from_reconstruction(rec)
+        centres = ModelCameras.of(rec).by_id()
         clouds = {stage: stage_cloud(obs, centres, stage) for stage in MESH_STAGES}
         if files.fused is not None:
             clouds[FUSED_STAGE] = model_cloud(pycolmap.Reconstruction(str(files.fused)))

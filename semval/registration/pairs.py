@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.cameras import ModelCameras
 from semval.sfm.database import private_database
 
 PAIR_COLUMNS = ("image_id1", "image_id2", "image_name1", "image_name2", "inliers", "agree", "transfer",
@@ -71,15 +72,14 @@ class Pose:
 
 
 def model_poses(rec: pycolmap.Reconstruction) -> dict[str, Pose]:
-    """Each registered image's :class:`Pose`, by name."""
+    """Each registered image's :class:`Pose` (its camera from semval.cameras), by name."""
+    cameras = ModelCameras.of(rec)
     out = {}
-    for image_id in rec.reg_image_ids():
-        image = rec.image(image_id)
-        pose = image.cam_from_world()
-        ids = np.fromiter((p.point3D_id if p.has_point3D() else -1 for p in image.points2D), np.int64,
-                          count=len(image.points2D))
-        out[image.name] = Pose(int(image_id), np.asarray(pose.rotation.matrix()), np.asarray(pose.translation),
-                               rec.cameras[image.camera_id], ids)
+    for k, name in enumerate(cameras.names):
+        points = rec.image(int(cameras.image_ids[k])).points2D
+        ids = np.fromiter((p.point3D_id if p.has_point3D() else -1 for p in points), np.int64, count=len(points))
+        out[name] = Pose(int(cameras.image_ids[k]), cameras.rotations[k], cameras.translations[k], cameras.cameras[k],
+                         ids)
     return out
 
 

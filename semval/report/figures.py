@@ -33,6 +33,7 @@ import pandas as pd  # noqa: E402
 import pycolmap  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
+from semval.cameras import ModelCameras  # noqa: E402
 from semval.classes import CITYSCAPES_CLASSES, CITYSCAPES_PALETTE, UNLABELLED_ID, palette_for  # noqa: E402
 from semval.evaluation.cameras import Alignment  # noqa: E402
 from semval.runs import run_sort_key  # noqa: E402
@@ -133,11 +134,11 @@ def top_down_scene(obs: pd.DataFrame, rec: pycolmap.Reconstruction | None,
         truth = gt_points.set_index("point3D_id").reindex(points.point3D_id)
         points["gt_erroneous"] = np.where(truth["gt_evaluable"].fillna(False).to_numpy(dtype=bool),
                                           truth["gt_erroneous"].fillna(False).to_numpy(dtype=float), np.nan)
-    image_ids = list(rec.reg_image_ids()) if rec is not None else []
-    names = [rec.image(i).name for i in image_ids]
-    rotations = [rec.image(i).cam_from_world().rotation.matrix() for i in image_ids]
-    centres = np.stack([rec.image(i).projection_center() for i in image_ids]) if image_ids else np.zeros((0, 3))
-    views = np.stack([R[2] for R in rotations]) if image_ids else np.zeros((0, 3))
+    cameras = ModelCameras.of(rec) if rec is not None else None
+    names = list(cameras.names) if cameras is not None else []
+    rotations = list(cameras.rotations) if cameras is not None else []
+    centres = cameras.centres if cameras is not None else np.zeros((0, 3))
+    views = cameras.rotations[:, 2] if cameras is not None else np.zeros((0, 3))
     up = _up_from_rotations(rotations)
     by_name = registration.set_index("image_name") if registration is not None and len(registration) else None
     suspected = (by_name["misregistered"].reindex(names).fillna(False).to_numpy(dtype=bool)

@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from semval.cameras import ModelCameras  # noqa: E402
 from semval.meshing import MESH_STAGES, MESHERS, mesh_file_names  # noqa: E402
 
 MAX_DRAWN_TRIANGLES = 15_000  # a panel is about 190 px wide
@@ -149,7 +150,7 @@ def view_frame(rec, alignment: dict | None, verdict: pd.DataFrame | None):
         if np.isfinite(up).all() and np.linalg.norm(up) > 1e-6:
             return Alignment.from_json(alignment).apply, ground_frame(up / np.linalg.norm(up), spread,
                                                                       spread, world_axes=True)
-    images = [rec.image(i) for i in rec.reg_image_ids()] if rec is not None else []
-    up = _up_from_rotations([image.cam_from_world().rotation.matrix() for image in images])
-    centres = np.array([image.projection_center() for image in images]).reshape(-1, 3)
+    cameras = ModelCameras.of(rec) if rec is not None else None
+    up = _up_from_rotations(list(cameras.rotations) if cameras is not None else [])
+    centres = cameras.centres if cameras is not None else np.zeros((0, 3))
     return None, ground_frame(up, centres, centres)

@@ -38,7 +38,7 @@ import open3d as o3d
 import pandas as pd
 import pycolmap
 
-from semval.validation.cameras import CameraCentres, as_centres, median_distance
+from semval.cameras import CameraCentres, as_centres, median_distance
 from semval.validation.points import first_rows, point_codes
 from semval.validation.surfaces import Surfaces
 

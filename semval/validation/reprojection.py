@@ -46,8 +46,8 @@ import numpy as np
 import pandas as pd
 import pycolmap
 
+from semval.cameras import ModelCameras, median_distance
 from semval.classes import UNLABELLED_ID
-from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import group_boundary_distance
 from semval.validation.occlusion import OccluderScene
 from semval.validation.points import point_codes, reliable_votes
@@ -265,7 +265,7 @@ def reprojection_check(
     judged = points.label_id != UNLABELLED_ID
     xyz, point_label = points.xyz[judged], points.label_id[judged].astype(np.int64)
     image_ids = list(rec.reg_image_ids()) if images is None else list(images)
-    scale = median_distance(obs, CameraCentres.from_reconstruction(rec))
+    scale = median_distance(obs, ModelCameras.of(rec).by_id())
     cell = options.neighbourhood_fraction * scale if scale > 0 else np.inf
     neighbourhood = PointNeighbourhoods(obs, image_ids, xyz, cell)
 

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from semval import logger
+from semval.cameras import CameraCentres, ModelCameras, median_distance
 from semval.classes import class_palette, group_partition
 from semval.config import options_from_config
 from semval.io import atomic_directory, write_table
@@ -24,7 +25,6 @@ from semval.semantics.outputs import label_loader
 from semval.sfm.mapping import load_model, read_run_result
 from semval.stages import CORRECTED_STAGES
 from semval.statistics import rows_to_frame, statistics_row
-from semval.validation.cameras import CameraCentres, median_distance
 from semval.validation.observations import (
     build_observations,
     empty_observations,
@@ -127,7 +127,7 @@ def validate_run(files: ValidateFiles, outputs: ValidationOutputs, segmentation:
     opaque = group_label_ids(classes, groups, "opaque")
     palette = class_palette(classes)
 
-    centres = CameraCentres.from_reconstruction(rec)
+    centres = ModelCameras.of(rec).by_id()
     surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
     occlusion = cast_occlusion(obs, centres, surfaces, opaque, options.occlusion())
     steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, sky)),
