@@ -52,9 +52,9 @@ class Block:
     options: str | None = None
 
     def add_to(self, parser: argparse.ArgumentParser) -> None:
-        described = f"`{self.block}:`, the config's block" if self.options else self.block
-        parser.add_argument(flag(self.flag), dest=self.flag, default="{}",
-                            help=f"{described} as JSON (defaults filled by the schema)")
+        described = (f"`{self.block}:`, the config's block as JSON (defaults filled by the schema)" if self.options
+                     else f"{self.block}, as JSON")
+        parser.add_argument(flag(self.flag), dest=self.flag, default="{}", help=described)
 
     def value(self, text: str):
         block = json.loads(text) if text else {}
@@ -151,7 +151,8 @@ STAGES = (
     Stage("aggregate", "all runs' tables and the statistics report", "semval.report.tables:aggregate",
           (AggregateFiles,), unpack=True),
     Stage("report", "the self-contained HTML report and its figures", "semval.report.html:build_report",
-          (ReportFiles,), unpack=True),
+          (ReportFiles,), (Block("inputs", "each scene's files and each run's, by name (semval.report.inputs)"),),
+          unpack=True),
     Stage("summary", "where the tables and report are, headline figures, rankings",
           "semval.report.summary:print_summary", (SummaryFiles,), unpack=True),
     Stage("screenshot", "a small PNG of the top of the report in headless Chromium",

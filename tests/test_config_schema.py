@@ -98,15 +98,15 @@ def test_defaults_live_only_in_the_schema():
 
 def test_cli_gives_no_setting_a_default():
     """Settings reach a stage only as config blocks; its flags are paths, ids and threads."""
-    from semval.cli import build_parser
+    from semval.cli import STAGES, build_parser
 
     parser = build_parser()
     subparsers = next(a for a in parser._actions if a.dest == "command").choices
+    blocks = {stage.name: {block.flag for block in stage.blocks} for stage in STAGES}
     for name, sub in subparsers.items():
         for action in sub._actions:
             flag = action.dest
-            if flag in ("help", "options", "evaluation", "mapping", "repair", "scene_config", "segmentation", "config",
-                        "results", "log"):
+            if flag == "help" or flag in blocks[name]:
                 continue
             assert action.default in (None, [], False) or action.required or isinstance(action.default, Path), \
                 f"semval {name} --{flag} has a default {action.default!r}"

@@ -17,9 +17,11 @@ from semval.evaluation.compare import compare_scene
 from semval.evaluation.files import CompareFiles, ScoreFiles
 from semval.evaluation.options import EvaluationOptions
 from semval.evaluation.scoring import score_run
+from semval.meshing import mesh_file_names
 from semval.meshing.files import MeshFiles
 from semval.meshing.stage import MeshingOptions, mesh_run
 from semval.report.html import SECTIONS, build_report, ranking_summary
+from semval.report.inputs import scene_inputs
 from semval.statistics import rows_to_frame, statistics_row
 
 
@@ -95,6 +97,12 @@ def _scene(results):
                                manifest=scene / "manifest.csv"), EvaluationOptions.from_config())
 
 
+def _inputs(results, scene, runs):
+    """The report rule's manifest for one scene of this test's layout (GT, meshes, no gating)."""
+    return {scene: scene_inputs(str(results), scene, runs, ground_truth=True, gating=False, synthetic=False,
+                                meshes=mesh_file_names())}
+
+
 def _provenance(results):
     path = results / "report" / "provenance.json"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -132,8 +140,8 @@ def _built(tmp_path, monkeypatch):
     _scene(results)
     names = sorted(pd.read_csv(results / "tiny" / "manifest.csv").name)
     _images_and_labels(results, names)
-    index = build_report(results, results / "report" / "index.html", results / "report" / "figures",
-                         results / "statistics.parquet", ["tiny"], _provenance(results))
+    index = build_report(_inputs(results, "tiny", ["global-seed0", "incremental-seed0"]), results / "statistics.parquet",
+                         _provenance(results), results / "report" / "index.html", results / "report" / "figures")
     return results, index, drawn
 
 
@@ -194,8 +202,8 @@ def test_a_camera_far_off_is_drawn_on_the_border():
 def test_report_of_a_scene_without_inputs_still_has_every_section(tmp_path):
     results = tmp_path / "results"
     (results / "empty" / "runs").mkdir(parents=True)
-    page = build_report(results, tmp_path / "index.html", tmp_path / "figures", results / "statistics.parquet",
-                        ["empty"], _provenance(results)).read_text()
+    page = build_report(_inputs(results, "empty", []), results / "statistics.parquet", _provenance(results),
+                        tmp_path / "index.html", tmp_path / "figures").read_text()
     for key in (section.key for section in SECTIONS):
         assert f"id='empty-{key}'" in page, key
     assert "this scene has no ground truth" in page

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from semval.stage_files import path_field, paths_field, repeated_field, value_field
+from semval.stage_files import path_field, paths_field, value_field
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,14 +56,13 @@ class AggregateFiles:
 
 @dataclass(frozen=True, kw_only=True)
 class ReportFiles:
-    """The HTML report, its figures and what they are drawn from."""
+    """The HTML report and its figures; the scenes' files come as the report rule's manifest
+    (semval.report.inputs)."""
 
-    results: Path = path_field("the results folder")
     statistics: Path = path_field("statistics.parquet")
+    provenance: Path = path_field("provenance.json (config, versions, models)")
     output: Path = path_field("index.html (written)")
     figures: Path = path_field("figures/ (written)")
-    scenes: list[str] = repeated_field("--scene", "a scene to report (repeat)")
-    provenance: Path = path_field("provenance.json (config, versions, models)")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -9,12 +9,9 @@ segmentation samples and label histograms, GT scoring, the meshes, run variabili
 gating, the ranking's details. The full statistics tables are in ``statistics.html``.
 Figures are also written as PNG under ``figures/{scene}/``.
 
-Files read, by the workflow's layout under ``results/`` (all inputs of the ``report`` rule):
-``statistics.parquet``, ``report/provenance.json``, ``{scene}/database.db``,
-``{scene}/class_fractions.parquet``, ``{scene}/images/``, ``{scene}/labels/``,
-``{scene}/runs/{run}/{sparse/,observations.parquet,scoring.parquet,gt_points.parquet,
-registration.parquet,registration.json,mesh.parquet,mesh/}``, ``{scene}/synthetic/mesh.ply``,
-``{scene}/comparison/{pairs,ranking}.parquet``.
+Files read: ``statistics.parquet``, ``provenance.json`` and, per scene, the files of the
+report rule's manifest (semval.report.inputs: each scene's files and each run's, by name),
+nothing else; a file the manifest does not name is treated as absent.
 """
 
 from __future__ import annotations
@@ -90,8 +87,8 @@ def _note(text: str) -> str:
     return f"<p class='note'>{html.escape(text)}</p>"
 
 
-def _read(path: Path) -> pd.DataFrame | None:
-    return pd.read_parquet(path) if Path(path).exists() else None
+def _read(path: Path | None) -> pd.DataFrame | None:
+    return pd.read_parquet(path) if path is not None and Path(path).exists() else None
 
 
 def run_order(runs) -> list[str]:
@@ -99,42 +96,49 @@ def run_order(runs) -> list[str]:
     return sorted(runs, key=run_sort_key)
 
 
-def scene_runs(results: Path, scene: str, statistics: pd.DataFrame | None) -> list[str]:
+def scene_runs(inputs: dict, scene: str, statistics: pd.DataFrame | None) -> list[str]:
+    """The scene's runs in the statistics table, else those of its manifest whose model exists."""
     if statistics is not None and len(statistics):
         runs = statistics[statistics.scene == scene].run.unique().tolist()
         if runs:
             return run_order(runs)
-    runs_dir = Path(results) / scene / "runs"
-    return run_order(p.name for p in runs_dir.iterdir() if p.is_dir()) if runs_dir.is_dir() else []
+    return run_order(run for run, files in inputs["runs"].items() if Path(files["model"]).is_dir())
 
 
 class SceneFiles:
-    """The files of one scene's runs that the report reads, loaded once."""
+    """The files of one scene's runs that the report reads (its manifest, ``inputs``), the
+    tables loaded once."""
 
-    def __init__(self, results: Path, scene: str, statistics: pd.DataFrame | None):
-        self.dir = Path(results) / scene
-        self.runs = scene_runs(results, scene, statistics)
+    def __init__(self, inputs: dict, scene: str, statistics: pd.DataFrame | None):
+        self.scene, self.inputs = scene, inputs
+        self.runs = scene_runs(inputs, scene, statistics)
         self.statistics = (statistics[statistics.scene == scene] if statistics is not None
                            else pd.DataFrame(columns=["run", "stage"]))
-        self.ranking = _read(self.dir / "comparison" / "ranking.parquet")
-        self.verdicts = {run: t for run in self.runs
-                         if (t := _read(self.run_dir(run) / "registration.parquet")) is not None}
+        self.ranking = _read(self.path("ranking"))
+        self.verdicts = {run: t for run in self.runs if (t := _read(self.run_path(run, "registration"))) is not None}
         self.alignments = {run: json.loads(path.read_text()).get("gt_alignment") for run in self.runs
-                           if (path := self.run_dir(run) / "registration.json").exists()}
+                           if (path := self.run_path(run, "alignment")) is not None and path.exists()}
         self._models: dict = {}
-        order = self.dir / "capture_order.json"
-        self.capture_order = json.loads(order.read_text()) if order.exists() else None
+        order = self.path("capture_order")
+        self.capture_order = json.loads(order.read_text()) if order is not None and order.exists() else None
 
-    def run_dir(self, run: str) -> Path:
-        return self.dir / "runs" / run
+    def path(self, name: str) -> Path | None:
+        """The scene's file ``name`` (semval.report.inputs.SCENE_FILES...), None when not an input."""
+        value = self.inputs["files"].get(name)
+        return Path(value) if value is not None else None
+
+    def run_path(self, run: str, name: str) -> Path | None:
+        """The run's file ``name`` (semval.report.inputs.RUN_FILES...), None when not an input."""
+        value = self.inputs["runs"].get(run, {}).get(name)
+        return Path(value) if value is not None else None
 
     def model(self, run: str):
         """The run's raw model (None for a failed run), read once for every section."""
         if run not in self._models:
             from semval.sfm.mapping import load_model
 
-            folder = self.run_dir(run) / "sparse"
-            self._models[run] = load_model(folder) if folder.is_dir() else None
+            folder = self.run_path(run, "model")
+            self._models[run] = load_model(folder) if folder is not None and folder.is_dir() else None
         return self._models[run]
 
     def row(self, run: str, stage: str) -> pd.Series | None:
@@ -301,10 +305,11 @@ def funnel_table(files: SceneFiles) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def validator_sentences(config: dict, scene: str, results: Path) -> list[str]:
-    """One sentence per validator with the thresholds this run used (the resolved config)."""
+def validator_sentences(config: dict, scene: str, synthetic: Path | None) -> list[str]:
+    """One sentence per validator with the thresholds this run used (the resolved config;
+    ``synthetic``: a synthetic scene's rendered folder, whose masks label it)."""
     v = config.get("validation", {})
-    groups = scene_groups(config, scene, results)
+    groups = scene_groups(config, scene, synthetic)
     dynamic = ", ".join(groups.get("dynamic", ())) or "none"
 
     def get(key: str):
@@ -333,14 +338,14 @@ def validator_sentences(config: dict, scene: str, results: Path) -> list[str]:
     ]
 
 
-def scene_groups(config: dict, scene: str, results: Path) -> dict[str, tuple[str, ...]]:
+def scene_groups(config: dict, scene: str, synthetic: Path | None) -> dict[str, tuple[str, ...]]:
     """The class groups the scene's validators used (preset defaults or ``segmentation.groups``)."""
     from semval.semantics.config import SegmentationConfig, scene_segmentation
 
     scene_cfg = config.get("scenes", {}).get(scene)
     if scene_cfg is None:
         return {}
-    block = scene_segmentation(scene_cfg, Path(results) / scene / "synthetic")
+    block = scene_segmentation(scene_cfg, synthetic)
     return SegmentationConfig.from_mapping(block).label_space()[1]
 
 
@@ -354,13 +359,12 @@ def label_source(provenance: dict, scene: str) -> str:
     return f"labels from the network {record.get('model')} ({record.get('file')})"
 
 
-def segmentation_samples(scene_dir: Path, count: int = SAMPLE_IMAGES,
+def segmentation_samples(images_dir: Path | None, labels_dir: Path | None, count: int = SAMPLE_IMAGES,
                          max_side: int = 480) -> list[tuple[str, np.ndarray, np.ndarray]]:
     """``count`` images spread over the scene with their label maps, reduced to ``max_side``."""
     from PIL import Image
 
-    labels_dir, images_dir = scene_dir / "labels", scene_dir / "images"
-    if not labels_dir.is_dir() or not images_dir.is_dir():
+    if labels_dir is None or images_dir is None or not labels_dir.is_dir() or not images_dir.is_dir():
         return []
     images = {p.stem: p for p in images_dir.iterdir() if not p.name.startswith(".")}
     maps = sorted(p for p in labels_dir.glob("*.png") if p.stem in images)
@@ -406,13 +410,13 @@ class SceneContext:
     out: Path
 
     @classmethod
-    def load(cls, results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,
+    def load(cls, inputs: dict, scene: str, statistics: pd.DataFrame | None, figures: Path,
              provenance: dict) -> SceneContext:
         from semval.report import figures as fg
 
-        files = SceneFiles(results, scene, statistics)
+        files = SceneFiles(inputs, scene, statistics)
         observations = {run: pd.read_parquet(path) for run in files.runs
-                        if (path := files.run_dir(run) / "observations.parquet").exists()}
+                        if (path := files.run_path(run, "observations")) is not None and path.exists()}
         counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated"))
                   for run, obs in observations.items() if len(obs)}
         return cls(files, observations, counts, provenance, Path(figures) / scene)
@@ -422,11 +426,11 @@ class SceneContext:
         return any(self.files.alignment(r) for r in self.files.runs)
 
 
-def scene_section(results: Path, scene: str, statistics: pd.DataFrame | None, figures: Path,
+def scene_section(inputs: dict, scene: str, statistics: pd.DataFrame | None, figures: Path,
                   provenance: dict) -> str:
     """The HTML of one scene's section (figures written under ``figures/{scene}/``): its files
     read once (SceneContext), then each section of SECTIONS in order, the verdict first."""
-    context = SceneContext.load(results, scene, statistics, figures, provenance)
+    context = SceneContext.load(inputs, scene, statistics, figures, provenance)
     verdict, *rest = SECTIONS
     parts = [f"<section id='scene-{html.escape(scene)}'><h2>Scene <code>{html.escape(scene)}</code></h2>",
              f"<div id='{html.escape(scene)}-{verdict.key}'>", verdict.body(context), "</div>"]
@@ -454,9 +458,9 @@ def top_down_html(context: SceneContext) -> str:
     parts = []
     for run, obs in observations.items():
         view = fg.top_down_scene(obs, files.model(run), files.verdicts.get(run), files.alignment(run),
-                                 _read(files.run_dir(run) / "gt_points.parquet"))
+                                 _read(files.run_path(run, "gt_points")))
         names = dict(zip(obs.label_id.astype(int), obs.label))
-        figure = fg.top_down_figure(view, f"{files.dir.name} / {run}", names, fg.label_palette(obs))
+        figure = fg.top_down_figure(view, f"{files.scene} / {run}", names, fg.label_palette(obs))
         parts.append(_img(fg.save_png(figure, out / f"topdown-{run}.png"), f"top-down view of {run}"))
     return "\n".join(parts) or _note("no observation tables (failed or missing runs)")
 
@@ -465,13 +469,13 @@ def funnel_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
     files, counts, provenance, out = context.files, context.counts, context.provenance, context.out
-    scene = files.dir.name
+    scene = files.scene
     parts = []
     if files.runs and len(files.statistics):
         parts.append(_table_html(funnel_table(files), "Points and observations per stage (full tables: "
                                  "statistics.html)"))
     parts.append("<ul>" + "".join(f"<li>{s}</li>" for s in validator_sentences(provenance.get("config", {}), scene,
-                                                                              files.dir.parent)) + "</ul>")
+                                                                              files.path("synthetic"))) + "</ul>")
     if counts:
         parts.append(_img(fg.save_png(fg.funnel_figure(counts, FUNNEL_LABELS, f"{scene}: points removed per "
                                                        "stage, by majority label"), out / "funnel.png"),
@@ -485,13 +489,13 @@ def segmentation_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
     files, counts, provenance, out = context.files, context.counts, context.provenance, context.out
-    scene = files.dir.name
+    scene = files.scene
     source = label_source(provenance, scene)
     parts = [f"<p>{html.escape(source)}.</p>"]
-    fractions = _read(files.dir / "class_fractions.parquet")
+    fractions = _read(files.path("classes"))
     class_names = (dict(zip(fractions.class_id.astype(int), fractions.class_name)) if fractions is not None
                    else {})
-    samples = segmentation_samples(files.dir)
+    samples = segmentation_samples(files.path("images"), files.path("labels"))
     if samples:
         parts.append(_img(fg.save_png(fg.segmentation_samples_figure(samples, class_names, f"{scene}: images and "
                                                                      "their label maps", source),
@@ -514,13 +518,13 @@ def ground_truth_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
     files, out = context.files, context.out
-    scoring = [t for run in files.runs if (t := _read(files.run_dir(run) / "scoring.parquet")) is not None]
+    scoring = [t for run in files.runs if (t := _read(files.run_path(run, "scoring"))) is not None]
     if not scoring:
         return _note("this scene has no ground truth")
     scores = pd.concat(scoring, ignore_index=True)
     return "\n".join([_table_html(scoring_table(scores), "Per run and stage: GT-erroneous points, and each "
                                   "validator's precision and recall against them (n beside each)"),
-                      _img(fg.save_png(fg.precision_recall_figure(scores, f"{files.dir.name}: validators"),
+                      _img(fg.save_png(fg.precision_recall_figure(scores, f"{files.scene}: validators"),
                                        out / "precision_recall.png"), "precision and recall")])
 
 
@@ -529,11 +533,11 @@ def variability_html(context: SceneContext) -> str:
     from semval.report import figures as fg
 
     files, out = context.files, context.out
-    pairs = _read(files.dir / "comparison" / "pairs.parquet")
+    pairs = _read(files.path("pairs"))
     if pairs is None or not len(pairs):
         return _note("fewer than two runs to compare")
     errors, inliers, disagree = variability_matrices(pairs)
-    return _img(fg.save_png(fg.variability_heatmap(errors, inliers, disagree, f"{files.dir.name}: run variability"),
+    return _img(fg.save_png(fg.variability_heatmap(errors, inliers, disagree, f"{files.scene}: run variability"),
                             out / "variability.png"), "run variability heatmap")
 
 
@@ -542,21 +546,21 @@ def matches_html(context: SceneContext) -> str:
     from semval.sfm.database import database_match_matrix
 
     files, out = context.files, context.out
-    database = files.dir / "database.db"
-    if not database.exists():
+    database = files.path("database")
+    if database is None or not database.exists():
         return _note("no database")
     matrix = database_match_matrix(database)
     return _img(fg.save_png(fg.match_matrix_figure(list(matrix.index), matrix.to_numpy(),
-                                                   f"{files.dir.name}: verified matches"),
+                                                   f"{files.scene}: verified matches"),
                             out / "matches.png"), "match matrix")
 
 
 def gated_html(context: SceneContext) -> str:
     files, out = context.files, context.out
-    gating_pairs = _read(files.dir / "gating_pairs.parquet")
+    gating_pairs = _read(files.path("gating_pairs"))
     if gating_pairs is None or not len(gating_pairs):
         return _note("no gated runs (runs.gating has no 'semantic')")
-    return gating_html(files.dir.name, gating_pairs, _read(files.dir / "gating.parquet"), files.statistics, out)
+    return gating_html(files.scene, gating_pairs, _read(files.path("gating")), files.statistics, out)
 
 
 def ranking_html(context: SceneContext) -> str:
@@ -575,7 +579,7 @@ def surfaces_html(context: SceneContext) -> str:
     from semval.report import surfaces as sf
 
     files, out = context.files, context.out
-    tables = {run: t for run in files.runs if (t := _read(files.run_dir(run) / "mesh.parquet")) is not None}
+    tables = {run: t for run in files.runs if (t := _read(files.run_path(run, "mesh"))) is not None}
     if not tables:
         return _note("no meshes (meshing.enabled is off, or no run has a model)")
     scores = pd.concat(tables.values(), ignore_index=True)
@@ -590,10 +594,10 @@ def surfaces_html(context: SceneContext) -> str:
     surfaces, frames, in_gt = {}, {}, []
     for run in tables:
         transform, frames[run] = sf.view_frame(files.model(run), files.alignment(run), files.verdicts.get(run))
-        surfaces[run] = sf.run_surfaces(files.run_dir(run), transform)
+        surfaces[run] = sf.run_surfaces(files.inputs["runs"][run], transform)
         in_gt.append(transform is not None)
-    truth = sf.read_surface(files.dir / "synthetic" / "mesh.ply") if has_gt else None
-    figure = sf.surfaces_figure(surfaces, frames, scores, f"{files.dir.name}: meshes from above, coloured "
+    truth = sf.read_surface(files.path("synthetic") / "mesh.ply") if has_gt and files.path("synthetic") else None
+    figure = sf.surfaces_figure(surfaces, frames, scores, f"{files.scene}: meshes from above, coloured "
                                 "by height", truth, "m, GT frame" if all(in_gt) else "model units")
     parts.append(_img(fg.save_png(figure, out / "surfaces.png", dpi=80), "meshes seen from above"))
     return "\n".join(parts)
@@ -695,19 +699,19 @@ def gating_html(scene: str, pairs: pd.DataFrame, stats: pd.DataFrame | None,
     return "\n".join(parts)
 
 
-def build_report(results: Path, output: Path, figures: Path, statistics: Path, scenes: list[str],
-                 provenance: Path) -> Path:
+def build_report(inputs: dict, statistics: Path, provenance: Path, output: Path, figures: Path) -> Path:
     """Write the self-contained report and its PNG figures; return the report's path.
 
-    Every file read under ``results`` is an input of the ``report`` rule.
+    ``inputs``: per scene, in the page's order, the files it reads (the report rule's
+    manifest, semval.report.inputs.scene_inputs); nothing else is read but the statistics
+    table and the provenance record.
     """
     from semval.report.provenance import provenance_html
 
-    results = Path(results)
     stats = _read(statistics)
     record = json.loads(Path(provenance).read_text())
-    index = " | ".join(f"<a href='#scene-{html.escape(s)}'>{html.escape(s)}</a>" for s in scenes)
-    body = [scene_section(results, scene, stats, Path(figures), record) for scene in scenes]
+    index = " | ".join(f"<a href='#scene-{html.escape(s)}'>{html.escape(s)}</a>" for s in inputs)
+    body = [scene_section(scene_inputs, scene, stats, Path(figures), record) for scene, scene_inputs in inputs.items()]
     page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>semval report</title>"
             f"<style>{STYLE}</style></head><body><h1>semval report</h1>"
             f"<nav>scenes: {index} | <a href='statistics.html'>full statistics tables</a> | "

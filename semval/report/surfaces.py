@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from semval.cameras import ModelCameras  # noqa: E402
-from semval.meshing import MESH_STAGES, MESHERS, mesh_file_names  # noqa: E402
+from semval.meshing import MESH_STAGES, MESHERS  # noqa: E402
 
 MAX_DRAWN_TRIANGLES = 15_000  # a panel is about 190 px wide
 
@@ -46,11 +46,11 @@ def read_surface(path: Path, transform=None) -> Surface | None:
                    np.asarray(mesh.triangles))
 
 
-def run_surfaces(run_dir: Path, transform=None) -> dict[tuple[str, str], Surface | None]:
-    """(stage, mesher) -> the run's mesh."""
-    names = mesh_file_names()
-    return {(stage, mesher): read_surface(run_dir / "mesh" / names[f"{stage}_{mesher}"], transform)
-            for stage in MESH_STAGES for mesher in MESHERS}
+def run_surfaces(run_inputs: dict[str, str], transform=None) -> dict[tuple[str, str], Surface | None]:
+    """(stage, mesher) -> the run's mesh, from the report's inputs of the run (``mesh_{stage}_{mesher}``;
+    None where it names none)."""
+    paths = {(stage, mesher): run_inputs.get(f"mesh_{stage}_{mesher}") for stage in MESH_STAGES for mesher in MESHERS}
+    return {key: read_surface(Path(path), transform) if path else None for key, path in paths.items()}
 
 
 def _panel(ax, surface: Surface | None, frame: np.ndarray, title: str, limits: np.ndarray | None = None,

@@ -14,6 +14,7 @@ from semval.config import stage_settings
 from semval.io import source_fingerprint, source_files
 from semval.meshing import mesh_file_names
 from semval.registration.order import OrderOptions
+from semval.report.inputs import grouped, scene_inputs
 from semval.semantics.config import LABEL_SPACE_KEYS, LABELLING_KEYS
 from semval.sfm.features import EXTRACTION_KEYS, features_keys
 from semval.sfm.ingest import image_count_hint, source_keys
@@ -237,21 +238,8 @@ def option_of(flag, files):
     return option
 
 
-def input_set(inputs):
-    """A param: the paths of a rule's inputs (name -> path or paths), for the rules that gather
-    many runs' files, so that a run or scene taken out of the config reruns them (the workflow
-    profile leaves Snakemake's input trigger off: the features job's chunk files change with
-    features.chunk_size while its database does not)."""
-    return sorted(str(path) for paths in inputs.values() for path in ([paths] if isinstance(paths, str) else paths))
-
-
 def run_files(scene, name):
     return [f"results/{scene}/runs/{run}/{name}" for run in sorted(RUNS)]
-
-
-def gated_files(name):
-    """The scenes' gating tables, which exist when runs.gating has semantic."""
-    return expand(f"results/{{scene}}/{name}", scene=SCENES) if "semantic" in config["runs"]["gating"] else []
 
 
 def registration_ground_truth(wildcards):
@@ -297,11 +285,6 @@ def dense_planned():
 DENSE = dense_planned()
 # The mesh rule's PLY outputs (workflow/rules/meshing.smk), one per stage and mesher.
 MESH_FILES = {name: f"results/{{scene}}/runs/{{run}}/mesh/{file}" for name, file in mesh_file_names(DENSE).items()}
-
-
-def mesh_tables(scene):
-    """The scene's mesh.parquet files, or none with meshing.enabled off."""
-    return run_files(scene, "mesh.parquet") if config["meshing"]["enabled"] else []
 
 
 def mesh_ground_truth(wildcards):

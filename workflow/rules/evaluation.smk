@@ -63,29 +63,18 @@ rule compare_runs:
         " --options {params.options:q} {input.statistics}"
 
 
-# What the report reads: every scene's and run's tables, models and figures' sources.
+# What the report reads, by scene and run (semval.report.inputs): the rule's inputs are these
+# files and the statistics and provenance tables, and the report is handed this manifest.
+REPORT_MANIFEST = {
+    scene: scene_inputs("results", scene, sorted(RUNS), ground_truth=scene in GT_SCENES,
+                        gating="semantic" in config["runs"]["gating"], synthetic=is_synthetic(scene),
+                        meshes=mesh_file_names(DENSE) if config["meshing"]["enabled"] else None)
+    for scene in SCENES
+}
 REPORT_INPUTS = dict(
     statistics=rules.aggregate.output.table,
     provenance=rules.provenance.output,
-    rankings=expand("results/{scene}/comparison/ranking.parquet", scene=SCENES),
-    pairs=expand("results/{scene}/comparison/pairs.parquet", scene=SCENES),
-    scoring=[f for scene in GT_SCENES for f in run_files(scene, "scoring.parquet")],
-    gt_points=[f for scene in GT_SCENES for f in run_files(scene, "gt_points.parquet")],
-    observations=[f for scene in SCENES for f in run_files(scene, "observations.parquet")],
-    models=[f for scene in SCENES for f in run_files(scene, "sparse")],
-    registration=[f for scene in SCENES for f in run_files(scene, "registration.parquet")],
-    alignments=[f for scene in SCENES for f in run_files(scene, "registration.json")],
-    classes=expand("results/{scene}/class_fractions.parquet", scene=SCENES),
-    images=expand("results/{scene}/images", scene=SCENES),
-    labels=expand("results/{scene}/labels", scene=SCENES),
-    databases=expand("results/{scene}/database.db", scene=SCENES),
-    capture_orders=expand("results/{scene}/capture_order.json", scene=SCENES),
-    meshes=[f for scene in SCENES for f in mesh_tables(scene)],
-    mesh_files=[f.format(scene=scene, run=run) for scene in SCENES for run in sorted(RUNS)
-                for f in MESH_FILES.values()] if config["meshing"]["enabled"] else [],
-    synthetic=[f"results/{scene}/synthetic" for scene in SCENES if is_synthetic(scene)],
-    gating=gated_files("gating.parquet"),
-    gating_pairs=gated_files("gating_pairs.parquet"),
+    **grouped(REPORT_MANIFEST),
 )
 
 
@@ -103,8 +92,7 @@ rule report:
             labels={"scene": "{scene}", "figure": "{name}"},
         ),
     params:
-        scenes=" ".join(f"--scene {scene}" for scene in SCENES),
-        inputs=input_set(REPORT_INPUTS),
+        manifest=json.dumps(REPORT_MANIFEST, sort_keys=True),
     log:
         "results/logs/report.log",
     benchmark:
@@ -116,5 +104,5 @@ rule report:
     conda:
         CONDA_ENV
     shell:
-        "semval --log {log} report --results results --statistics {input.statistics}"
-        " --provenance {input.provenance} --output {output.html} --figures {output.figures} {params.scenes}"
+        "semval --log {log} report --inputs {params.manifest:q} --statistics {input.statistics}"
+        " --provenance {input.provenance} --output {output.html} --figures {output.figures}"

@@ -67,7 +67,7 @@ rule aggregate:
         markdown="results/report/statistics.md",
         html="results/report/statistics.html",
     params:
-        inputs=STATISTICS_TABLES,  # a run or scene taken out reruns it (input_set)
+        inputs=STATISTICS_TABLES,  # a run or scene taken out reruns it (the input trigger is off: profiles/default)
     log:
         "results/logs/aggregate.log",
     benchmark:
