@@ -17,6 +17,9 @@ class Stage:
     title: str  # the statistics table's heading
     note: str  # the sentence under it: what its model is
     label: str | None = None  # the removal funnel's short name of a single check
+    # The report's sentence on the check (HTML), its thresholds as {validation key} fields of the
+    # resolved config, {dynamic} the scene's dynamic classes, {occluded} how many observations
+    method: str | None = None
 
 
 STAGES: tuple[Stage, ...] = (
@@ -27,21 +30,38 @@ STAGES: tuple[Stage, ...] = (
           "Reconstruction Statistics for Semantic Consistency Validated Sparse Models",
           "Observations whose class group disagrees with their point's majority removed, then "
           "points left with fewer than validation.min_track_length observations; removals "
-          "are counted against the raw model.", "semantic consistency"),
+          "are counted against the raw model.", "semantic consistency",
+          "<b>Semantic consistency</b> (<code>consistent</code>): labels are compared by class group, and a label "
+          "votes only when its keypoint is at least {label_boundary_fraction} of the image's longer side from "
+          "another group; observations of a group other than the point's majority and unlabelled ones are "
+          "dropped (a tie keeps them all), then points with fewer than {min_track_length} observations."),
     Stage("static", "motion", True, "Reconstruction Statistics for Motion Removed Sparse Models",
           "Points whose majority label is in the dynamic class group (by default sky, people and "
-          "vehicles) removed; removals are counted against the raw model.", "motion removal"),
+          "vehicles) removed; removals are counted against the raw model.", "motion removal",
+          "<b>Motion removal</b> (<code>static</code>): points whose majority group is <i>dynamic</i> "
+          "({dynamic}) are removed; a point with no reliable label loses only its dynamic-labelled "
+          "observations."),
     Stage("unoccluded", "occlusion", True, "Reconstruction Statistics for Occlusion Validated Sparse Models",
           "Points that enough of their observations (validation.occlusion_min_fraction) see "
-          "through an opaque surface removed; removals are counted against the raw model.", "occlusion"),
+          "through an opaque surface removed; removals are counted against the raw model.", "occlusion",
+          "<b>Occlusion</b> (<code>unoccluded</code>): planes are fitted to opaque points (cells of "
+          "{surface_cell_fraction} of the median camera-to-point distance, carved where seen fewer than "
+          "{occlusion_min_support} times per ray crossing them); a point is removed when {occluded} are "
+          "occluded by a surface more than {occlusion_tolerance_fraction} of the median distance before it."),
     Stage("reprojection", "reprojection", False, "Reconstruction Statistics for the Semantic Reprojection Check",
           "A check, not a removal: it flags points whose projection into the images that "
           "should see them lands on another class, among the points the validated model "
           "keeps. Points and observations are the raw model's; nothing is removed, and the "
-          "validated model does not include this check.", "reprojection check (flags only)"),
+          "validated model does not include this check.", "reprojection check (flags only)",
+          "<b>Reprojection check</b> (<code>reprojection</code>): each point is projected into the images that "
+          "see it; it is flagged when more than {reprojection_point_threshold} of its projections land on "
+          "another class group, and an image is an outlier at robust z above {outlier_z}. It flags, and is not "
+          "part of <code>validated</code>."),
     Stage("validated", "combined", True, "Reconstruction Statistics for Fully Validated Sparse Models",
           "Semantic consistency, motion removal and occlusion applied in sequence to the raw "
-          "model (not the reprojection check)."),
+          "model (not the reprojection check).", None,
+          "<b>Validated</b> (<code>validated</code>) = consistency, motion removal and occlusion applied in sequence; "
+          "the funnel's other columns are each validator applied alone to the raw model."),
 )
 
 BY_NAME: dict[str, Stage] = {stage.name: stage for stage in STAGES}

@@ -30,7 +30,7 @@ from semval import logger
 from semval.io import write_text
 from semval.report.tables import format_number
 from semval.runs import gated_twin, run_sort_key
-from semval.stages import FUNNEL_LABELS
+from semval.stages import FUNNEL_LABELS, STAGES
 
 # Columns of the gated-vs-ungated comparison (raw rows of statistics.parquet).
 GATING_COMPARISON = ("registered_images", "points", "gt_median_centre_error", "gt_fraction_within",
@@ -305,37 +305,21 @@ def funnel_table(files: SceneFiles) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+class _Unknown(dict):
+    def __missing__(self, key: str) -> str:
+        return "?"
+
+
 def validator_sentences(config: dict, scene: str, synthetic: Path | None) -> list[str]:
-    """One sentence per validator with the thresholds this run used (the resolved config;
-    ``synthetic``: a synthetic scene's rendered folder, whose masks label it)."""
+    """Each check's sentence (semval.stages, ``method``) with the thresholds this run used
+    (the resolved config; ``synthetic``: a synthetic scene's rendered folder, whose masks
+    label it)."""
     v = config.get("validation", {})
     groups = scene_groups(config, scene, synthetic)
-    dynamic = ", ".join(groups.get("dynamic", ())) or "none"
-
-    def get(key: str):
-        return v.get(key, "?")
-
     occluded = ("any one of its observations" if v.get("occlusion_min_fraction") is None
-                else f"at least {get('occlusion_min_fraction')} of its observations")
-    return [
-        f"<b>Semantic consistency</b> (<code>consistent</code>): labels are compared by class group, and a label "
-        f"votes only when its keypoint is at least {get('label_boundary_fraction')} of the image's longer side "
-        f"from another group; observations of a group other than the point's majority and unlabelled ones are "
-        f"dropped (a tie keeps them all), then points with fewer than {get('min_track_length')} observations.",
-        f"<b>Motion removal</b> (<code>static</code>): points whose majority group is <i>dynamic</i> "
-        f"({html.escape(dynamic)}) are removed; a point with no reliable label loses only its dynamic-labelled "
-        f"observations.",
-        f"<b>Occlusion</b> (<code>unoccluded</code>): planes are fitted to opaque points (cells of "
-        f"{get('surface_cell_fraction')} of the median camera-to-point distance, carved where seen fewer than "
-        f"{get('occlusion_min_support')} times per ray crossing them); a point is removed when {occluded} "
-        f"are occluded by a surface more than {get('occlusion_tolerance_fraction')} of the median distance before it.",
-        f"<b>Reprojection check</b> (<code>reprojection</code>): each point is projected into the images that "
-        f"see it; it is flagged when more than {get('reprojection_point_threshold')} of its projections land on "
-        f"another class group, and an image is an outlier at robust z above {get('outlier_z')}. It flags, and "
-        f"is not part of <code>validated</code>.",
-        "<b>Validated</b> (<code>validated</code>) = consistency, motion removal and occlusion applied in sequence; "
-        "the funnel's other columns are each validator applied alone to the raw model.",
-    ]
+                else f"at least {v.get('occlusion_min_fraction', '?')} of its observations")
+    values = _Unknown(v, dynamic=html.escape(", ".join(groups.get("dynamic", ())) or "none"), occluded=occluded)
+    return [stage.method.format_map(values) for stage in STAGES if stage.method]
 
 
 def scene_groups(config: dict, scene: str, synthetic: Path | None) -> dict[str, tuple[str, ...]]:
