@@ -68,7 +68,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     repaired = run.with_name(repaired_run(run.name))
     shutil.rmtree(repaired, ignore_errors=True)
     start = time.perf_counter()
-    result = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), (db, images, order), threads), REGISTRATION,
+    result = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order, threads), REGISTRATION,
                           MappingOptions.from_config(), REFINE)
     repair_seconds = time.perf_counter() - start
     registered = verdict.images[verdict.images.registered]

@@ -149,7 +149,7 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     write_verdict(verdict, *files)
     repaired = base / repaired_run(run_id(mapper, seed))
     shutil.rmtree(repaired, ignore_errors=True)
-    outcome = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), (db, images, order), 1), REGISTRATION,
+    outcome = repair_stage(RepairFiles.in_folders(run, repaired, tuple(files), db, images, order, 1), REGISTRATION,
                            MappingOptions.from_config(), REFINE)
     suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
     fixed = load_model(repaired / "sparse")

@@ -99,7 +99,8 @@ class Stage:
 
 SCENE = Block("scene_config", "the scene's block", None)
 SEGMENTATION = Block("segmentation", "the scene's resolved segmentation block", None)
-EVALUATION = Block("evaluation", "evaluation", "semval.evaluation.options:EvaluationOptions")
+EVALUATION_OPTIONS = "semval.evaluation.options:EvaluationOptions"
+EVALUATION = Block("evaluation", "evaluation", EVALUATION_OPTIONS)
 REGISTRATION = Block("options", "registration", "semval.registration.verdict:RegistrationOptions")
 
 STAGES = (
@@ -123,7 +124,7 @@ STAGES = (
           (ValidateFiles, ValidationOutputs),
           (SEGMENTATION, Block("options", "validation", "semval.validation.stage:ValidationOptions"))),
     Stage("score", "GT camera errors and GT-erroneous points per stage", "semval.evaluation.scoring:score_run",
-          (ScoreFiles,), (Block("options", "evaluation", "semval.evaluation.options:EvaluationOptions"),)),
+          (ScoreFiles,), (Block("options", "evaluation", EVALUATION_OPTIONS),)),
     Stage("mesh", "Poisson and Delaunay meshes of the raw and validated points, scored",
           "semval.meshing.stage:mesh_run", (MeshFiles,),
           (Block("options", "meshing", "semval.meshing.stage:MeshingOptions"), EVALUATION)),
@@ -131,9 +132,8 @@ STAGES = (
           (DenseFiles,), (Block("options", "dense", "semval.meshing.dense:DenseOptions"),), unpack=True),
     Stage("points-all", "points_all.ply: every raw point with its stage and GT fields",
           "semval.report.point_cloud:points_all_stage", (PointsAllFiles,), unpack=True),
-    Stage("compare", "pairwise run alignment and the ranking of a scene's runs", "semval.evaluation.compare:"
-          "compare_scene", (CompareFiles,), (Block("options", "evaluation", "semval.evaluation.options:"
-                                                  "EvaluationOptions"),)),
+    Stage("compare", "pairwise run alignment and the ranking of a scene's runs",
+          "semval.evaluation.compare:compare_scene", (CompareFiles,), (Block("options", "evaluation", EVALUATION_OPTIONS),)),
     Stage("capture-order", "the scene's capture order and the evidence for it",
           "semval.registration.order:capture_order_stage", (CaptureOrderFiles,),
           (Block("options", "registration", "semval.registration.order:OrderOptions"),)),

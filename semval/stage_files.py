@@ -21,10 +21,9 @@ def path_field(help: str = "", optional: bool = False, flag: str | None = None):
 def paths_field(help: str = "", positional: bool = False, optional: bool = False):
     """Several files: ``--name A B ...`` (``optional``: may be left out, None), or with
     ``positional`` the command's trailing arguments (any number)."""
-    metadata = {"help": help, "type": Path, "nargs": "*" if positional else "+", "positional": positional}
     if positional:
-        return field(default_factory=list, metadata=metadata)
-    return field(default=None if optional else MISSING, metadata=metadata)
+        return field(default_factory=list, metadata={"help": help, "type": Path, "positional": True})
+    return field(default=None if optional else MISSING, metadata={"help": help, "type": Path, "nargs": "+"})
 
 
 def value_field(help: str = "", type: type = str, choices: tuple[str, ...] | None = None):
@@ -32,11 +31,10 @@ def value_field(help: str = "", type: type = str, choices: tuple[str, ...] | Non
     return field(metadata={"help": help, "type": type, "choices": choices})
 
 
-def repeated_field(flag: str, help: str = "", values: int = 1, optional: bool = False):
-    """A flag given once per item (``--scene A --scene B``), each time with ``values`` values
-    (two: pairs such as a run and its model); a list of them."""
-    return field(default_factory=list if optional else MISSING,
-                 metadata={"help": help, "type": str, "repeat": values, "flag": flag})
+def pairs_field(help: str = ""):
+    """A flag given once per pair (``--run RUN MODEL --run ...``): the list of the pairs, none
+    when it is left out."""
+    return field(default_factory=list, metadata={"help": help, "type": str, "pairs": True})
 
 
 def flag(name: str) -> str:
@@ -52,10 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
         kind, help = meta.get("type", Path), meta.get("help")
         if meta.get("positional"):
             parser.add_argument(f.name, type=kind, nargs="*", help=help)
-        elif meta.get("repeat"):
-            parser.add_argument(meta.get("flag", flag(f.name)), dest=f.name, type=kind, action="append",
-                                nargs=meta["repeat"] if meta["repeat"] > 1 else None, required=required,
-                                default=None, help=help)
+        elif meta.get("pairs"):
+            parser.add_argument(flag(f.name), dest=f.name, type=kind, action="append", nargs=2, default=None,
+                                help=help)
         else:
             parser.add_argument(meta.get("flag", flag(f.name)), dest=f.name, type=kind, required=required,
                                 nargs=meta.get("nargs"), choices=meta.get("choices"),
@@ -63,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type) -> None:
 
 
 def from_arguments(cls: type, args: argparse.Namespace):
-    """The value of ``cls`` the parsed flags give (an omitted repeated flag: no items)."""
+    """The value of ``cls`` the parsed flags give (an omitted pairs flag: no pairs)."""
     values = {}
     for f in fields(cls):
         value = getattr(args, f.name)

@@ -87,7 +87,7 @@ def _mapped_scene(root, synthetic: dict, max_image_size: int, mapper: str = "inc
 def _repair_files(database, images, run, verdict_files, order, repaired):
     from semval.registration.files import RepairFiles
 
-    return RepairFiles.in_folders(run, repaired, tuple(verdict_files), (database, images, order), threads=1)
+    return RepairFiles.in_folders(run, repaired, tuple(verdict_files), database, images, order, threads=1)
 
 
 def _judge_and_repair(scene, database, run, tmp, refine=True):

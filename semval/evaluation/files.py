@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from semval.stage_files import path_field, paths_field, repeated_field, value_field
+from semval.stage_files import pairs_field, path_field, paths_field, value_field
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -27,8 +27,7 @@ class CompareFiles:
     """A scene's runs, their statistics, and the pairwise table and ranking made of them."""
 
     scene: str = value_field("the scene's name")
-    run: list[list[str]] = repeated_field("--run", "a run id and its sparse/ model (repeat)", values=2,
-                                          optional=True)
+    run: list[list[str]] = pairs_field("a run id and its sparse/ model (repeat)")
     manifest: Path = path_field("the scene's image list")
     pairs: Path = path_field("pairs.parquet (written)")
     ranking: Path = path_field("ranking.parquet (written)")

@@ -64,13 +64,11 @@ class RepairFiles:
         return self.registration, self.pairs, self.groups
 
     @classmethod
-    def in_folders(cls, run: Path, repaired: Path, verdict: tuple[Path, Path, Path], scene: tuple[Path, Path, Path],
-                   threads: int) -> RepairFiles:
+    def in_folders(cls, run: Path, repaired: Path, verdict: tuple[Path, Path, Path], database: Path,
+                   images: Path, capture_order: Path, threads: int) -> RepairFiles:
         """The workflow's layout: the run's model and record in ``run``, its verdict's three
-        files, the repaired run's in ``repaired``; ``scene``: its database, images and
-        capture_order.json."""
+        files, the repaired run's in ``repaired``."""
         table, pairs, groups = verdict
-        database, images, capture_order = scene
         return cls(database=database, images=images, model=run / "sparse", result=run / "reconstruction.json",
                    registration=table, pairs=pairs, groups=groups, capture_order=capture_order,
                    output=repaired / "sparse", output_result=repaired / "reconstruction.json",

@@ -235,7 +235,7 @@ def repair_stage(files: RepairFiles, options: RegistrationOptions, mapping: Mapp
         result = replace(base, repair=f"nothing to repair ({why}): raw model copied", repair_decision="copied",
                          repair_path="none")
     else:
-        result, removed = _repair(files, rec, verdict, poses, removed, base, files.threads, options, mapping, repair)
+        result, removed = _repair(files, rec, verdict, poses, removed, base, options, mapping, repair)
     write_table(removed.assign(repair_path=result.repair_path), files.table)
     if result.repair_decision != "kept":
         copy_database(files.database, files.output_database)
@@ -263,7 +263,7 @@ class Candidate:
 
 
 def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
-            base: RunResult, threads: int, options: RegistrationOptions, mapping: MappingOptions,
+            base: RunResult, options: RegistrationOptions, mapping: MappingOptions,
             repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
     """The repaired run and every pair removed for it, written to ``files.output`` and
     ``files.output_database`` when the verdict keeps it; a rejected one leaves them to the caller
@@ -271,6 +271,7 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
     re-mapping is tried where the refined model fails the check or its own verdict still
     suspects images, and of two passing models the one trusting more images is kept (the
     refined one on a tie)."""
+    threads = files.threads
     order = CaptureOrder.read(files.capture_order)
     started = time.perf_counter()
     Path(files.output).parent.mkdir(parents=True, exist_ok=True)

@@ -71,13 +71,13 @@ def point_table(obs: pd.DataFrame, drop_column: str = "drop_validated") -> pd.Da
                          "label_id": label_votes(obs).majority, "removed": removed})
 
 
-def _up_from_rotations(rotations: list[np.ndarray]) -> np.ndarray | None:
-    """COLMAP's camera y axis points down in the image: for mostly upright photos the world's
-    up is ``-mean(R_i^T e_y)``."""
-    if not rotations:
+def world_up(cameras: ModelCameras | None) -> np.ndarray | None:
+    """For mostly upright photos the world's up is the mean of the cameras' up directions
+    (``ModelCameras.ups``); None without cameras or where they cancel out."""
+    if cameras is None or not len(cameras.names):
         return None
-    down = np.mean([R.T[:, 1] for R in rotations], axis=0)
-    return -down / np.linalg.norm(down) if np.linalg.norm(down) > 1e-6 else None
+    up = cameras.ups.mean(axis=0)
+    return up / np.linalg.norm(up) if np.linalg.norm(up) > 1e-6 else None
 
 
 def ground_frame(up: np.ndarray | None, spread: np.ndarray, points: np.ndarray,
@@ -136,10 +136,9 @@ def top_down_scene(obs: pd.DataFrame, rec: pycolmap.Reconstruction | None,
                                           truth["gt_erroneous"].fillna(False).to_numpy(dtype=float), np.nan)
     cameras = ModelCameras.of(rec) if rec is not None else None
     names = list(cameras.names) if cameras is not None else []
-    rotations = list(cameras.rotations) if cameras is not None else []
     centres = cameras.centres if cameras is not None else np.zeros((0, 3))
     views = cameras.rotations[:, 2] if cameras is not None else np.zeros((0, 3))
-    up = _up_from_rotations(rotations)
+    up = world_up(cameras)
     by_name = registration.set_index("image_name") if registration is not None and len(registration) else None
     suspected = (by_name["misregistered"].reindex(names).fillna(False).to_numpy(dtype=bool)
                  if by_name is not None and "misregistered" in by_name else np.zeros(len(names), bool))

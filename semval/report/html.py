@@ -21,6 +21,7 @@ import html
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -87,8 +88,12 @@ def _note(text: str) -> str:
     return f"<p class='note'>{html.escape(text)}</p>"
 
 
+def _present(path: str | Path | None) -> Path | None:
+    return Path(path) if path is not None and Path(path).exists() else None
+
+
 def _read(path: Path | None) -> pd.DataFrame | None:
-    return pd.read_parquet(path) if path is not None and Path(path).exists() else None
+    return pd.read_parquet(path) if _present(path) is not None else None
 
 
 def run_order(runs) -> list[str]:
@@ -117,20 +122,20 @@ class SceneFiles:
         self.ranking = _read(self.path("ranking"))
         self.verdicts = {run: t for run in self.runs if (t := _read(self.run_path(run, "registration"))) is not None}
         self.alignments = {run: json.loads(path.read_text()).get("gt_alignment") for run in self.runs
-                           if (path := self.run_path(run, "alignment")) is not None and path.exists()}
+                           if (path := self.run_path(run, "alignment")) is not None}
         self._models: dict = {}
         order = self.path("capture_order")
-        self.capture_order = json.loads(order.read_text()) if order is not None and order.exists() else None
+        self.capture_order = json.loads(order.read_text()) if order is not None else None
 
     def path(self, name: str) -> Path | None:
-        """The scene's file ``name`` (semval.report.inputs.SCENE_FILES...), None when not an input."""
-        value = self.inputs["files"].get(name)
-        return Path(value) if value is not None else None
+        """The scene's file ``name`` (semval.report.inputs.SCENE_FILES...); None when it is not
+        an input or not there."""
+        return _present(self.inputs["files"].get(name))
 
     def run_path(self, run: str, name: str) -> Path | None:
-        """The run's file ``name`` (semval.report.inputs.RUN_FILES...), None when not an input."""
-        value = self.inputs["runs"].get(run, {}).get(name)
-        return Path(value) if value is not None else None
+        """The run's file ``name`` (semval.report.inputs.RUN_FILES...); None when it is not an
+        input or not there."""
+        return _present(self.inputs["runs"].get(run, {}).get(name))
 
     def model(self, run: str):
         """The run's raw model (None for a failed run), read once for every section."""
@@ -138,7 +143,7 @@ class SceneFiles:
             from semval.sfm.mapping import load_model
 
             folder = self.run_path(run, "model")
-            self._models[run] = load_model(folder) if folder is not None and folder.is_dir() else None
+            self._models[run] = load_model(folder) if folder is not None else None
         return self._models[run]
 
     def row(self, run: str, stage: str) -> pd.Series | None:
@@ -400,7 +405,7 @@ class SceneContext:
 
         files = SceneFiles(inputs, scene, statistics)
         observations = {run: pd.read_parquet(path) for run in files.runs
-                        if (path := files.run_path(run, "observations")) is not None and path.exists()}
+                        if (path := files.run_path(run, "observations")) is not None}
         counts = {run: fg.point_label_counts(obs, (*FUNNEL_LABELS, "validated"))
                   for run, obs in observations.items() if len(obs)}
         return cls(files, observations, counts, provenance, Path(figures) / scene)
@@ -531,7 +536,7 @@ def matches_html(context: SceneContext) -> str:
 
     files, out = context.files, context.out
     database = files.path("database")
-    if database is None or not database.exists():
+    if database is None:
         return _note("no database")
     matrix = database_match_matrix(database)
     return _img(fg.save_png(fg.match_matrix_figure(list(matrix.index), matrix.to_numpy(),
@@ -578,9 +583,10 @@ def surfaces_html(context: SceneContext) -> str:
     surfaces, frames, in_gt = {}, {}, []
     for run in tables:
         transform, frames[run] = sf.view_frame(files.model(run), files.alignment(run), files.verdicts.get(run))
-        surfaces[run] = sf.run_surfaces(files.inputs["runs"][run], transform)
+        surfaces[run] = sf.run_surfaces(partial(files.run_path, run), transform)
         in_gt.append(transform is not None)
-    truth = sf.read_surface(files.path("synthetic") / "mesh.ply") if has_gt and files.path("synthetic") else None
+    synthetic = files.path("synthetic")
+    truth = sf.read_surface(synthetic / "mesh.ply") if has_gt and synthetic is not None else None
     figure = sf.surfaces_figure(surfaces, frames, scores, f"{files.scene}: meshes from above, coloured "
                                 "by height", truth, "m, GT frame" if all(in_gt) else "model units")
     parts.append(_img(fg.save_png(figure, out / "surfaces.png", dpi=80), "meshes seen from above"))

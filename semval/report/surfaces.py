@@ -8,6 +8,7 @@ wall in the wrong place or a missing one; the GT mesh is the first row where the
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,11 +47,11 @@ def read_surface(path: Path, transform=None) -> Surface | None:
                    np.asarray(mesh.triangles))
 
 
-def run_surfaces(run_inputs: dict[str, str], transform=None) -> dict[tuple[str, str], Surface | None]:
-    """(stage, mesher) -> the run's mesh, from the report's inputs of the run (``mesh_{stage}_{mesher}``;
-    None where it names none)."""
-    paths = {(stage, mesher): run_inputs.get(f"mesh_{stage}_{mesher}") for stage in MESH_STAGES for mesher in MESHERS}
-    return {key: read_surface(Path(path), transform) if path else None for key, path in paths.items()}
+def run_surfaces(path_of: Callable[[str], Path | None], transform=None) -> dict[tuple[str, str], Surface | None]:
+    """(stage, mesher) -> the run's mesh: the report's input ``mesh_{stage}_{mesher}`` of the run
+    (``path_of``), None where it has none."""
+    paths = {(stage, mesher): path_of(f"mesh_{stage}_{mesher}") for stage in MESH_STAGES for mesher in MESHERS}
+    return {key: read_surface(path, transform) if path is not None else None for key, path in paths.items()}
 
 
 def _panel(ax, surface: Surface | None, frame: np.ndarray, title: str, limits: np.ndarray | None = None,
@@ -141,7 +142,7 @@ def view_frame(rec, alignment: dict | None, verdict: pd.DataFrame | None):
     """(transform into the drawn frame or None, 3x3 ground frame) of a run: the GT frame and the
     GT cameras' up where the run is aligned to GT, else the run's own frame and cameras' up."""
     from semval.evaluation.cameras import Alignment
-    from semval.report.figures import _up_from_rotations, ground_frame
+    from semval.report.figures import ground_frame, world_up
 
     if alignment and verdict is not None and "gt_up_x" in verdict:
         up = np.nanmean(verdict[["gt_up_x", "gt_up_y", "gt_up_z"]].to_numpy(dtype=float), axis=0)
@@ -151,6 +152,6 @@ def view_frame(rec, alignment: dict | None, verdict: pd.DataFrame | None):
             return Alignment.from_json(alignment).apply, ground_frame(up / np.linalg.norm(up), spread,
                                                                       spread, world_axes=True)
     cameras = ModelCameras.of(rec) if rec is not None else None
-    up = _up_from_rotations(list(cameras.rotations) if cameras is not None else [])
+    up = world_up(cameras)
     centres = cameras.centres if cameras is not None else np.zeros((0, 3))
     return None, ground_frame(up, centres, centres)
