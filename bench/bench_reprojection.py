@@ -17,7 +17,10 @@ the reprojection check among them. Printed: the check's time and projections per
 its growth exponent in the number of images (log of the time ratio over log of the image
 ratio), the stage's steps and total. At the smallest scale the check is also rerun projecting
 every point into every image (``neighbourhood_fraction=inf``, what the check did before
-issue 16) and the tables compared. ``--demo`` does the same comparison on the validated runs
+issue 16) and the tables compared, and its visibility decisions are audited against the
+street's true geometry (:class:`ViewAudit`): how many of the views the images' own
+observations hide are really occluded, how many visible ones they hide, and whether the
+flagged points' conflicting views are ones the street hides. ``--demo`` does the same comparison on the validated runs
 of ``make demo`` (the stage rerun into a scratch folder; results/ is only read).
 The machine may be shared: figures are of one run each, CPU time is the steadier figure.
 
@@ -45,11 +48,12 @@ import pandas as pd
 import pycolmap
 from synthetic_model import model_from_observations
 
+import semval.validation.reprojection as reprojection
 import semval.validation.stage as stage
 from semval.cameras import ModelCameras, median_distance
 from semval.classes import CITYSCAPES_ID, UNLABELLED_ID
 from semval.validation.points import reliable_votes
-from semval.validation.reprojection import PointNeighbourhoods, reprojection_check
+from semval.validation.reprojection import ImageDepths, PointNeighbourhoods, SeenDepths, reprojection_check
 from semval.validation.surfaces import majority_points
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -287,7 +291,70 @@ def compare(new, old) -> dict:
             "outliers_differing": int((new.images["outlier"] != old.images["outlier"]).sum())}
 
 
-def run_scale(scale: int, args, work: Path, exhaustive: bool) -> dict:
+class ViewAudit:
+    """The check's visibility decisions during one stage run, against the walk's geometry.
+
+    Wraps the check's pieces to record, for every ``every``-th image, each in-frame view of
+    a point (image centre, point, whether the image's own observations hide it) and each view
+    counted as a conflict; ``measure`` then casts every recorded view in the true street."""
+
+    def __init__(self, every: int = 5):
+        self.every, self.row, self.centre = every, -1, np.zeros(3)
+        self.views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # centre, points, hidden
+        self.conflicts: list[tuple[np.ndarray, np.ndarray]] = []  # centre, points
+
+    def __enter__(self):
+        self.saved = (SeenDepths.of_image, ImageDepths.hidden, reprojection._ConflictCounts.add)
+        of_image, hidden, add = self.saved
+        audit = self
+
+        def of_image_logged(depths, row, image, camera):
+            audit.row, audit.centre = row, image.projection_center()
+            return of_image(depths, row, image, camera)
+
+        def hidden_logged(grid, points, *rest):
+            result = hidden(grid, points, *rest)
+            if audit.row % audit.every == 0:
+                audit.views.append((audit.centre.copy(), points.copy(), result.copy()))
+            return result
+
+        def add_logged(counts, row, idx, centre, conflict):
+            if row % audit.every == 0:
+                audit.conflicts.append((centre.copy(), idx[conflict].copy()))
+            return add(counts, row, idx, centre, conflict)
+
+        SeenDepths.of_image, ImageDepths.hidden, reprojection._ConflictCounts.add = \
+            of_image_logged, hidden_logged, add_logged
+        return self
+
+    def __exit__(self, *exc):
+        SeenDepths.of_image, ImageDepths.hidden, reprojection._ConflictCounts.add = self.saved
+
+    def measure(self, scene, xyz: np.ndarray, flagged: np.ndarray) -> dict:
+        """Shares of the recorded views that the street really hides (``xyz``: the check's
+        judged points in its order; ``flagged``: its point flags)."""
+        def occluded(pairs):
+            if not pairs:
+                return np.zeros(0, bool)
+            centre = np.concatenate([np.broadcast_to(c, (len(p), 3)) for c, p in pairs])
+            target = xyz[np.concatenate([p for c, p in pairs])]
+            ray = target - centre
+            dist = np.linalg.norm(ray, axis=1)
+            t_hit, _ = cast(scene, np.concatenate([centre, ray / dist[:, None]], axis=1).astype(np.float32))
+            return t_hit < dist - 0.05
+        hidden = np.concatenate([h for _, _, h in self.views]) if self.views else np.zeros(0, bool)
+        truly = occluded([(c, p) for c, p, _ in self.views])
+        flagged_conflicts = [(c, p[flagged[p]]) for c, p in self.conflicts]
+        conflict_occluded = occluded(flagged_conflicts)
+        return {"views": int(len(hidden)), "hidden": float(hidden.mean()) if len(hidden) else 0.0,
+                "hidden_truly_occluded": float(truly[hidden].mean()) if hidden.any() else float("nan"),
+                "occluded_hidden": float(hidden[truly].mean()) if truly.any() else float("nan"),
+                "visible_hidden": float(hidden[~truly].mean()) if (~truly).any() else float("nan"),
+                "flagged_conflicts": int(len(conflict_occluded)),
+                "flagged_conflicts_occluded": float(conflict_occluded.mean()) if len(conflict_occluded) else float("nan")}
+
+
+def run_scale(scale: int, args, work: Path, exhaustive: bool, audit_views: bool) -> dict:
     rng = np.random.default_rng(args.seed + scale)
     num_images, num_points = args.images * scale, args.points * scale
     run_dir = work / f"scale{scale}"
@@ -309,6 +376,12 @@ def run_scale(scale: int, args, work: Path, exhaustive: bool) -> dict:
                                    seg_cfg, stage.ValidationOptions.from_config())
         total, total_cpu = time.perf_counter() - start, time.process_time() - cpu
     check_args, check_kwargs = timer.calls["reprojection_check"]
+    if audit_views:  # rerun the check alone, recorded, on the stage's own inputs
+        with ViewAudit() as audit:
+            audited = reprojection_check(*check_args, **check_kwargs)
+        judged = audited.points["point3D_id"].to_numpy()
+        judged_xyz = np.array([rec.point3D(int(i)).xyz for i in judged]).reshape(-1, 3)
+        audit_figures = audit.measure(scene, judged_xyz, audited.points["flagged"].to_numpy())
     obs, options = check_args[0], check_args[5]
     projected, every = projections(obs, rec, options, check_kwargs["active"], check_kwargs["evidence"])
     rows = frame.set_index("stage")
@@ -325,6 +398,8 @@ def run_scale(scale: int, args, work: Path, exhaustive: bool) -> dict:
                                                                        "median_image_score")},
         "points_per_stage": rows["points"].to_dict(),
     }
+    if audit_views:
+        result["visibility_audit"] = audit_figures
     if exhaustive:
         new = timer.returned["reprojection_check"]
         start, cpu = time.perf_counter(), time.process_time()
@@ -348,6 +423,13 @@ def print_scale(r: dict) -> None:
           f"({r['projections'] / r['images']:,.0f} per image; every point into every image: "
           f"{r['projections_every_point']:,}, x{r['projections_every_point'] / max(r['projections'], 1):.0f}); "
           f"row {r['reprojection_row']}")
+    if "visibility_audit" in r:
+        a = r["visibility_audit"]
+        print(f"  visibility against the street (every 5th image, {a['views']:,} views in frame): the images' own "
+              f"observations hide {a['hidden']:.1%} of them, of which {a['hidden_truly_occluded']:.1%} are occluded in "
+              f"the street; they hide {a['occluded_hidden']:.1%} of the occluded views and {a['visible_hidden']:.1%} "
+              f"of the visible ones; the flagged points' {a['flagged_conflicts']:,} conflicting views: "
+              f"{a['flagged_conflicts_occluded']:.1%} occluded in the street")
     if "against_every_point" in r:
         c = r["against_every_point"]
         print(f"  every point into every image: {r['every_point_seconds']:.2f} s wall, {r['every_point_cpu_seconds']:.2f} s CPU "
@@ -403,7 +485,8 @@ def main() -> None:
     results = []
     with tempfile.TemporaryDirectory(prefix="semval-bench-") as scratch:
         for scale in sorted(args.scales):
-            results.append(run_scale(scale, args, Path(scratch), not args.no_exhaustive and scale == min(args.scales)))
+            smallest = scale == min(args.scales)
+            results.append(run_scale(scale, args, Path(scratch), not args.no_exhaustive and smallest, smallest))
             print_scale(results[-1])
     if len(results) > 1:
         base = results[0]

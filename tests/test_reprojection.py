@@ -106,24 +106,43 @@ def test_a_point_whose_label_conflicts_elsewhere_gets_a_high_ratio():
     assert points_table.drop(index=odd_id)["conflict_ratio"].max() == 0.0
 
 
-def test_occluded_and_ignored_pixels_are_not_evidence():
-    # A sky-labelled point behind the facade projects onto building pixels: a conflict only
-    # when the facade is not known to hide it.
+def test_a_point_behind_what_the_images_observed_is_not_evidence():
+    # A sky-labelled point behind the facade, observed by two images, projects into the six
+    # others onto building pixels where each of them observed only facade points, all nearer:
+    # hidden by what they saw, with no surface known. The two that observed it still count it.
     points = np.vstack([facade_points(), [[0.1, 0.1, 14.0]]])
+    rec, maps = scene(points, bad_offset=np.zeros(3))
+    obs = build_observations(rec, maps, CITYSCAPES_CLASSES).frame
+    hidden_id = int(obs["point3D_id"].max())
+    hidden = obs["point3D_id"].to_numpy() == hidden_id
+    obs = obs[~hidden | obs["image_name"].isin(["im0.png", "im1.png"]).to_numpy()].reset_index(drop=True)
+    obs.loc[obs["point3D_id"] == hidden_id, "label_id"] = SKY
+    result = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=19).points.set_index("point3D_id")
+    assert result.loc[hidden_id, "expected"] == 2
+    assert result.drop(index=hidden_id)["expected"].min() > 2  # facade points stay visible
+
+
+def test_occluded_and_ignored_pixels_are_not_evidence():
+    # The same point behind a texture-less stretch of the facade (no observed point in front of
+    # it): a conflict only when the facade is known to hide it.
+    centre = facade_points()
+    centre = centre[(np.abs(centre[:, 0]) > 2.0) | (np.abs(centre[:, 1]) > 1.5)]
+    points = np.vstack([centre, [[0.1, 0.1, 14.0]]])
     rec, maps = scene(points, bad_offset=np.zeros(3))
     obs = build_observations(rec, maps, CITYSCAPES_CLASSES).frame
     hidden = obs["point3D_id"].to_numpy() == obs["point3D_id"].max()
     obs.loc[hidden, "label_id"] = SKY
     hidden_id = int(obs["point3D_id"].max())
-    blind = reprojection_check(obs, rec, maps, None, TOLERANCE, OPTIONS, num_classes=19).points.set_index("point3D_id")
+    fine = dataclasses.replace(OPTIONS, seen_cell_fraction=0.02)
+    blind = reprojection_check(obs, rec, maps, None, TOLERANCE, fine, num_classes=19).points.set_index("point3D_id")
     assert blind.loc[hidden_id, "conflict_ratio"] == 1.0
-    with_surfaces = reprojection_check(obs, rec, maps, OccluderScene(FACADE, [BUILDING]), TOLERANCE, OPTIONS,
+    with_surfaces = reprojection_check(obs, rec, maps, OccluderScene(FACADE, [BUILDING]), TOLERANCE, fine,
                                        num_classes=19).points.set_index("point3D_id")
     assert with_surfaces.loc[hidden_id, "expected"] == 0 and not with_surfaces.loc[hidden_id, "flagged"]
     assert with_surfaces.drop(index=hidden_id)["expected"].min() > 0  # facade points stay visible
     # Pixels of ignored classes (a person in front) count neither way.
     people = {name: np.full_like(m, PERSON) for name, m in maps.items()}
-    ignored = reprojection_check(obs, rec, people, None, TOLERANCE, OPTIONS, num_classes=19, ignore_ids=[PERSON])
+    ignored = reprojection_check(obs, rec, people, None, TOLERANCE, fine, num_classes=19, ignore_ids=[PERSON])
     assert ignored.points["expected"].max() == 0 and not ignored.images["outlier"].any()
 
 

@@ -12,6 +12,14 @@ on the wrong class there (a facade point on sky, on the other side's road...). S
   surfaces (:class:`semval.validation.occlusion.OccluderScene`, the same rule as the occlusion check)
   and the pixel's label is usable (a known class, not in ``ignore_ids``: e.g. people and
   cars, which hide a facade without contradicting it).
+* It does not count either when it lies behind what the image itself observed of its
+  pixel's class group there: the image's own observed point of that group nearest to the
+  pixel (within ``seen_radius_fraction`` of the image size) is nearer than the point, by
+  ``seen_depth_margin`` of its depth and the occlusion tolerance (:class:`SeenDepths`). The
+  fitted surfaces do not reach everything that hides a point (the bottom of a wall past a
+  street corner, walls beyond the planes surface fitting allows), but an image that
+  observed the wall there saw it. A pixel of a group the image observed nothing of around
+  it (sky) hides nothing, and the points an image observed are seen by it.
 * A **conflict** is a usable pixel whose class group differs from the point's majority
   group (labels compared and voted as the validators do, :class:`LabelEvidence`); a pixel
   within the evidence's boundary distance of another group is not usable.
@@ -42,6 +50,7 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pandas as pd
 import pycolmap
@@ -68,6 +77,9 @@ class ReprojectionOptions:
     min_spread: float = 0.05  # floor of the scaled MAD of image scores (clean runs have MAD ~ 0)
     min_image_points: int = 20  # images expected to see fewer points are not judged
     max_skips: int = 2  # own-surface hits skipped per ray, as in the occlusion check
+    seen_cell_fraction: float = 0.01  # frame cells, as a share of the image's larger side, of how deep an image saw each group
+    seen_radius_fraction: float = 0.05  # how far, as a share of the larger side, an observed point stands for its surface
+    seen_depth_margin: float = 0.2  # a point hidden by what an image saw is this share deeper than it (and the tolerance)
     chunk_rays: int = 2_000_000  # rays per cast
 
 
@@ -141,6 +153,95 @@ class PointNeighbourhoods:
         return self.order[np.repeat(self.cell_start[cells], sizes) + within]
 
 
+class SeenDepths:
+    """Per image and class group: how deep the image saw that group in each part of its frame.
+
+    The frame is cut into square cells of ``cell_fraction`` of its larger side. For each
+    group, a cell holds the depth of the nearest of the image's observed points (``obs``,
+    the active rows) of that group (by their own pixel's label) in it; a cell without one
+    takes the depth of the nearest cell with one, up to ``radius_fraction`` of the larger
+    side away, and is infinite beyond. A point deeper than that, on a pixel of that group,
+    lies behind the surface the image saw there. A pixel of a group the image observed
+    nothing of near it (sky) hides nothing, and the points the image observed are seen by it.
+    """
+
+    def __init__(self, obs: pd.DataFrame, image_ids: Sequence[int], active: np.ndarray, group_of: np.ndarray,
+                 point_ids: np.ndarray, cell_fraction: float, radius_fraction: float):
+        image_row = pd.Index(np.asarray(image_ids, dtype=np.int64)).get_indexer(
+            obs["image_id"].to_numpy().astype(np.int64))
+        rows = np.flatnonzero(np.asarray(active, bool) & (image_row >= 0))
+        rows = rows[np.argsort(image_row[rows], kind="stable")]
+        self.xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)[rows]
+        self.uv = obs[["x", "y"]].to_numpy(dtype=np.float64)[rows]
+        self.group = np.asarray(group_of, dtype=np.int64)[obs["label_id"].to_numpy()[rows]]
+        self.point = pd.Index(point_ids).get_indexer(obs["point3D_id"].to_numpy()[rows])  # into point_ids
+        sorted_rows = image_row[rows]
+        self.start = np.searchsorted(sorted_rows, np.arange(len(image_ids)), side="left")
+        self.end = np.searchsorted(sorted_rows, np.arange(len(image_ids)), side="right")
+        self.cell_fraction, self.radius_fraction = cell_fraction, radius_fraction
+
+    def of_image(self, row: int, image: pycolmap.Image, camera: pycolmap.Camera) -> ImageDepths:
+        side = max(camera.width, camera.height)
+        cell = max(1.0, self.cell_fraction * side)
+        shape = (int(np.ceil(camera.height / cell)), int(np.ceil(camera.width / cell)))
+        part = slice(self.start[row], self.end[row])
+        groups, layer = np.unique(self.group[part], return_inverse=True)
+        grid = np.full((len(groups), *shape), np.inf, dtype=np.float32)
+        if len(groups):
+            depth = (image.cam_from_world() * self.xyz[part])[:, 2].astype(np.float32)
+            ij = ImageDepths.cells(self.uv[part], cell, shape)
+            front = depth > 0  # a point behind the camera hides nothing
+            np.minimum.at(grid, (layer[front], ij[front, 0], ij[front, 1]), depth[front])
+        radius = self.radius_fraction * side / cell
+        filled = np.stack([_fill_from_nearest(g, radius) for g in grid]) if len(groups) else grid
+        layer_of = np.full(256, -1, dtype=np.int64)
+        layer_of[groups] = np.arange(len(groups))
+        observed = self.point[part]
+        return ImageDepths(filled, layer_of, cell, np.unique(observed[observed >= 0]))
+
+
+def _fill_from_nearest(grid: np.ndarray, radius: float) -> np.ndarray:
+    """Each infinite cell of ``grid`` takes the value of the nearest finite cell within
+    ``radius`` cells (Euclidean distance transform with labels), and stays infinite beyond."""
+    occupied = np.isfinite(grid)
+    if not occupied.any():
+        return grid
+    distance, nearest = cv2.distanceTransformWithLabels((~occupied).astype(np.uint8), cv2.DIST_L2, 5,
+                                                        labelType=cv2.DIST_LABEL_PIXEL)
+    value = np.full(int(nearest.max()) + 1, np.inf, dtype=np.float32)
+    value[nearest[occupied]] = grid[occupied]
+    filled = value[nearest]
+    filled[distance > radius] = np.inf
+    return filled
+
+
+@dataclass(frozen=True)
+class ImageDepths:
+    """One image's deepest observed depth per class group (layer) and frame cell."""
+
+    grid: np.ndarray  # (groups, rows, cols) float32
+    layer_of: np.ndarray  # (256,) layer of a group id, -1 where the image observed none of it
+    cell: float  # cell side, pixels
+    observed: np.ndarray  # sorted indices of the points the image observed
+
+    @staticmethod
+    def cells(uv: np.ndarray, cell: float, shape: tuple[int, ...]) -> np.ndarray:
+        ij = np.floor(uv[:, ::-1] / cell).astype(np.intp)
+        return np.clip(ij, 0, np.array(shape[-2:]) - 1)
+
+    def hidden(self, points: np.ndarray, uv: np.ndarray, depth: np.ndarray, group: np.ndarray,
+               tolerance: float, margin: float) -> np.ndarray:
+        """Which projections of ``points`` (pixels ``uv`` of class group ``group``, at
+        ``depth``) lie deeper than ``1 + margin`` times what the image saw of that group
+        there, and ``tolerance`` more."""
+        layer = self.layer_of[group]
+        hidden = np.zeros(len(uv), dtype=bool)
+        known = (layer >= 0) & ~np.isin(points, self.observed, kind="table")
+        ij = self.cells(uv[known], self.cell, self.grid.shape)
+        hidden[known] = depth[known] > self.grid[layer[known], ij[:, 0], ij[:, 1]] * (1 + margin) + tolerance
+        return hidden
+
+
 def robust_z(scores: np.ndarray, min_spread: float) -> np.ndarray:
     """(score - median) / max(1.4826 MAD, min_spread), NaN scores stay NaN."""
     finite = np.isfinite(scores)
@@ -209,9 +310,11 @@ class _PixelEvidence:
                    evidence.min_boundary_distance if evidence is not None else 0.0)
 
     def in_view(self, image: pycolmap.Image, camera: pycolmap.Camera, xyz: np.ndarray,
-                candidates: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                candidates: np.ndarray, seen: ImageDepths, tolerance: float, margin: float
+                ) -> tuple[np.ndarray, np.ndarray]:
         """The candidates (indices into ``xyz``) in front of the image and inside its frame on
-        a pixel that is evidence, and the class group of each one's pixel."""
+        a pixel that is evidence, not behind what the image saw of that pixel's group there
+        (``seen``, :meth:`ImageDepths.hidden`), and the class group of each one's pixel."""
         cam_xyz = image.cam_from_world() * xyz[candidates]
         front = np.flatnonzero(cam_xyz[:, 2] > 1e-9)
         if len(front) == 0:
@@ -220,7 +323,7 @@ class _PixelEvidence:
         inside = np.isfinite(uv).all(axis=1)
         inside[inside] = ((uv[inside, 0] >= 0) & (uv[inside, 0] < camera.width)
                           & (uv[inside, 1] >= 0) & (uv[inside, 1] < camera.height))
-        idx, uv = candidates[front[inside]], uv[inside]
+        idx, uv, depth = candidates[front[inside]], uv[inside], cam_xyz[front[inside], 2]
         if len(idx) == 0:
             return idx, np.zeros(0, np.int64)
         label_map = _label_map(self.labels, image.name)
@@ -233,7 +336,9 @@ class _PixelEvidence:
         if self.min_boundary > 0:
             distance = group_boundary_distance(label_map, self.group_of)[row, col]
             usable &= distance >= self.min_boundary * max(camera.width, camera.height)
-        return idx[usable], self.group_of[pixel[usable]].astype(np.int64)
+        group = self.group_of[pixel].astype(np.int64)
+        usable &= ~seen.hidden(idx, uv, depth, group, tolerance, margin)
+        return idx[usable], group[usable]
 
 
 def reprojection_check(
@@ -268,11 +373,15 @@ def reprojection_check(
     scale = median_distance(obs, ModelCameras.of(rec).by_id())
     cell = options.neighbourhood_fraction * scale if scale > 0 else np.inf
     neighbourhood = PointNeighbourhoods(obs, image_ids, xyz, cell)
+    seen_depths = SeenDepths(obs, image_ids, active_rows, pixels.group_of, points.point3D_id[judged],
+                             options.seen_cell_fraction, options.seen_radius_fraction)
 
     counts = _ConflictCounts(xyz, len(image_ids), scene, tolerance, options)
     for k, image_id in enumerate(image_ids):
         image = rec.image(image_id)
-        idx, group = pixels.in_view(image, rec.camera(image.camera_id), xyz, neighbourhood(k))
+        camera = rec.camera(image.camera_id)
+        idx, group = pixels.in_view(image, camera, xyz, neighbourhood(k), seen_depths.of_image(k, image, camera),
+                                    tolerance, options.seen_depth_margin)
         if len(idx):
             counts.add(k, idx, image.projection_center(), group != point_label[idx])
     counts.flush()
