@@ -416,13 +416,56 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
     result = repair.repair_stage(_repair_files(database, images, run, files, order, out), options,
                                  MappingOptions.from_config(), RepairOptions.from_config())
     assert result.repair_decision == "rejected" and result.repair_path == "none"
-    assert "refined: the groups moved" in result.repair
+    # The refinement without loop pairs failed, so it was made again with the one loop pair matched.
+    assert "refined: the groups moved by their corrections (no loop pairs matched)" in result.repair
+    assert "refined: the groups moved by their corrections (1 loop pairs matched)" in result.repair
     assert ("remapped: re-mapped" in result.repair) == ordered
-    assert result.repair.count("not better") == (2 if ordered else 1)
+    assert result.repair.count("not better") == (3 if ordered else 2)
     assert read_run_result(out / "reconstruction.json").repair.startswith("repair rejected")
     assert set(pd.read_parquet(out / "repair.parquet")["repair_path"]) == {"none"}
     for name in ("cameras.bin", "images.bin", "points3D.bin"):
         assert (run / "sparse" / name).read_bytes() == (out / "sparse" / name).read_bytes()
+
+
+def test_a_refinement_that_passes_without_loop_pairs_matches_none(tmp_path, monkeypatch):
+    """The loop pairs (here: the ring's first and last frames, never matched) are matched only
+    where the refinement without them fails: a refined model the check keeps, with nothing
+    suspected, is the repair, and no pair is matched for it."""
+    from dataclasses import replace
+
+    from semval.registration import repair
+    from semval.registration.order import CaptureOrder
+    from semval.registration.refine import Refinement, RepairOptions
+    from semval.registration.verdict import RegistrationOptions, judge, write_verdict
+    from semval.sfm.mapping import MappingOptions, RunResult, write_run_result
+
+    database, rec = _hand_fold(tmp_path, set(range(4, 10)))
+    (tmp_path / "truth").mkdir()
+    _, truth = _hand_fold(tmp_path / "truth", set())
+    options = replace(RegistrationOptions.from_config(), order_free=False)
+    run, out, images = tmp_path / "run", tmp_path / "repaired", tmp_path / "images"
+    images.mkdir()
+    (run / "sparse").mkdir(parents=True)
+    rec.write(str(run / "sparse"))
+    write_run_result(RunResult(mapper="incremental", seed=0, status="ok", registered_images=16),
+                     run / "reconstruction.json")
+    order = tmp_path / "capture_order.json"
+    order.write_text(json.dumps({"order": "names", "sequence": [f"frame_{i:04d}.jpg" for i in range(16)]}))
+    files = [tmp_path / "registration.parquet", tmp_path / "pairs.parquet", tmp_path / "registration.json"]
+    write_verdict(judge(database, rec, options, order=CaptureOrder.read(order)), *files)
+    blamed = pd.DataFrame([(1, 3, "frame_0000.jpg", "frame_0002.jpg", 100, 1.0, 0.0, True, "stand-in")],
+                          columns=list(repair.REPAIR_COLUMNS))
+    monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
+    monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (Refinement(truth, pd.DataFrame(), 0), args[1]))
+
+    def no_matching(*args):
+        raise AssertionError("loop pairs matched")
+    monkeypatch.setattr(repair, "match_listed_pairs", no_matching)
+    result = repair.repair_stage(_repair_files(database, images, run, files, order, out), options,
+                                 MappingOptions.from_config(), RepairOptions.from_config())
+    assert result.repair_decision == "kept" and result.repair_path == "refined"
+    assert "(no loop pairs matched)" in result.repair and "1 loop pairs the corrected model places together listed" \
+        in result.repair
 
 
 def test_segments_either_side_of_a_lone_wrong_frame_join_but_not_across_a_fold():

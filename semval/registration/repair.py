@@ -8,8 +8,10 @@ hypothesis; every verified pair of the database is checked against it with the v
 epipolar test, and the pairs it contradicts (agree < ``min_agree``: the doppelganger pairs,
 which the fold satisfied) are deleted from a copy of the database. The raw model is then
 refined under the corrections (:mod:`semval.registration.refine`: re-triangulated from the
-kept matches and bundle-adjusted); where the refined model is not better, the run is mapped
-again with the same mapper and seed (:func:`semval.sfm.mapping.reconstruct`). A run with a
+kept matches and bundle-adjusted), first without the loop pairs (never-matched images the
+corrected model places together) and, only where that fails, again with them matched; where
+no refined model is better, the run is mapped again with the same mapper and seed
+(:func:`semval.sfm.mapping.reconstruct`). A run with a
 single group is not touched (the repaired run is a copy of the raw model and says so), so a
 correct model cannot be harmed; and a refined or re-mapped run is kept only when the same
 verdict, on the same database, trusts more of its images than of the raw run's
@@ -262,63 +264,113 @@ class Candidate:
     raw_trusted: int  # the raw run's, on the same database
 
 
+class _Attempts:
+    """The candidates of one repair, made in a scratch folder and judged against the raw model on
+    the database each was made from (the raw model's evidence judged once per database)."""
+
+    def __init__(self, files: RepairFiles, rec, verdict: Verdict, removed: pd.DataFrame, base: RunResult,
+                 options: tuple[RegistrationOptions, MappingOptions], scratch: Path):
+        self.files, self.rec, self.verdict, self.removed, self.base = files, rec, verdict, removed, base
+        (self.options, self.mapping), self.scratch = options, scratch
+        self.order = CaptureOrder.read(files.capture_order)
+        self.raw_evidence: dict[Path, RunEvidence] = {}
+        self.candidates: list[Candidate] = []
+
+    def refined(self, poses: dict[str, Pose], database: Path, repair: RepairOptions, loops: str) -> Candidate:
+        threads = self.files.threads
+        refined, refined_database = refine(
+            self.rec, poses, database, self.files.images, self.scratch,
+            lambda pairs: _without(database, self.scratch / f"refined-{database.stem}.db", pairs, threads),
+            sequence_neighbours(self.verdict, self.options), self.base.seed, threads, self.options, repair)
+        steps = (f"the groups moved by their corrections ({loops}), {len(refined.refuted)} more pairs the "
+                 f"triangulated model contradicts removed, bundle-adjusted"
+                 + (f", {refined.added} image(s) registered after" if refined.added else ""))
+        removed = pd.concat([self.removed, refuted_rows(refined.refuted, self.verdict)], ignore_index=True)
+        return self._judged("refined", refined.model, refined_database, steps, removed)
+
+    def remapped(self, database: Path) -> RunResult:
+        remapped = reconstruct(database, self.files.images, self.scratch / "sparse", self.base.mapper,
+                               self.base.seed, self.files.threads, self.mapping)
+        candidate = self._judged("remapped", load_model(self.scratch / "sparse"), database,
+                                 f"re-mapped with the {self.base.mapper} mapper and seed {self.base.seed}",
+                                 self.removed)
+        if remapped.status == "failed":
+            candidate.why = remapped.reason
+        return remapped
+
+    def _judged(self, path: str, model, database: Path, steps: str, removed: pd.DataFrame) -> Candidate:
+        candidate = _judged_candidate(path, model, database, steps, removed, self.rec, self.options, self.order,
+                                      self.raw_evidence)
+        self.candidates.append(candidate)
+        return candidate
+
+
 def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
             base: RunResult, options: RegistrationOptions, mapping: MappingOptions,
             repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
     """The repaired run and every pair removed for it, written to ``files.output`` and
     ``files.output_database`` when the verdict keeps it; a rejected one leaves them to the caller
-    and says why (``repair_decision``). The refinement goes first; with capture order a
-    re-mapping is tried where the refined model fails the check or its own verdict still
-    suspects images, and of two passing models the one trusting more images is kept (the
-    refined one on a tie)."""
-    threads = files.threads
-    order = CaptureOrder.read(files.capture_order)
+    and says why (``repair_decision``). The refinement goes first, on the database without the
+    blamed pairs; only where that model fails the check or its own verdict still suspects
+    images are the loop pairs matched and the refinement made again with them. With capture
+    order a re-mapping (with the loop pairs) is tried where no refined model passes without
+    suspects, and of the passing models the one trusting more images is kept (the first on a
+    tie)."""
     started = time.perf_counter()
     Path(files.output).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(files.output).parent) as folder:
         scratch = Path(folder)
-        edited = scratch / "database.db"
-        left, matched = edit_database(files.database, edited, removed,
-                                      lambda copy: loop_pairs(copy, poses, verdict.pairs, options), threads)
-        done = (f"{len(removed)} verified pairs the verdict blames removed, {matched} pairs the corrected model "
-                f"places together matched ({left} verified pairs in all)")
-        candidates, raw_evidence = [], {}
+        attempts = _Attempts(files, rec, verdict, removed, base, (options, mapping), scratch)
+        listed: list[tuple[str, str]] = []
+
+        def list_loop_pairs(copy: Path) -> list[tuple[str, str]]:
+            listed.extend(loop_pairs(copy, poses, verdict.pairs, options))  # before the removal
+            return []  # listed, not matched: matched only where the refinement needs them
+
+        plain = scratch / "plain.db"
+        left, _ = edit_database(files.database, plain, removed, list_loop_pairs, files.threads)
+        with_loops = plain if not listed else None
         if repair.refine:
-            refined, refined_database = refine(
-                rec, poses, edited, files.images, scratch,
-                lambda pairs: _without(edited, scratch / "refined.db", pairs, threads),
-                sequence_neighbours(verdict, options), base.seed, threads, options, repair)
-            steps = (f"the groups moved by their corrections, {len(refined.refuted)} more pairs the triangulated "
-                     f"model contradicts removed, bundle-adjusted"
-                     + (f", {refined.added} image(s) registered after" if refined.added else ""))
-            candidates.append(_judged_candidate("refined", refined.model, refined_database, steps,
-                                                pd.concat([removed, refuted_rows(refined.refuted, verdict)],
-                                                          ignore_index=True), rec, options, order,
-                                                raw_evidence))
+            first = attempts.refined(poses, plain, repair, "no loop pairs matched" if listed else "no loop pair to match")
+            if listed and (first.why or first.suspected):
+                with_loops = _with_loop_pairs(files, removed, listed, scratch)
+                attempts.refined(poses, with_loops, repair, f"{len(listed)} loop pairs matched")
         remapped = None
         # Without capture order nothing tells a re-mapping that folded again from a repaired run
         # (docs/folds.md: a shuffled set's global run re-mapped to a worse layout with fewer
         # suspects), so there the refinement is the repair unless it is switched off.
-        if not candidates or (order.ordered and (candidates[0].why or candidates[0].suspected)):
-            remapped = reconstruct(edited, files.images, scratch / "sparse", base.mapper, base.seed, threads, mapping)
-            steps = f"re-mapped with the {base.mapper} mapper and seed {base.seed}"
-            candidate = _judged_candidate("remapped", load_model(scratch / "sparse"), edited, steps, removed, rec,
-                                          options, order, raw_evidence)
-            if remapped.status == "failed":
-                candidate.why = remapped.reason
-            candidates.append(candidate)
-        tried = "; ".join(f"{c.path}: {c.steps}" + (f", not better ({c.why})" if c.why else "") for c in candidates)
-        passing = [c for c in candidates if not c.why]
-        if not passing:
-            logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
-                           Path(files.output).parent.name, tried)
-            return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
-                           repair_decision="rejected", repair_path="none"), removed
-        kept = max(passing, key=lambda c: c.trusted)  # the first, the refined one, on a tie
-        write_model(kept.model, files.output)
-        shutil.move(kept.database, files.output_database)
+        if not attempts.candidates or (attempts.order.ordered
+                                       and all(c.why or c.suspected for c in attempts.candidates)):
+            with_loops = with_loops or _with_loop_pairs(files, removed, listed, scratch)
+            remapped = attempts.remapped(with_loops)
+        done = (f"{len(removed)} verified pairs the verdict blames removed ({left} verified pairs left), "
+                f"{len(listed)} loop pairs the corrected model places together listed")
+        return _kept(files, attempts, base, remapped, done, started)
+
+
+def _with_loop_pairs(files: RepairFiles, removed: pd.DataFrame, listed: list[tuple[str, str]], scratch: Path) -> Path:
+    """The database without the blamed pairs and with the ``listed`` loop pairs matched."""
+    out = scratch / "loops.db"
+    edit_database(files.database, out, removed, lambda copy: listed, files.threads)
+    return out
+
+
+def _kept(files: RepairFiles, attempts: _Attempts, base: RunResult, remapped: RunResult | None, done: str,
+          started: float) -> tuple[RunResult, pd.DataFrame]:
+    """The best passing candidate written out, or the rejection, as the run's result."""
+    tried = "; ".join(f"{c.path}: {c.steps}" + (f", not better ({c.why})" if c.why else "")
+                      for c in attempts.candidates)
+    passing = [c for c in attempts.candidates if not c.why]
+    if not passing:
+        logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
+                       Path(files.output).parent.name, tried)
+        return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
+                       repair_decision="rejected", repair_path="none"), attempts.removed
+    kept = max(passing, key=lambda c: c.trusted)  # the first on a tie
+    write_model(kept.model, files.output)
+    shutil.move(kept.database, files.output_database)
     registered = int(kept.model.num_reg_images())
-    status, reason = registered_status(registered, image_count(files.database), mapping)
+    status, reason = registered_status(registered, image_count(files.database), attempts.mapping)
     result = remapped if kept.path == "remapped" else replace(base, models=1, other_models=0, other_model_sizes=[],
                                                               retry="")
     result = replace(result, status=status, reason=reason, registered_images=registered,

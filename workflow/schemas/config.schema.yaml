@@ -410,9 +410,11 @@ properties:
         default: 0.5
       loop_pairs_per_image:
         description: >
-          the repair also matches, per image, up to this many never-matched images that the
+          the repair lists, per image, up to this many never-matched images that the
           corrected model places as its verified pairs are placed (a walk's passes of one
-          place, which sequential matching never pairs); 0 matches none
+          place, which sequential matching never pairs), and matches them where the
+          refinement without them fails its check or still has suspects, and for a
+          re-mapping; 0 lists none
         type: integer
         minimum: 0
         default: 10
