@@ -373,26 +373,20 @@ def test_an_image_the_repair_left_without_pairs_keeps_the_refined_model_consiste
     assert model.num_points3D() > 0 and model.image(16).num_points3D == 0
 
 
-@pytest.mark.parametrize("ordered", [True, False])
-def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(tmp_path, monkeypatch, ordered):
-    """Where the refinement gives nothing better (here: the raw fold back), the repair maps
-    the run again from scratch; the hand fold's outward ring, matched to two neighbours only,
-    does not map from scratch (5 of 16 images), so that is rejected too: the raw model is
-    copied, and reconstruction.json and repair.parquet say which paths were tried. Without
-    capture order (judged on the spanning forest) nothing would tell a re-mapping that folded
-    again from a repaired run, so none is tried."""
+def _hand_fold_repair(tmp_path, monkeypatch, ordered: bool, refined_model):
+    """The hand fold as a finished run with its verdict, for the repair stage: one pair of
+    neighbours blamed in place of a doppelganger pair (the hand fold has none), and the
+    refinement replaced by ``refined_model(raw model)``. Returns the stage's result, the run and
+    repaired folders and the verdict."""
     from dataclasses import replace
-
-    import pycolmap
 
     from semval.registration import repair
     from semval.registration.order import CaptureOrder
     from semval.registration.refine import Refinement, RepairOptions
     from semval.registration.verdict import RegistrationOptions, judge, write_verdict
-    from semval.sfm.mapping import MappingOptions, RunResult, read_run_result, write_run_result
+    from semval.sfm.mapping import MappingOptions, RunResult, write_run_result
 
-    folded = set(range(4, 10))
-    database, rec = _hand_fold(tmp_path, folded)
+    database, rec = _hand_fold(tmp_path, set(range(4, 10)))
     options = replace(RegistrationOptions.from_config(), order_free=not ordered)
     run, out, images = tmp_path / "run", tmp_path / "repaired", tmp_path / "images"
     images.mkdir()
@@ -405,16 +399,31 @@ def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(t
                                 else {"order": "none"}))
     files = [tmp_path / "registration.parquet", tmp_path / "pairs.parquet", tmp_path / "registration.json"]
     verdict = judge(database, rec, options, order=CaptureOrder.read(order))
-    assert len(verdict.groups) == 2
     write_verdict(verdict, *files)
-    # The hand fold has no doppelganger pair to blame: one pair of neighbours stands in for it.
     blamed = pd.DataFrame([(1, 3, "frame_0000.jpg", "frame_0002.jpg", 100, 1.0, 0.0, True, "stand-in")],
                           columns=list(repair.REPAIR_COLUMNS))
     monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
     monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (
-        Refinement(pycolmap.Reconstruction(rec), pd.DataFrame(), 0), args[1]))
+        Refinement(refined_model(rec), pd.DataFrame(), 0), args[1]))
     result = repair.repair_stage(_repair_files(database, images, run, files, order, out), options,
                                  MappingOptions.from_config(), RepairOptions.from_config())
+    return result, run, out, verdict
+
+
+@pytest.mark.parametrize("ordered", [True, False])
+def test_a_refined_model_no_better_than_the_raw_one_falls_back_to_a_re_mapping(tmp_path, monkeypatch, ordered):
+    """Where the refinement gives nothing better (here: the raw fold back), the repair maps
+    the run again from scratch; the hand fold's outward ring, matched to two neighbours only,
+    does not map from scratch (5 of 16 images), so that is rejected too: the raw model is
+    copied, and reconstruction.json and repair.parquet say which paths were tried. Without
+    capture order (judged on the spanning forest) nothing would tell a re-mapping that folded
+    again from a repaired run, so none is tried."""
+    import pycolmap
+
+    from semval.sfm.mapping import read_run_result
+
+    result, run, out, verdict = _hand_fold_repair(tmp_path, monkeypatch, ordered, pycolmap.Reconstruction)
+    assert len(verdict.groups) == 2
     assert result.repair_decision == "rejected" and result.repair_path == "none"
     # The refinement without loop pairs failed, so it was made again with the one loop pair matched.
     assert "refined: the groups moved by their corrections (no loop pairs matched)" in result.repair
@@ -431,38 +440,15 @@ def test_a_refinement_that_passes_without_loop_pairs_matches_none(tmp_path, monk
     """The loop pairs (here: the ring's first and last frames, never matched) are matched only
     where the refinement without them fails: a refined model the check keeps, with nothing
     suspected, is the repair, and no pair is matched for it."""
-    from dataclasses import replace
-
     from semval.registration import repair
-    from semval.registration.order import CaptureOrder
-    from semval.registration.refine import Refinement, RepairOptions
-    from semval.registration.verdict import RegistrationOptions, judge, write_verdict
-    from semval.sfm.mapping import MappingOptions, RunResult, write_run_result
 
-    database, rec = _hand_fold(tmp_path, set(range(4, 10)))
     (tmp_path / "truth").mkdir()
     _, truth = _hand_fold(tmp_path / "truth", set())
-    options = replace(RegistrationOptions.from_config(), order_free=False)
-    run, out, images = tmp_path / "run", tmp_path / "repaired", tmp_path / "images"
-    images.mkdir()
-    (run / "sparse").mkdir(parents=True)
-    rec.write(str(run / "sparse"))
-    write_run_result(RunResult(mapper="incremental", seed=0, status="ok", registered_images=16),
-                     run / "reconstruction.json")
-    order = tmp_path / "capture_order.json"
-    order.write_text(json.dumps({"order": "names", "sequence": [f"frame_{i:04d}.jpg" for i in range(16)]}))
-    files = [tmp_path / "registration.parquet", tmp_path / "pairs.parquet", tmp_path / "registration.json"]
-    write_verdict(judge(database, rec, options, order=CaptureOrder.read(order)), *files)
-    blamed = pd.DataFrame([(1, 3, "frame_0000.jpg", "frame_0002.jpg", 100, 1.0, 0.0, True, "stand-in")],
-                          columns=list(repair.REPAIR_COLUMNS))
-    monkeypatch.setattr(repair, "blamed_pairs", lambda *args: blamed)
-    monkeypatch.setattr(repair, "refine", lambda rec, *args, **kwargs: (Refinement(truth, pd.DataFrame(), 0), args[1]))
 
     def no_matching(*args):
         raise AssertionError("loop pairs matched")
     monkeypatch.setattr(repair, "match_listed_pairs", no_matching)
-    result = repair.repair_stage(_repair_files(database, images, run, files, order, out), options,
-                                 MappingOptions.from_config(), RepairOptions.from_config())
+    result, _, _, _ = _hand_fold_repair(tmp_path, monkeypatch, True, lambda rec: truth)
     assert result.repair_decision == "kept" and result.repair_path == "refined"
     assert "(no loop pairs matched)" in result.repair and "1 loop pairs the corrected model places together listed" \
         in result.repair

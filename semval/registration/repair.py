@@ -269,9 +269,9 @@ class _Attempts:
     the database each was made from (the raw model's evidence judged once per database)."""
 
     def __init__(self, files: RepairFiles, rec, verdict: Verdict, removed: pd.DataFrame, base: RunResult,
-                 options: tuple[RegistrationOptions, MappingOptions], scratch: Path):
+                 options: RegistrationOptions, mapping: MappingOptions, scratch: Path):
         self.files, self.rec, self.verdict, self.removed, self.base = files, rec, verdict, removed, base
-        (self.options, self.mapping), self.scratch = options, scratch
+        self.options, self.mapping, self.scratch = options, mapping, scratch
         self.order = CaptureOrder.read(files.capture_order)
         self.raw_evidence: dict[Path, RunEvidence] = {}
         self.candidates: list[Candidate] = []
@@ -320,7 +320,7 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
     Path(files.output).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(files.output).parent) as folder:
         scratch = Path(folder)
-        attempts = _Attempts(files, rec, verdict, removed, base, (options, mapping), scratch)
+        attempts = _Attempts(files, rec, verdict, removed, base, options, mapping, scratch)
         listed: list[tuple[str, str]] = []
 
         def list_loop_pairs(copy: Path) -> list[tuple[str, str]]:
@@ -333,7 +333,7 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
         if repair.refine:
             first = attempts.refined(poses, plain, repair, "no loop pairs matched" if listed else "no loop pair to match")
             if listed and (first.why or first.suspected):
-                with_loops = _with_loop_pairs(files, removed, listed, scratch)
+                with_loops = _with_loop_pairs(plain, listed, files.threads)
                 attempts.refined(poses, with_loops, repair, f"{len(listed)} loop pairs matched")
         remapped = None
         # Without capture order nothing tells a re-mapping that folded again from a repaired run
@@ -341,17 +341,18 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
         # suspects), so there the refinement is the repair unless it is switched off.
         if not attempts.candidates or (attempts.order.ordered
                                        and all(c.why or c.suspected for c in attempts.candidates)):
-            with_loops = with_loops or _with_loop_pairs(files, removed, listed, scratch)
+            with_loops = with_loops or _with_loop_pairs(plain, listed, files.threads)
             remapped = attempts.remapped(with_loops)
         done = (f"{len(removed)} verified pairs the verdict blames removed ({left} verified pairs left), "
                 f"{len(listed)} loop pairs the corrected model places together listed")
         return _kept(files, attempts, base, remapped, done, started)
 
 
-def _with_loop_pairs(files: RepairFiles, removed: pd.DataFrame, listed: list[tuple[str, str]], scratch: Path) -> Path:
-    """The database without the blamed pairs and with the ``listed`` loop pairs matched."""
-    out = scratch / "loops.db"
-    edit_database(files.database, out, removed, lambda copy: listed, files.threads)
+def _with_loop_pairs(plain: Path, listed: list[tuple[str, str]], threads: int) -> Path:
+    """A copy of the ``plain`` database (without the blamed pairs) with the ``listed`` loop
+    pairs matched: never matched before, so none of them is a removed pair."""
+    out = plain.with_name("loops.db")
+    edit_database(plain, out, pd.DataFrame(columns=["image_id1", "image_id2"]), lambda copy: listed, threads)
     return out
 
 

@@ -117,6 +117,17 @@ def _cell_keys(xyz: np.ndarray, origin: np.ndarray, cell: float) -> np.ndarray:
     return (coords[:, 0] << (2 * CELL_BITS)) | (coords[:, 1] << CELL_BITS) | coords[:, 2]
 
 
+def _image_rows(obs: pd.DataFrame, image_ids: Sequence[int]) -> np.ndarray:
+    """Each observation's row in ``image_ids`` (-1: an image not asked about)."""
+    return pd.Index(np.asarray(image_ids, dtype=np.int64)).get_indexer(obs["image_id"].to_numpy().astype(np.int64))
+
+
+def _row_bounds(sorted_rows: np.ndarray, num_rows: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where each row's entries start and end in ``sorted_rows`` (ascending row numbers)."""
+    rows = np.arange(num_rows)
+    return np.searchsorted(sorted_rows, rows, side="left"), np.searchsorted(sorted_rows, rows, side="right")
+
+
 class PointNeighbourhoods:
     """Per image row: the indices into ``xyz`` of the points in the grid cells next to (or in)
     the cells of the points the image observes (``obs``, every row), so an image is asked only
@@ -129,8 +140,7 @@ class PointNeighbourhoods:
         self.order = np.argsort(point_key, kind="stable")  # points grouped by cell
         cell_key, self.cell_start, self.cell_size = np.unique(point_key[self.order], return_index=True,
                                                               return_counts=True)
-        image_row = pd.Index(np.asarray(image_ids, dtype=np.int64)).get_indexer(
-            obs["image_id"].to_numpy().astype(np.int64))
+        image_row = _image_rows(obs, image_ids)
         known = image_row >= 0
         seen = pd.DataFrame({"row": image_row[known],
                              "key": _cell_keys(observed[known], origin, cell)}).drop_duplicates()
@@ -142,9 +152,7 @@ class PointNeighbourhoods:
         pairs = pd.DataFrame({"row": rows[occupied], "cell": cells[occupied]}).drop_duplicates()
         pairs = pairs.sort_values("row", kind="stable")
         self.cells = pairs["cell"].to_numpy()
-        pair_rows = pairs["row"].to_numpy()
-        self.row_start = np.searchsorted(pair_rows, np.arange(len(image_ids)), side="left")
-        self.row_end = np.searchsorted(pair_rows, np.arange(len(image_ids)), side="right")
+        self.row_start, self.row_end = _row_bounds(pairs["row"].to_numpy(), len(image_ids))
 
     def __call__(self, row: int) -> np.ndarray:
         cells = self.cells[self.row_start[row]:self.row_end[row]]
@@ -167,17 +175,14 @@ class SeenDepths:
 
     def __init__(self, obs: pd.DataFrame, image_ids: Sequence[int], active: np.ndarray, group_of: np.ndarray,
                  point_ids: np.ndarray, cell_fraction: float, radius_fraction: float):
-        image_row = pd.Index(np.asarray(image_ids, dtype=np.int64)).get_indexer(
-            obs["image_id"].to_numpy().astype(np.int64))
+        image_row = _image_rows(obs, image_ids)
         rows = np.flatnonzero(np.asarray(active, bool) & (image_row >= 0))
         rows = rows[np.argsort(image_row[rows], kind="stable")]
         self.xyz = obs[["X", "Y", "Z"]].to_numpy(dtype=np.float64)[rows]
         self.uv = obs[["x", "y"]].to_numpy(dtype=np.float64)[rows]
         self.group = np.asarray(group_of, dtype=np.int64)[obs["label_id"].to_numpy()[rows]]
         self.point = pd.Index(point_ids).get_indexer(obs["point3D_id"].to_numpy()[rows])  # into point_ids
-        sorted_rows = image_row[rows]
-        self.start = np.searchsorted(sorted_rows, np.arange(len(image_ids)), side="left")
-        self.end = np.searchsorted(sorted_rows, np.arange(len(image_ids)), side="right")
+        self.start, self.end = _row_bounds(image_row[rows], len(image_ids))
         self.cell_fraction, self.radius_fraction = cell_fraction, radius_fraction
 
     def of_image(self, row: int, image: pycolmap.Image, camera: pycolmap.Camera) -> ImageDepths:
@@ -217,7 +222,8 @@ def _fill_from_nearest(grid: np.ndarray, radius: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ImageDepths:
-    """One image's deepest observed depth per class group (layer) and frame cell."""
+    """One image's nearest observed depth per class group (layer) and frame cell, filled from
+    the nearest cell within the radius (:class:`SeenDepths`)."""
 
     grid: np.ndarray  # (groups, rows, cols) float32
     layer_of: np.ndarray  # (256,) layer of a group id, -1 where the image observed none of it
