@@ -482,6 +482,21 @@ def test_scale_and_translation_under_a_fixed_rotation_ignore_outliers():
     assert _fit_scale_translation(src[:5], tgt[:5], rotation, thr=0.05, min_inliers=8) is None
 
 
+def test_each_pose_holds_the_3d_point_of_every_keypoint_and_none_where_it_has_none(tmp_path):
+    """model_poses visits only the keypoints with a 3D point; the ids it gives must be those
+    read keypoint by keypoint, -1 for the rest."""
+    from semval.registration.pairs import model_poses
+
+    _, rec = _hand_fold(tmp_path, set(range(4, 10)))
+    poses = model_poses(rec)
+    assert len(poses) == rec.num_reg_images()
+    for pose in poses.values():
+        points = rec.image(pose.image_id).points2D
+        expected = [p.point3D_id if p.has_point3D() else -1 for p in points]
+        assert pose.point3D_ids.tolist() == expected
+        assert 0 < (pose.point3D_ids >= 0).sum() < len(points)
+
+
 def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_turned_one(tmp_path):
     """The support that picks a junction's correction among the candidates: under the fold's
     true correction the matches of the pairs straddling a junction reproject; under it turned

@@ -76,8 +76,11 @@ def model_poses(rec: pycolmap.Reconstruction) -> dict[str, Pose]:
     cameras = ModelCameras.of(rec)
     out = {}
     for k, name in enumerate(cameras.names):
-        points = rec.image(int(cameras.image_ids[k])).points2D
-        ids = np.fromiter((p.point3D_id if p.has_point3D() else -1 for p in points), np.int64, count=len(points))
+        image = rec.image(int(cameras.image_ids[k]))
+        ids = np.full(image.num_points2D(), -1, np.int64)  # only the keypoints with a 3D point visited
+        observed = np.asarray(image.get_observation_point2D_idxs(), np.int64)
+        ids[observed] = np.fromiter((p.point3D_id for p in image.get_observation_points2D()), np.int64,
+                                    count=len(observed))
         out[name] = Pose(int(cameras.image_ids[k]), cameras.rotations[k], cameras.translations[k], cameras.cameras[k],
                          ids)
     return out
