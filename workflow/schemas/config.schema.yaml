@@ -463,11 +463,13 @@ properties:
       refine_iterations:
         description: >
           solver iterations of each round's bundle adjustment: the rounds converge together,
-          so each need not (the mapper's global adjustment takes 50; 25 per round reached the
-          same 0.6 cm on the synthetic square as a mapping from scratch)
+          so each need not (the mapper's global adjustment takes 50). 10 per round give the
+          repaired cameras of the demo square and of the 300- and 1,000-frame walks the errors
+          25 gave, at about half the adjustment's cost; 5 leave the 300-frame walk's a sixth
+          larger, and 3 rounds instead of 5 leave one demo run's 8 times larger (docs/folds.md)
         type: integer
         minimum: 1
-        default: 25
+        default: 10
       max_refinement_change:
         description: >
           the refinement stops when fewer than this share of the observations changed in a
