@@ -26,17 +26,16 @@ from semval.sfm.mapping import load_model, read_run_result
 from semval.stages import CORRECTED_STAGES
 from semval.statistics import rows_to_frame, statistics_row
 from semval.validation.observations import (
-    ObservationTable,
     build_observations,
     empty_observations,
     write_labelled_points_csv,
     write_observations,
 )
-from semval.validation.occlusion import OcclusionCast, OcclusionOptions, cast_occlusion
+from semval.validation.occlusion import OcclusionOptions, cast_occlusion
 from semval.validation.outputs import ValidateFiles, ValidationOutputs
 from semval.validation.ply import write_flagged_ply, write_labelled_ply
 from semval.validation.points import triangulation_angles
-from semval.validation.reprojection import ReprojectionOptions, ReprojectionResult, reprojection_check
+from semval.validation.reprojection import ReprojectionOptions, reprojection_check
 from semval.validation.surfaces import PlaneOptions, build_surfaces, write_surfaces_ply
 from semval.validation.validators import LabelEvidence, SkyAtInfinity, group_label_ids
 from semval.validation.writer import stage_masks, validation_steps, write_stage_models
@@ -91,48 +90,6 @@ def sky_ids(classes, dynamic: list[int]) -> tuple[int, ...]:
     return tuple(i for i in dynamic if classes[i] == "sky")
 
 
-@dataclass
-class CheckedRun:
-    """A model's labelled observations, its validators' drop masks and occlusion, and its
-    reprojection check: what the validate stage writes out, and what the repair judges a
-    repaired model by."""
-
-    table: ObservationTable
-    obs: pd.DataFrame  # the observation table, with ``occluded``
-    masks: dict[str, np.ndarray]  # per corrected stage: the observations it drops
-    occlusion: OcclusionCast
-    check: ReprojectionResult
-    palette: np.ndarray
-
-
-def checked_run(model_dir: Path, rec, labels_dir: Path, segmentation: dict | None,
-                options: ValidationOptions) -> CheckedRun:
-    """The validators and the reprojection check of the model in ``model_dir`` (``rec``, read
-    from it) under the scene's labels and label space (``segmentation``)."""
-    classes, groups = SegmentationConfig.from_mapping(segmentation or {}).label_space()
-    labels = label_loader(labels_dir)
-    partition = group_partition(classes, groups)
-    evidence = options.evidence(partition)
-    table = build_observations(model_dir, labels, classes, partition=partition)  # read in bulk from its files
-    obs = table.frame
-    dynamic = group_label_ids(classes, groups, "dynamic")
-    sky = sky_ids(classes, dynamic)
-    opaque = group_label_ids(classes, groups, "opaque")
-    centres = ModelCameras.of(rec).by_id()
-    surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
-    occlusion = cast_occlusion(obs, centres, surfaces, opaque, options.occlusion())
-    steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, sky)),
-             "unoccluded": occlusion}
-    masks = stage_masks(obs, steps)
-    obs["occluded"] = occlusion.occluded
-    # People and cars hide what is behind them, so they are no evidence of a conflict.
-    hiders = [i for i in dynamic if i not in sky]
-    check = reprojection_check(obs, rec, labels, occlusion.scene, occlusion.tolerance, options.reprojection(),
-                               num_classes=len(classes), ignore_ids=hiders, active=~masks["validated"],
-                               evidence=evidence)
-    return CheckedRun(table, obs, masks, occlusion, check, class_palette(classes))
-
-
 def validate_run(files: ValidateFiles, outputs: ValidationOutputs, segmentation: dict | None,
                  options: ValidationOptions) -> pd.DataFrame:
     """Write the run's observation table, labelled CSV, corrected models, PLYs and stage rows
@@ -159,14 +116,35 @@ def validate_run(files: ValidateFiles, outputs: ValidationOutputs, segmentation:
         return frame
 
     fields["status"] = result.status  # a partial run's stages are partial too
-    checked = checked_run(model_dir, rec, Path(files.labels), segmentation, options)
-    obs, masks, occlusion, check, palette = (checked.obs, checked.masks, checked.occlusion, checked.check,
-                                             checked.palette)
+    classes, groups = SegmentationConfig.from_mapping(segmentation or {}).label_space()
+    labels = label_loader(Path(files.labels))
+    partition = group_partition(classes, groups)
+    evidence = options.evidence(partition)
+    table = build_observations(model_dir, labels, classes, partition=partition)  # read in bulk from its files
+    obs = table.frame
+    dynamic = group_label_ids(classes, groups, "dynamic")
+    sky = sky_ids(classes, dynamic)
+    opaque = group_label_ids(classes, groups, "opaque")
+    palette = class_palette(classes)
+
+    centres = ModelCameras.of(rec).by_id()
+    surfaces = build_surfaces(obs, opaque, options.planes(), scale=median_distance(obs, centres))
+    occlusion = cast_occlusion(obs, centres, surfaces, opaque, options.occlusion())
+    steps = {**validation_steps(dynamic, options.min_track_length, evidence, options.sky(obs, centres, sky)),
+             "unoccluded": occlusion}
+    masks = stage_masks(obs, steps)
     write_surfaces_ply(occlusion.scene.surfaces, outputs.surfaces, palette)
     rows, _ = write_stage_models(rec, obs, {stage: outputs.model(stage) for stage in masks}, masks, **fields)
     for row in rows:
-        row.update(outside_image=checked.table.outside_image, unknown_label=checked.table.unknown_label)
+        row.update(outside_image=table.outside_image, unknown_label=table.unknown_label)
+    obs["occluded"] = occlusion.occluded
     write_flagged_ply(obs, masks["unoccluded"], outputs.ply_occluded)
+
+    # People and cars hide what is behind them, so they are no evidence of a conflict.
+    hiders = [i for i in dynamic if i not in sky]
+    check = reprojection_check(obs, rec, labels, occlusion.scene, occlusion.tolerance, options.reprojection(),
+                               num_classes=len(classes), ignore_ids=hiders, active=~masks["validated"],
+                               evidence=evidence)
     write_table(check.images, outputs.reprojection_images)
     write_table(check.points, outputs.reprojection_points)
     summary = check.summary()
