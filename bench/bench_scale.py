@@ -18,10 +18,15 @@ repaired run (`runs.repair`, the default), the scene's GT labels as masks. Print
 4. with ``--mapping-threads-at N``: the finished run's mapping repeated outside Snakemake
    with 1 and 2 threads on the same database, time and how the two models differ
    (registered images, points, camera centres after a similarity alignment, and each
-   against the GT cameras).
+   against the GT cameras);
+5. with ``--matching-threads-at N``: the finished run's matching (its sequential pair list,
+   verified, seeded) repeated outside Snakemake in 1 and 2 matching processes on a copy of
+   its database without matches: wall and CPU time, the cores a process kept busy (CPU /
+   wall), and whether the two databases' matches and two-view geometries are identical.
 
 Usage: nice -n 5 .venv/bin/python bench/bench_scale.py [--sizes 100 300 1000]
-       [--stop-at 14:25] [--mapping-threads-at 300] [--workdir /tmp/semval-scale]
+       [--stop-at 14:25] [--mapping-threads-at 300] [--matching-threads-at 300]
+       [--workdir /tmp/semval-scale]
 Figures go to bench/out/bench_scale.json.
 """
 
@@ -32,6 +37,7 @@ import datetime as dt
 import json
 import os
 import signal
+import sqlite3
 import subprocess
 import sys
 import time
@@ -167,6 +173,61 @@ def compare_mapping_threads(workdir: Path) -> pd.DataFrame:
     return pd.DataFrame(rows).set_index("threads")
 
 
+MATCH_SNIPPET = """
+import sys, shutil, sqlite3
+from pathlib import Path
+import cv2  # noqa: F401  (before pycolmap: docs/guide.md)
+import pycolmap
+from semval.sfm.features import FeatureOptions, pair_list, match_listed_pairs
+source, copy, threads, overlap = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+shutil.copyfile(source, copy)
+with pycolmap.Database.open(str(copy)) as db:
+    db.clear_matches()
+    db.clear_two_view_geometries()
+pairs = pair_list(copy, FeatureOptions.from_scene({"matching": "sequential", "overlap": overlap}))
+match_listed_pairs(copy, pairs, threads, copy)
+"""
+
+
+def timed_matching(workdir: Path, threads: int, output: Path) -> dict:
+    """The run's sequential matching repeated in ``threads`` processes on a copy of its
+    database without matches; wall and CPU (the matching processes included)."""
+    config = yaml.safe_load((workdir / "config.yaml").read_text())
+    overlap = int(config["scenes"][SCENE].get("overlap", 10))
+    output.mkdir(parents=True, exist_ok=True)
+    copy = output / f"database-{threads}.db"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    started = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-c", MATCH_SNIPPET, str(workdir / "results" / SCENE / "database.db"),
+                             str(copy), str(threads), str(overlap)], env=env, stderr=subprocess.DEVNULL)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"matching in {threads} processes failed")
+    wall = time.perf_counter() - started
+    cpu = usage.ru_utime + usage.ru_stime
+    return {"processes": threads, "wall_s": wall, "cpu_s": cpu, "cores_busy": cpu / wall, "database": copy}
+
+
+def match_rows(database: Path) -> list[tuple]:
+    connection = sqlite3.connect(database)
+    try:
+        return [connection.execute(f"SELECT * FROM {table} ORDER BY pair_id").fetchall()
+                for table in ("matches", "two_view_geometries")]
+    finally:
+        connection.close()
+
+
+def compare_matching_threads(workdir: Path) -> pd.DataFrame:
+    """Matching in 1 and 2 processes on the finished run's database, the databases compared."""
+    out = workdir / "matching-threads"
+    timings = [timed_matching(workdir, threads, out) for threads in (1, 2)]
+    identical = match_rows(timings[0]["database"]) == match_rows(timings[1]["database"])
+    for timing in timings:
+        timing["identical_to_1"] = identical
+        timing["database"].unlink()
+    return pd.DataFrame([{k: v for k, v in t.items() if k != "database"} for t in timings]).set_index("processes")
+
+
 def repair_outcomes(results: Path) -> pd.DataFrame:
     """Per repaired run: the path its repair took (refined, remapped, none), whether it was
     kept, the repair's time against its raw run's mapping, and both runs' GT cameras within
@@ -198,6 +259,7 @@ def main() -> None:
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/semval-scale"))
     parser.add_argument("--stop-at", help="HH:MM (machine clock): stop the run still going then")
     parser.add_argument("--mapping-threads-at", type=int, help="compare 1 and 2 mapping threads at this size")
+    parser.add_argument("--matching-threads-at", type=int, help="compare 1 and 2 matching processes at this size")
     parser.add_argument("--reuse", action="store_true", help="read finished sizes' results, run the rest")
     args = parser.parse_args()
     deadline = None
@@ -257,6 +319,13 @@ def main() -> None:
         print(f"speed-up 2 threads: {threads.wall_s[1] / threads.wall_s[2]:.2f}x wall, "
               f"CPU {threads.cpu_s[2] / threads.cpu_s[1]:.2f}x")
         report["mapping_threads"] = threads.reset_index().to_dict("records")
+    if args.matching_threads_at in finished:
+        matching = compare_matching_threads(args.workdir / f"n{args.matching_threads_at}")
+        print_table(f"matching at N = {args.matching_threads_at}, 1 vs 2 processes (cores_busy: CPU / wall)",
+                    matching)
+        print(f"speed-up 2 processes: {matching.wall_s[1] / matching.wall_s[2]:.2f}x wall, "
+              f"databases identical: {bool(matching.identical_to_1.all())}")
+        report["matching_threads"] = matching.reset_index().to_dict("records")
     out = ROOT / "bench" / "out" / "bench_scale.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2, default=float))

@@ -292,7 +292,7 @@ def _database_summary(database: Path) -> dict:
 def _match(database: Path, output: Path, opts: FeatureOptions, threads: int) -> int:
     """Exhaustive or sequential matching: COLMAP's own pair list (its pair generator, as its
     exhaustive or sequential matcher would make it), matched in blocks (_match_in_blocks)."""
-    return _match_in_blocks(database, output, _in_child(output, _pair_list, database, opts), threads)
+    return _match_in_blocks(database, output, _in_child(output, pair_list, database, opts), threads)
 
 
 def _match_in_blocks(database: Path, output: Path, pairs: list[tuple[str, str]], threads: int) -> int:
@@ -324,7 +324,7 @@ def _match_in_blocks(database: Path, output: Path, pairs: list[tuple[str, str]],
     return count
 
 
-def _pair_list(database: Path, opts: FeatureOptions) -> list[tuple[str, str]]:
+def pair_list(database: Path, opts: FeatureOptions) -> list[tuple[str, str]]:
     """The image pairs (by name) COLMAP's exhaustive or sequential matcher would match, in its order."""
     with pycolmap.Database.open(str(database)) as db:
         if opts.matching == "sequential":
