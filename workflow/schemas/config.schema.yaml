@@ -631,8 +631,9 @@ properties:
           matching processes of the `features` job, each matching a contiguous block of
           COLMAP's pair list on one thread (extraction runs in `extract_features` jobs of one
           thread each; see features.chunk_size). The database is the same match for match for
-          any count (docs/guide.md, Checking a rerun); 2 matched 1.08-1.35x faster than 1 here, as
-          one process already verifies beside its matching
+          any count (docs/guide.md, Checking a rerun); 2 matched 1.04-1.35x faster than 1 here
+          (bench_features, bench_scale --matching-threads-at), as one process already keeps
+          1.2-1.7 cores busy verifying beside its matching
         type: integer
         minimum: 1
         default: 1
