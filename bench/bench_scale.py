@@ -7,7 +7,8 @@ sequential` (overlap 10), one run (incremental mapper, seed 0, one mapping threa
 repaired run (`runs.repair`, the default), the scene's GT labels as masks. Printed:
 
 1. per stage (rule; chunked rules summed over their jobs) job wall time, CPU time and peak
-   RSS from Snakemake's benchmark files, per size, with the growth exponent between sizes
+   RSS from Snakemake's benchmark files (their CPU time is low for jobs of under a minute:
+   the 300-frame mapping job's 15.3 s, against 49.9 s for its command run alone), per size, with the growth exponent between sizes
    (log-log slope) and each stage's share of the run (synthesize, the data generator, is
    shown but left out of the total: a user has frames already);
 2. the validation stages' share (validate, and validate + registration; target <= 10%), and
@@ -37,7 +38,6 @@ import datetime as dt
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 import time
@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import yaml
+from bench_features import tables  # the table-for-table identity check of the matched databases
 
 ROOT = Path(__file__).resolve().parents[1]
 SNAKEMAKE = [sys.executable, "-m", "snakemake", "-s", str(ROOT / "Snakefile")]
@@ -132,22 +133,28 @@ def shares(stages: pd.DataFrame) -> dict:
             "validation_cpu_share": validation.cpu_s.sum() / total_cpu}
 
 
+def timed_process(command: list[str], failure: str, **popen) -> dict:
+    """Run ``command`` (this repo's semval on its path); wall, CPU (its children's included)
+    and peak RSS. A non-zero exit raises ``failure``."""
+    started = time.perf_counter()
+    proc = subprocess.Popen(command, env={**os.environ, "PYTHONPATH": str(ROOT)}, **popen)
+    _, status, usage = os.wait4(proc.pid, 0)
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(failure)
+    return {"wall_s": time.perf_counter() - started, "cpu_s": usage.ru_utime + usage.ru_stime,
+            "max_rss_mb": usage.ru_maxrss / 1024}
+
+
 def timed_mapping(workdir: Path, threads: int, output: Path) -> dict:
     """The run's mapping repeated with ``threads`` threads; wall, CPU and peak RSS of the process."""
     scene_dir = workdir / "results" / SCENE
     output.mkdir(parents=True, exist_ok=True)
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     command = [sys.executable, "-m", "semval", "--log", str(output / "reconstruct.log"), "reconstruct",
                "--database", str(scene_dir / "database.db"), "--images", str(scene_dir / "images"),
                "--output", str(output / "sparse"), "--result", str(output / "reconstruction.json"),
                "--mapper", "incremental", "--seed", "0", "--threads", str(threads)]
-    started = time.perf_counter()
-    proc = subprocess.Popen(command, env=env)
-    _, status, usage = os.wait4(proc.pid, 0)
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"mapping with {threads} threads failed: see {output / 'reconstruct.log'}")
-    return {"threads": threads, "wall_s": time.perf_counter() - started,
-            "cpu_s": usage.ru_utime + usage.ru_stime, "max_rss_mb": usage.ru_maxrss / 1024}
+    return {"threads": threads, **timed_process(
+        command, f"mapping with {threads} threads failed: see {output / 'reconstruct.log'}")}
 
 
 def compare_mapping_threads(workdir: Path) -> pd.DataFrame:
@@ -174,7 +181,7 @@ def compare_mapping_threads(workdir: Path) -> pd.DataFrame:
 
 
 MATCH_SNIPPET = """
-import sys, shutil, sqlite3
+import sys, shutil
 from pathlib import Path
 import cv2  # noqa: F401  (before pycolmap: docs/guide.md)
 import pycolmap
@@ -196,32 +203,18 @@ def timed_matching(workdir: Path, threads: int, output: Path) -> dict:
     overlap = int(config["scenes"][SCENE].get("overlap", 10))
     output.mkdir(parents=True, exist_ok=True)
     copy = output / f"database-{threads}.db"
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    started = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", MATCH_SNIPPET, str(workdir / "results" / SCENE / "database.db"),
-                             str(copy), str(threads), str(overlap)], env=env, stderr=subprocess.DEVNULL)
-    _, status, usage = os.wait4(proc.pid, 0)
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise RuntimeError(f"matching in {threads} processes failed")
-    wall = time.perf_counter() - started
-    cpu = usage.ru_utime + usage.ru_stime
-    return {"processes": threads, "wall_s": wall, "cpu_s": cpu, "cores_busy": cpu / wall, "database": copy}
-
-
-def match_rows(database: Path) -> list[tuple]:
-    connection = sqlite3.connect(database)
-    try:
-        return [connection.execute(f"SELECT * FROM {table} ORDER BY pair_id").fetchall()
-                for table in ("matches", "two_view_geometries")]
-    finally:
-        connection.close()
+    timing = timed_process([sys.executable, "-c", MATCH_SNIPPET, str(workdir / "results" / SCENE / "database.db"),
+                            str(copy), str(threads), str(overlap)], f"matching in {threads} processes failed",
+                           stderr=subprocess.DEVNULL)
+    return {"processes": threads, "wall_s": timing["wall_s"], "cpu_s": timing["cpu_s"],
+            "cores_busy": timing["cpu_s"] / timing["wall_s"], "database": copy}
 
 
 def compare_matching_threads(workdir: Path) -> pd.DataFrame:
     """Matching in 1 and 2 processes on the finished run's database, the databases compared."""
     out = workdir / "matching-threads"
     timings = [timed_matching(workdir, threads, out) for threads in (1, 2)]
-    identical = match_rows(timings[0]["database"]) == match_rows(timings[1]["database"])
+    identical = tables(timings[0]["database"]) == tables(timings[1]["database"])  # every table, row for row
     for timing in timings:
         timing["identical_to_1"] = identical
         timing["database"].unlink()
