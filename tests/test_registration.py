@@ -645,3 +645,46 @@ def test_one_wrong_frame_in_a_correct_ring_is_the_only_one_blamed(tmp_path):
         verdict = judge(database, rec, options, order=order)
         table = verdict.images.set_index("image_name")
         assert {int(name[6:10]) for name in table.index[table.misregistered]} == {5}
+
+
+@pytest.mark.parametrize("junction_shift, groups", [(0.0, [[0, 1, 2, 3, 4, 6, 7, 8, 9, 10], [5]]),
+                                                    (14.0, [[0, 1, 2, 3, 4], [5], [6, 7, 8, 9, 10]])])
+def test_a_direct_join_holds_only_where_the_junctions_own_correction_keeps_the_segments_in_place(
+        monkeypatch, junction_shift, groups):
+    """A street walked sideways, frame 5 thrown away (contradicted by both sides), and the pair
+    4-6 placed right by the model. Across a lone wrong frame the segments either side agree,
+    and the correction their straddling matches give leaves them in place: one group. On a
+    street folded by one repeat, frames 6-10 are laid one repeat (14 m) back over 0-4 and the
+    doppelganger pair 4-6 is placed right as well, but the matches straddling the junction
+    move 6-10 a repeat along the street: two groups, not one."""
+    from types import SimpleNamespace
+
+    from semval.registration import verdict
+
+    names = [f"frame_{i:04d}.jpg" for i in range(11)]
+    centres = {n: np.array([1.4 * i, 0.0, 0.0]) for i, n in enumerate(names)}
+    centres[names[5]] = np.array([300.0, 80.0, 0.0])
+    if junction_shift:
+        centres.update({n: centres[n] - [junction_shift, 0.0, 0.0] for n in names[6:]})
+    pairs = [(4, 5, True), (5, 6, True), (3, 5, True), (5, 7, True), (4, 6, False), (3, 6, False)]
+    table = pd.DataFrame([(names[i], names[j], 400, c) for i, j, c in pairs],
+                         columns=["image_name1", "image_name2", "inliers", "contradicted"])
+    ev = SimpleNamespace(table=table, poses={n: SimpleNamespace(centre=c) for n, c in centres.items()})
+    shift = np.eye(4)
+    shift[0, 3] = junction_shift
+
+    class Junctions:
+        def __init__(self, *args):
+            pass
+
+        def __call__(self, r, t):
+            return shift if (r, t) == (0, 2) else None
+
+    monkeypatch.setattr(verdict, "_Junctions", Junctions)
+    segments = [names[:5], names[5:6], names[6:]]
+    chained = [np.eye(4), None, shift]
+    opts = verdict.RegistrationOptions.from_config()
+    position = {n: k for k, n in enumerate(names)}
+    found = verdict.group_segments(segments, chained, ev, opts,
+                                   lambda x, y: abs(position[x] - position[y]) <= opts.sequence_window)
+    assert sorted(sorted(position[n] for n in g["images"]) for g in found.values()) == groups

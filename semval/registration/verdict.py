@@ -479,7 +479,10 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     joined by neighbour pairs are related by their junction's own correction, which has no
     drift to forgive: a pair consistent with the model there but not a neighbour is the fold's
     doppelganger pair (a fold satisfies those by definition), not a loop closure; neighbour
-    pairs the model places right, though, join them directly."""
+    pairs the model places right, though, join them directly, as long as the junction's own
+    correction (from the matches straddling it) keeps them in place: on a street folded by
+    one repeat, the doppelganger pairs across a thrown-away frame are placed right too, while
+    the straddling matches move the later segment a repeat along the walk."""
     seg_of = {n: s for s, seg in enumerate(segments) for n in seg}
     # The extent of the segments of several frames: frames the mapper threw kilometres away are
     # segments of their own, and three of a 36-frame street's set the 95th percentile alone.
@@ -496,9 +499,17 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
     consistent -= set(near_mass)
     sets = DisjointSets(range(len(segments)))
     find = sets.find
+    junction = _Junctions(ev, seg_of, near, opts)
+
+    def moved(D: np.ndarray, s: int) -> float:
+        cs = np.stack([ev.poses[n].centre for n in segments[s]])
+        return float(np.linalg.norm(_apply(D, cs) - cs, axis=1).max())
 
     for a, b in direct_joins(near_mass):
-        sets.union(b, a)
+        T = junction(a, b)
+        if T is None or (_rotation_deg(T) < opts.group_rotation_deg
+                         and moved(T, b) < opts.group_tolerance * max(extent, 1e-12)):
+            sets.union(b, a)
 
     for s_ in range(len(segments)):
         for r_ in range(s_):
@@ -508,10 +519,9 @@ def group_segments(segments: list[list[str]], chained: list[np.ndarray | None], 
             D = np.linalg.inv(Tr) @ Ts
             if _rotation_deg(D) >= opts.group_rotation_deg:
                 continue
-            cs = np.stack([ev.poses[n].centre for n in segments[s_]])
-            moved = np.linalg.norm(_apply(D, cs) - cs, axis=1).max()
-            closes_loop = (r_, s_) in consistent and moved < opts.loop_tolerance * max(extent, 1e-12)
-            if moved < opts.group_tolerance * max(extent, 1e-12) or closes_loop:
+            shift = moved(D, s_)
+            closes_loop = (r_, s_) in consistent and shift < opts.loop_tolerance * max(extent, 1e-12)
+            if shift < opts.group_tolerance * max(extent, 1e-12) or closes_loop:
                 sets.union(s_, r_)
     gid_of_root = {root: g for g, root in enumerate(sorted({find(x) for x in range(len(segments))}))}
     groups: dict[int, dict] = {}
