@@ -1,13 +1,13 @@
-"""Conflicting views (semval.registration.conflicts) and the order-free backbone they bar."""
+"""Conflicting views and the order-free backbone they bar (semval.registration.order_free)."""
 
 from dataclasses import replace
 
 import numpy as np
 import pandas as pd
 
-from semval.registration.conflicts import conflicts_by_image, overlap_table
-from semval.registration.pairs import Pose
-from semval.registration.verdict import Backbone, Evidence, RegistrationOptions
+from semval.registration.order_free import Backbone, conflicts_by_image, overlap_table
+from semval.registration.pairs import Evidence, Pose
+from semval.registration.verdict import RegistrationOptions
 
 OPTIONS = RegistrationOptions.from_config()
 

@@ -7,7 +7,8 @@ import pandas as pd
 import pytest
 
 from semval.registration.pairs import Pose, epipolar_agreement, normalised
-from semval.registration.verdict import ROBUST_PERCENTILE, gt_scores, verdict_scores
+from semval.registration.sequence import ROBUST_PERCENTILE
+from semval.registration.verdict import gt_scores, verdict_scores
 from semval.scale import box_diagonal
 
 
@@ -469,7 +470,7 @@ def test_segments_either_side_of_a_lone_wrong_frame_join_but_not_across_a_fold()
 
 
 def test_scale_and_translation_under_a_fixed_rotation_ignore_outliers():
-    from semval.registration.verdict import _fit_scale_translation
+    from semval.registration.sequence import _fit_scale_translation
 
     rng = np.random.default_rng(1)
     src = rng.uniform(-5, 5, (60, 3))
@@ -503,7 +504,8 @@ def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_tu
     a further 2 degrees about the vertical through the junction's last unfolded frame (a turn
     the epipolar test cannot see on this sideways walk) they do not."""
     from semval.registration.pairs import model_poses, read_pairs
-    from semval.registration.verdict import RegistrationOptions, _window_support
+    from semval.registration.sequence import _window_support
+    from semval.registration.verdict import RegistrationOptions
 
     folded = set(range(4, 10))
     database, rec = _hand_fold(tmp_path, folded)
@@ -680,7 +682,7 @@ def test_a_direct_join_holds_only_where_the_junctions_own_correction_keeps_the_s
         def __call__(self, r, t):
             return shift if (r, t) == (0, 2) else None
 
-    monkeypatch.setattr(verdict, "_Junctions", Junctions)
+    monkeypatch.setattr(verdict, "Junctions", Junctions)
     segments = [names[:5], names[5:6], names[6:]]
     chained = [np.eye(4), None, shift]
     opts = verdict.RegistrationOptions.from_config()

@@ -16,11 +16,15 @@ model in three ways, because each misses a kind of misplacement the others see:
 
 A pair with at least ``min_inliers`` inliers is **contradicted** when ``agree`` or (with at
 least ``min_inliers`` matches to transfer) ``transfer`` is below ``min_agree``.
+
+:class:`Evidence` holds the pairs, the run's poses and points and this table: what the
+sequence, the order-free forest and the verdict work from.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -197,3 +201,64 @@ def contradicted(table: pd.DataFrame, opts) -> pd.Series:
     strong = table["inliers"] >= opts.min_inliers
     transfer_fails = (table["transferable"] >= opts.min_inliers) & (table["transfer"] < opts.min_agree)
     return strong & ((table["agree"] < opts.min_agree) | transfer_fails)
+
+
+@dataclass
+class Evidence:
+    """What the verdict of one run rests on: the database's pairs and the run's model."""
+
+    names: dict[int, str]
+    pairs: pd.DataFrame  # every verified pair: image_id1, image_id2, inliers
+    keypoints: dict[int, np.ndarray]
+    matches: dict[tuple[int, int], np.ndarray]
+    poses: dict[str, Pose]
+    points: tuple[np.ndarray, np.ndarray]
+    table: pd.DataFrame  # pair_table
+    rec: pycolmap.Reconstruction | None
+
+    @property
+    def by_name(self) -> dict[str, int]:
+        return {n: i for i, n in self.names.items()}
+
+    @property
+    def contradicted(self) -> set[frozenset[str]]:
+        """The contradicted pairs as unordered name pairs."""
+        return {frozenset((r.image_name1, r.image_name2)) for r in self.table.itertuples() if r.contradicted}
+
+    def verified(self, opts) -> list[tuple[str, str]]:
+        """Strong pairs as name tuples, in database order: a set's order follows the hash seed,
+        and the order of the pairs is the order of a junction's correspondences, which moves
+        its seeded RANSAC."""
+        strong = self.table[self.table["inliers"] >= opts.min_inliers]
+        return list(zip(strong["image_name1"], strong["image_name2"]))
+
+
+def gather_evidence(database: Path, rec: pycolmap.Reconstruction | None, opts) -> Evidence:
+    """The database's verified pairs, the run's poses and points, and the pairs' tests (``opts``: the
+    registration options)."""
+    names, pairs, keypoints, matches = read_pairs(database)
+    poses = model_poses(rec) if rec is not None else {}
+    points = point_array(rec) if rec is not None else (np.zeros(0, np.int64), np.zeros((0, 3)))
+    return Evidence(names, pairs, keypoints, matches, poses, points,
+                    pair_table(names, pairs, keypoints, matches, poses, points, opts), rec)
+
+
+class DisjointSets:
+    """Union-find over hashable items (path halving): ``union(a, b)`` puts a's set under b's root."""
+
+    def __init__(self, items):
+        self.parent = {x: x for x in items}
+
+    def find(self, x):
+        while self.parent[x] != x:
+            self.parent[x] = self.parent[self.parent[x]]
+            x = self.parent[x]
+        return x
+
+    def union(self, a, b) -> bool:
+        """Join a's set to b's; False when they were one set already."""
+        ra, rb = self.find(a), self.find(b)
+        if ra == rb:
+            return False
+        self.parent[ra] = rb
+        return True

@@ -29,8 +29,8 @@ import pycolmap
 
 from semval import logger
 from semval.config import options_from_config
-from semval.registration.pairs import Pose
-from semval.registration.verdict import DisjointSets, RegistrationOptions, gather_evidence
+from semval.registration.pairs import DisjointSets, Pose, gather_evidence
+from semval.registration.verdict import RegistrationOptions
 from semval.sfm.mapping import image_count, incremental_options
 
 

@@ -182,7 +182,7 @@ class RunEvidence:
     registered: int
     suspected: int
     contradicted_inliers: int  # inlier mass of the strong pairs the model contradicts
-    conflicting: int | None = None  # conflicting image pairs (order-free verdicts only; conflicts.py)
+    conflicting: int | None = None  # conflicting image pairs (order-free verdicts only; order_free.py)
 
     @property
     def trusted(self) -> int:

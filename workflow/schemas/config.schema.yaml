@@ -292,7 +292,7 @@ properties:
         description: >
           without capture order, two images conflict when the model shows each at least this
           many of the other's points (in front, in frame, seen as it sees them) ...
-          (semval/registration/conflicts.py; docs/folds.md, Without capture order)
+          (semval/registration/order_free.py; docs/folds.md, Without capture order)
         type: integer
         minimum: 1
         default: 30
