@@ -690,3 +690,27 @@ def test_a_direct_join_holds_only_where_the_junctions_own_correction_keeps_the_s
     found = verdict.group_segments(segments, chained, ev, opts,
                                    lambda x, y: abs(position[x] - position[y]) <= opts.sequence_window)
     assert sorted(sorted(position[n] for n in g["images"]) for g in found.values()) == groups
+
+
+def test_the_mapper_continues_a_refined_model_only_for_images_it_can_register(tmp_path, monkeypatch):
+    """An unregistered image without any verified pair has no correspondence to be registered
+    by: the refined model is returned as it is, without starting the incremental mapper (which
+    would bundle-adjust the whole model once more). An unregistered image with pairs is tried."""
+    import pycolmap
+
+    from semval.registration import refine
+
+    database, rec = _hand_fold(tmp_path, set())
+    with pycolmap.Database.open(str(database)) as db:
+        db.write_image(pycolmap.Image(name="stray.jpg", camera_id=1))
+    started = []
+
+    def mapping(*args, **kwargs):
+        started.append(args)
+        return {}
+    monkeypatch.setattr(refine.pycolmap, "incremental_mapping", mapping)
+    model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1)
+    assert (model, added, started) == (rec, 0, [])
+    rec.deregister_frame(rec.image(16).frame_id)
+    model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1)
+    assert (model, added, len(started)) == (rec, 0, 1)

@@ -31,6 +31,7 @@ from semval import logger
 from semval.config import options_from_config
 from semval.registration.pairs import DisjointSets, Pose, gather_evidence
 from semval.registration.verdict import RegistrationOptions
+from semval.sfm.database import verified_pair_counts
 from semval.sfm.mapping import image_count, incremental_options
 
 
@@ -132,8 +133,15 @@ def register_rest(model: pycolmap.Reconstruction, database: Path, image_dir: Pat
                   threads: int) -> tuple[pycolmap.Reconstruction, int]:
     """The images of ``database`` that ``model`` leaves unregistered, registered by the
     incremental mapper continuing from it with its frames held; the model unchanged when
-    none is left or none can be added."""
+    none is left or none can be added. An image without a verified pair has no
+    correspondence to register by, and the mapper is not started for such images alone (it
+    would still bundle-adjust the whole model once)."""
     if model.num_reg_images() >= image_count(database):
+        return model, 0
+    registered = {model.image(i).name for i in model.reg_image_ids()}
+    _, pairs = verified_pair_counts(database)
+    paired = set(pairs["image_name1"]) | set(pairs["image_name2"])
+    if not paired - registered:
         return model, 0
     start = Path(tempfile.mkdtemp(prefix="refined-", dir=scratch))
     model.write(str(start))
