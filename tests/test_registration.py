@@ -714,3 +714,40 @@ def test_the_mapper_continues_a_refined_model_only_for_images_it_can_register(tm
     rec.deregister_frame(rec.image(16).frame_id)
     model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1)
     assert (model, added, len(started)) == (rec, 0, 1)
+
+
+@pytest.mark.parametrize("second_fixes", [True, False])
+def test_a_repair_left_with_suspects_is_repaired_again_and_kept_only_when_better(tmp_path, monkeypatch,
+                                                                                   second_fixes):
+    """The hand fold (frames 4-9 folded) refined into a model with frames 4-6 still folded: better
+    than the raw run (13 images trusted, not 10), kept, and with suspects left, so the repair
+    makes a second pass from it. Where that pass gives the unfolded ring it is kept (two
+    passes); where it gives the same half-mended model back it is not better, and the first
+    pass's model stays the repaired run."""
+    import pycolmap
+
+    from semval.sfm.mapping import read_run_result
+
+    (tmp_path / "half").mkdir()
+    (tmp_path / "truth").mkdir()
+    _, half = _hand_fold(tmp_path / "half", set(range(4, 7)))
+    _, truth = _hand_fold(tmp_path / "truth", set())
+    raw_centre = []
+
+    def refined(rec):
+        """Half mended from the raw fold (frame 8 where the raw run put it), else the second pass."""
+        centre = rec.find_image_with_name("frame_0008.jpg").projection_center()
+        raw_centre[:] = raw_centre or [centre]
+        from_raw = np.allclose(centre, raw_centre[0])
+        return pycolmap.Reconstruction(half if from_raw or not second_fixes else truth)
+
+    result, run, out, _ = _hand_fold_repair(tmp_path, monkeypatch, True, refined)
+    assert result.repair_decision == "kept" and result.repair_path == "refined"
+    assert "; pass 2: " in result.repair
+    assert result.repair_passes == (2 if second_fixes else 1)
+    assert read_run_result(out / "reconstruction.json").repair_passes == result.repair_passes
+    repaired = pycolmap.Reconstruction(str(out / "sparse"))
+    expected = truth if second_fixes else half
+    for image in expected.images.values():
+        np.testing.assert_allclose(repaired.find_image_with_name(image.name).projection_center(),
+                                   image.projection_center(), atol=1e-6)

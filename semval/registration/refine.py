@@ -44,6 +44,7 @@ class RepairOptions:
     refine_rounds: int  # at most this many rounds of global refinement ...
     refine_iterations: int  # ... each bundle adjustment at most this many solver iterations ...
     max_refinement_change: float  # ... until fewer than this share of the observations change in a round
+    passes: int  # the repair made again from its kept model while that one's verdict suspects images, at most
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> RepairOptions:

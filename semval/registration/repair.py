@@ -237,7 +237,7 @@ def repair_stage(files: RepairFiles, options: RegistrationOptions, mapping: Mapp
         result = replace(base, repair=f"nothing to repair ({why}): raw model copied", repair_decision="copied",
                          repair_path="none")
     else:
-        result, removed = _repair(files, rec, verdict, poses, removed, base, options, mapping, repair)
+        result, removed = _passes(files, rec, verdict, poses, removed, base, options, mapping, repair)
     write_table(removed.assign(repair_path=result.repair_path), files.table)
     if result.repair_decision != "kept":
         copy_database(files.database, files.output_database)
@@ -305,12 +305,43 @@ class _Attempts:
         return candidate
 
 
-def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
+def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
             base: RunResult, options: RegistrationOptions, mapping: MappingOptions,
             repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
+    """The repair made again from its own kept model while that model's verdict still suspects
+    images, up to ``repair.passes`` passes, each judged on the scene's database and kept only
+    when the verdict finds it better than the last: a fold the first pass only half mended (a
+    cereal box's global run, its first frames split into five groups) is a fold of the
+    repaired model, with groups and corrections of its own."""
+    started = time.perf_counter()
+    result, removed, suspected = _repair(files, rec, verdict, poses, removed, base, options, mapping, repair)
+    passes = int(result.repair_decision == "kept")
+    steps = [result.repair]
+    while passes and passes < repair.passes and suspected:
+        model = load_model(files.output)
+        again = judge(files.database, model, options, order=CaptureOrder.read(files.capture_order))
+        moved = corrected_poses(model, again, repair.max_correction_scale)
+        blamed = blamed_pairs(files.database, moved, again, options)
+        if blamed.empty:
+            break
+        following, following_removed, following_suspected = _repair(files, model, again, moved, blamed, base,
+                                                                    options, mapping, repair)
+        steps.append(f"pass {passes + 1}: {following.repair}")
+        if following.repair_decision != "kept":
+            break
+        passes += 1
+        result, removed, suspected = following, following_removed, following_suspected
+    return replace(result, repair="; ".join(steps), repair_passes=passes,
+                   seconds=round(time.perf_counter() - started, 3) if passes else result.seconds), removed
+
+
+def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
+            base: RunResult, options: RegistrationOptions, mapping: MappingOptions,
+            repair: RepairOptions) -> tuple[RunResult, pd.DataFrame, int]:
     """The repaired run and every pair removed for it, written to ``files.output`` and
     ``files.output_database`` when the verdict keeps it; a rejected one leaves them to the caller
-    and says why (``repair_decision``). The refinement goes first, on the database without the
+    and says why (``repair_decision``), and the kept model's suspects (0 when rejected). The
+    refinement goes first, on the database without the
     blamed pairs; only where that model fails the check or its own verdict still suspects
     images are the loop pairs matched and the refinement made again with them. With capture
     order a re-mapping (with the loop pairs) is tried where no refined model passes without
@@ -357,8 +388,9 @@ def _with_loop_pairs(plain: Path, listed: list[tuple[str, str]], threads: int) -
 
 
 def _kept(files: RepairFiles, attempts: _Attempts, base: RunResult, remapped: RunResult | None, done: str,
-          started: float) -> tuple[RunResult, pd.DataFrame]:
-    """The best passing candidate written out, or the rejection, as the run's result."""
+          started: float) -> tuple[RunResult, pd.DataFrame, int]:
+    """The best passing candidate written out, or the rejection, as the run's result, with the
+    images the kept model's own verdict still suspects."""
     tried = "; ".join(f"{c.path}: {c.steps}" + (f", not better ({c.why})" if c.why else "")
                       for c in attempts.candidates)
     passing = [c for c in attempts.candidates if not c.why]
@@ -366,7 +398,7 @@ def _kept(files: RepairFiles, attempts: _Attempts, base: RunResult, remapped: Ru
         logger.warning("%s: repair rejected: no repaired model is better than the raw one (%s)",
                        Path(files.output).parent.name, tried)
         return replace(base, repair=f"repair rejected ({done}; {tried}); raw model copied",
-                       repair_decision="rejected", repair_path="none"), attempts.removed
+                       repair_decision="rejected", repair_path="none"), attempts.removed, 0
     kept = max(passing, key=lambda c: c.trusted)  # the first on a tie
     write_model(kept.model, files.output)
     shutil.move(kept.database, files.output_database)
@@ -379,7 +411,7 @@ def _kept(files: RepairFiles, attempts: _Attempts, base: RunResult, remapped: Ru
                      repair=f"{kept.path} ({done}; {tried}); kept: {kept.trusted} trusted images against the raw "
                             f"run's {kept.raw_trusted}",
                      repair_decision="kept", repair_path=kept.path)
-    return result, kept.removed
+    return result, kept.removed, kept.suspected
 
 
 def _judged_candidate(path: str, model, database: Path, steps: str, removed: pd.DataFrame, rec,

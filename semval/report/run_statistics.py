@@ -36,6 +36,7 @@ def run_statistics(files: StatisticsFiles) -> pd.DataFrame:
     stage_rows = [r for table in files.stage_tables for r in pd.read_parquet(table).to_dict("records")]
     run_level = {"gating": files.gating, "reason": result.reason, "other_models": result.other_models,
                  "mapping_seconds": result.seconds, "repair": result.repair, "repair_path": result.repair_path,
+                 "repair_passes": result.repair_passes,
                  "model_seed": result.seed if result.model_seed is None else result.model_seed,
                  **registration_columns(pd.read_parquet(files.registration)),
                  **{c: stage_rows[0][c] for c in OBSERVATION_TABLE_COLUMNS

@@ -47,6 +47,7 @@ class RunResult:
     repair: str = ""  # a repaired run: what was done (pairs removed and re-mapped, or copied)
     repair_decision: str = ""  # a repaired run: kept (refined or re-mapped, and better), rejected (raw copied) or copied
     repair_path: str = ""  # a repaired run: refined, remapped, or none (the raw model copied)
+    repair_passes: int = 0  # a repaired run: passes of the repair kept (0: copied or rejected)
     retry: str = ""  # the incremental mapper's second try, or the global mapper's other seeds, if made
     model_seed: int | None = None  # the seed whose mapping is the model (a global retry's may differ)
 

@@ -477,6 +477,17 @@ properties:
         type: number
         exclusiveMinimum: 0
         default: 0.0005
+      passes:
+        description: >
+          at most this many passes of the repair: while the kept model's own verdict still
+          suspects images, it is judged on the scene's database and repaired again, and kept
+          only when the verdict finds it better than the last pass. A pass costs a refinement
+          and is made only where suspects are left: a cereal box's global run, half mended by
+          one pass (its first frames in five groups; order rho 0.13 -> 0.38), was mended by the
+          second (0.69, as its incremental run in one pass). 1: one pass, as before
+        type: integer
+        minimum: 1
+        default: 3
   evaluation:
     x-feeds: [compare_runs]
     description: scoring against ground truth (scenes with `ground_truth:` or `synthetic:`)
