@@ -721,9 +721,10 @@ def test_a_repair_left_with_suspects_is_repaired_again_and_kept_only_when_better
                                                                                    second_fixes):
     """The hand fold (frames 4-9 folded) refined into a model with frames 4-6 still folded: better
     than the raw run (13 images trusted, not 10), kept, and with suspects left, so the repair
-    makes a second pass from it. Where that pass gives the unfolded ring it is kept (two
-    passes); where it gives the same half-mended model back it is not better, and the first
-    pass's model stays the repaired run."""
+    makes a second pass from it, with no re-mapping in the first. Where that pass gives the
+    unfolded ring it is kept (two passes); where it gives the same half-mended model back it
+    is not better, the deferred re-mapping is made (and, the ring mapping only in part, not
+    better either), and the first pass's model stays the repaired run."""
     import pycolmap
 
     from semval.sfm.mapping import read_run_result
@@ -743,7 +744,10 @@ def test_a_repair_left_with_suspects_is_repaired_again_and_kept_only_when_better
 
     result, run, out, _ = _hand_fold_repair(tmp_path, monkeypatch, True, refined)
     assert result.repair_decision == "kept" and result.repair_path == "refined"
-    assert "; pass 2: " in result.repair
+    first_pass, later = result.repair.split("; pass 2: ", 1)
+    # a re-mapping waits for a pass whose refinement is not better (or the last pass)
+    assert "remapped: re-mapped" not in first_pass
+    assert ("pass 2, re-mapped: " in later) == (not second_fixes)
     assert result.repair_passes == (2 if second_fixes else 1)
     assert read_run_result(out / "reconstruction.json").repair_passes == result.repair_passes
     repaired = pycolmap.Reconstruction(str(out / "sparse"))

@@ -312,9 +312,12 @@ def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
     images, up to ``repair.passes`` passes, each judged on the scene's database and kept only
     when the verdict finds it better than the last: a fold the first pass only half mended (a
     cereal box's global run, its first frames split into five groups) is a fold of the
-    repaired model, with groups and corrections of its own."""
+    repaired model, with groups and corrections of its own. A re-mapping waits for the last
+    pass (or for a pass whose refinement is not better), since another refinement costs a
+    fraction of it."""
     started = time.perf_counter()
-    result, removed, suspected = _repair(files, rec, verdict, poses, removed, base, options, mapping, repair)
+    result, removed, suspected = _repair(files, rec, verdict, poses, removed, base, options, mapping, repair,
+                                         last_pass=repair.passes == 1)
     passes = int(result.repair_decision == "kept")
     steps = [result.repair]
     while passes and passes < repair.passes and suspected:
@@ -324,9 +327,15 @@ def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
         blamed = blamed_pairs(files.database, moved, again, options)
         if blamed.empty:
             break
+        last = passes + 1 == repair.passes
         following, following_removed, following_suspected = _repair(files, model, again, moved, blamed, base,
-                                                                    options, mapping, repair)
+                                                                    options, mapping, repair, last_pass=last)
         steps.append(f"pass {passes + 1}: {following.repair}")
+        if following.repair_decision != "kept" and not last and repair.refine:
+            # the re-mapping deferred to the last pass, made now that no refinement is better
+            following, following_removed, following_suspected = _repair(
+                files, model, again, moved, blamed, base, options, mapping, replace(repair, refine=False))
+            steps.append(f"pass {passes + 1}, re-mapped: {following.repair}")
         if following.repair_decision != "kept":
             break
         passes += 1
@@ -337,16 +346,17 @@ def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
 
 def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
             base: RunResult, options: RegistrationOptions, mapping: MappingOptions,
-            repair: RepairOptions) -> tuple[RunResult, pd.DataFrame, int]:
+            repair: RepairOptions, last_pass: bool = True) -> tuple[RunResult, pd.DataFrame, int]:
     """The repaired run and every pair removed for it, written to ``files.output`` and
     ``files.output_database`` when the verdict keeps it; a rejected one leaves them to the caller
     and says why (``repair_decision``), and the kept model's suspects (0 when rejected). The
     refinement goes first, on the database without the
     blamed pairs; only where that model fails the check or its own verdict still suspects
     images are the loop pairs matched and the refinement made again with them. With capture
-    order a re-mapping (with the loop pairs) is tried where no refined model passes without
-    suspects, and of the passing models the one trusting more images is kept (the first on a
-    tie)."""
+    order a re-mapping (with the loop pairs) is tried where no refined model passes, or, in
+    the ``last_pass`` of the repair, none passes without suspects (before that, another pass
+    refines the suspects first, at a fraction of a mapping's cost); of the passing models the
+    one trusting more images is kept (the first on a tie)."""
     started = time.perf_counter()
     Path(files.output).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".repair-", dir=Path(files.output).parent) as folder:
@@ -371,7 +381,7 @@ def _repair(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
         # (docs/folds.md: a shuffled set's global run re-mapped to a worse layout with fewer
         # suspects), so there the refinement is the repair unless it is switched off.
         if not attempts.candidates or (attempts.order.ordered
-                                       and all(c.why or c.suspected for c in attempts.candidates)):
+                                       and all(c.why or (c.suspected and last_pass) for c in attempts.candidates)):
             with_loops = with_loops or _with_loop_pairs(plain, listed, files.threads)
             remapped = attempts.remapped(with_loops)
         done = (f"{len(removed)} verified pairs the verdict blames removed ({left} verified pairs left), "

@@ -484,7 +484,8 @@ properties:
           only when the verdict finds it better than the last pass. A pass costs a refinement
           and is made only where suspects are left: a cereal box's global run, half mended by
           one pass (its first frames in five groups; order rho 0.13 -> 0.38), was mended by the
-          second (0.69, as its incremental run in one pass). 1: one pass, as before
+          second (0.69, as its incremental run in one pass). A re-mapping waits for the last
+          pass, or for a pass whose refinement is not better. 1: one pass, as before
         type: integer
         minimum: 1
         default: 3
