@@ -27,7 +27,8 @@ from semval.registration.files import CaptureOrderFiles, RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
-from semval.registration.verdict import RegistrationOptions, gt_scores, judge, order_options, write_verdict
+from semval.registration.scores import gt_scores
+from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
 from semval.runs import repaired_run
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result

@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from semval.registration.pairs import Pose, epipolar_agreement, normalised
+from semval.registration.scores import gt_scores, verdict_scores
 from semval.registration.sequence import ROBUST_PERCENTILE
-from semval.registration.verdict import gt_scores, verdict_scores
 from semval.scale import box_diagonal
 
 

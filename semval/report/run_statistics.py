@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 
 from semval.io import write_table
-from semval.registration.verdict import gt_scores
+from semval.registration.scores import gt_scores
 from semval.report.files import StatisticsFiles
 from semval.statistics import rows_to_frame, statistics_row
 
