@@ -709,10 +709,11 @@ def test_the_mapper_continues_a_refined_model_only_for_images_it_can_register(tm
         started.append(args)
         return {}
     monkeypatch.setattr(refine.pycolmap, "incremental_mapping", mapping)
-    model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1)
+    paired = {f"frame_{i:04d}.jpg" for i in range(16)}  # the ring's frames, each matched to its neighbours
+    model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1, paired)
     assert (model, added, started) == (rec, 0, [])
     rec.deregister_frame(rec.image(16).frame_id)
-    model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1)
+    model, added = refine.register_rest(rec, database, tmp_path, tmp_path, 0, 1, paired)
     assert (model, added, len(started)) == (rec, 0, 1)
 
 

@@ -31,7 +31,6 @@ from semval import logger
 from semval.config import options_from_config
 from semval.registration.pairs import DisjointSets, Pose, gather_evidence
 from semval.registration.verdict import RegistrationOptions
-from semval.sfm.database import verified_pair_counts
 from semval.sfm.mapping import image_count, incremental_options
 
 
@@ -131,17 +130,15 @@ def connected_images(model: pycolmap.Reconstruction, min_shared: int) -> set[int
 
 
 def register_rest(model: pycolmap.Reconstruction, database: Path, image_dir: Path, scratch: Path, seed: int,
-                  threads: int) -> tuple[pycolmap.Reconstruction, int]:
+                  threads: int, paired: set[str]) -> tuple[pycolmap.Reconstruction, int]:
     """The images of ``database`` that ``model`` leaves unregistered, registered by the
     incremental mapper continuing from it with its frames held; the model unchanged when
-    none is left or none can be added. An image without a verified pair has no
-    correspondence to register by, and the mapper is not started for such images alone (it
-    would still bundle-adjust the whole model once)."""
+    none is left or none can be added. ``paired``: the images with a verified pair in
+    ``database``. One without has no correspondence to register by, and the mapper is not
+    started for such images alone (it would still bundle-adjust the whole model once)."""
     if model.num_reg_images() >= image_count(database):
         return model, 0
     registered = {model.image(i).name for i in model.reg_image_ids()}
-    _, pairs = verified_pair_counts(database)
-    paired = set(pairs["image_name1"]) | set(pairs["image_name2"])
     if not paired - registered:
         return model, 0
     start = Path(tempfile.mkdtemp(prefix="refined-", dir=scratch))
@@ -166,10 +163,14 @@ def refine(rec: pycolmap.Reconstruction, poses: dict[str, Pose], database: Path,
     options = incremental_options(seed, threads)
     model = corrected_model(rec, poses)
     triangulated(model, database, options).end_reconstruction(False)
-    table = gather_evidence(database, model, registration).table
+    evidence = gather_evidence(database, model, registration)
+    table = evidence.table
     refuted = table[table["contradicted"]
                     & ~np.array([neighbours(a, b) for a, b in zip(table["image_name1"], table["image_name2"])],
                                 dtype=bool)]
+    removed = set(zip(refuted["image_id1"], refuted["image_id2"]))
+    paired = {evidence.names[k] for pair in zip(evidence.pairs["image_id1"], evidence.pairs["image_id2"])
+              if pair not in removed for k in pair}  # the verified pairs of the database refined from
     if len(refuted):
         database = remove(refuted)
         model.delete_all_points2D_and_points3D()
@@ -181,7 +182,7 @@ def refine(rec: pycolmap.Reconstruction, poses: dict[str, Pose], database: Path,
     connected = connected_images(model, registration.min_correspondences)
     for image_id in [i for i in model.reg_image_ids() if i not in connected]:
         model.deregister_frame(model.image(image_id).frame_id)
-    model, added = register_rest(model, database, image_dir, scratch, seed, threads)
+    model, added = register_rest(model, database, image_dir, scratch, seed, threads, paired)
     logger.info("refined: %d images, %d points; %d more pairs the triangulated model contradicts removed; "
                 "%d image(s) registered after", model.num_reg_images(), model.num_points3D(), len(refuted), added)
     return Refinement(model, refuted.reset_index(drop=True), added), database
