@@ -28,7 +28,7 @@ from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
 from semval.registration.scores import gt_scores
-from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
+from semval.registration.verdict import RegistrationOptions, add_repair_moves, judge, order_options, write_verdict
 from semval.runs import repaired_run
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
@@ -55,6 +55,19 @@ def sensitivity(db: Path, rec, gt) -> dict:
     return out
 
 
+def moved_scores(img, raw, repaired, gt) -> tuple[int, int, int]:
+    """tp, fp, fn of the images the repair moved (the repaired run's ``moved_by_repair``)
+    against the images GT places off when the raw run is aligned to GT on the verdict's
+    reference group, the frame the repair moves the others in (no tie of an even split)."""
+    reference = img.loc[img.registered & ~img.misregistered, "image_name"].tolist()
+    moved = add_repair_moves(img, raw, repaired, img, THRESHOLD).set_index("image_name").moved_by_repair
+    per, summary = camera_errors(raw, gt, THRESHOLD, anchor=reference)
+    off = per.set_index("image_name").centre_error.reindex(moved.index) > summary["threshold"]
+    registered = img.set_index("image_name").registered.reindex(moved.index)
+    moved, off = moved[registered], off[registered]
+    return int((moved & off).sum()), int((moved & ~off).sum()), int((~moved & off).sum())
+
+
 def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruction, threads: int) -> dict:
     """The workflow's registration and repair stages on one mapped run (``run/sparse``)."""
     rec = load_model(run / "sparse")
@@ -76,6 +89,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
     scores = gt_scores(verdict.images)
     fixed = load_model(repaired / "sparse")
     summary = camera_errors(fixed, gt, THRESHOLD)[1] if fixed is not None else {}
+    moved = moved_scores(verdict.images, rec, fixed, gt) if fixed is not None else (0, 0, 0)
     return {"groups": len(verdict.groups), "gt_misregistered": scores.get("gt_misregistered"),
             "suspected": int(registered.misregistered.sum()), "verdict_precision": scores.get("precision"),
             "verdict_recall": scores.get("recall"), "verdict_seconds": round(verdict_seconds, 2),
@@ -87,6 +101,7 @@ def judge_and_repair(db: Path, images: Path, run: Path, gt: pycolmap.Reconstruct
             "repair_path": result.repair_path,
             "order": verdict.order,
             "tp_fp_fn": (scores.get("tp", 0), scores.get("fp", 0), scores.get("fn", 0)),
+            "moved_tp_fp_fn": moved,
             "sensitivity": sensitivity(db, rec, gt) if SENSITIVITY else {}}
 
 
@@ -203,6 +218,8 @@ def main() -> None:
         return f"tp {tp:>4} fp {fp:>3} fn {fn:>3}  precision {tp / max(tp + fp, 1):.3f}  recall {tp / max(tp + fn, 1):.3f}"
 
     print(f"\npooled verdict over {len(rows)} runs: {pooled([r['tp_fp_fn'] for r in rows])}")
+    print(f"moved by the repair (GT aligned on the verdict's reference group): "
+          f"{pooled([r['moved_tp_fp_fn'] for r in rows])}")
     folded = [r for r in rows if (r["gt_misregistered"] or 0) > 0]
     print(f"repaired runs within 0.95: {sum((r['repaired_fraction_within'] or 0) >= 0.95 for r in rows)} of "
           f"{len(rows)} ({sum((r['repaired_fraction_within'] or 0) >= 0.95 for r in folded)} of {len(folded)} folded)")

@@ -8,9 +8,10 @@ all its 101 frames: the verdict's cost beside the mapping's at 100 images).
 The duplicate-structure sets have no GT cameras; each was taken in one pass, so the known
 layout is the capture order itself: a correct model places each photo beside its neighbours
 in capture order, a folded one places photos taken far apart in the pass beside each other.
-Per run this prints the verdict (order evidence, groups, suspects), the repair's decision,
-the layout check of the raw and the repaired model (:func:`layout`) and, with GT, the share
-of cameras within 5% of the GT camera extent.
+Per run this prints the verdict (order evidence, groups, suspects), the repair's decision
+and the images it moved from their raw places, the layout check of the raw and the
+repaired model (:func:`layout`) and, with GT, the share of cameras within 5% of the GT
+camera extent.
 
 Databases and raw models are cached in ``--work`` (default ``/tmp/semval-real-folds``), so
 rerunning after a change of the verdict re-judges without re-mapping; ``--fresh`` remaps.
@@ -37,7 +38,7 @@ from semval.registration.files import CaptureOrderFiles, RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
-from semval.registration.verdict import RegistrationOptions, judge, order_options, write_verdict
+from semval.registration.verdict import RegistrationOptions, add_repair_moves, judge, order_options, write_verdict
 from semval.runs import repaired_run, run_id
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.ingest import ingest_folder
@@ -153,6 +154,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
                            MappingOptions.from_config(), REFINE)
     suspects = verdict.images[verdict.images["misregistered"]]["image_name"].map(index).sort_values().tolist()
     fixed = load_model(repaired / "sparse")
+    moves = add_repair_moves(verdict.images, rec, fixed, verdict.images, THRESHOLD)
+    moved = moves[moves["moved_by_repair"]]["image_name"].map(index).sort_values().tolist()
     gt = load_ground_truth(SHARED / SETS[name][2]) if SETS[name][2] and mode == "ordered" else None
     within = {k: camera_errors(model, gt, THRESHOLD)[1]["fraction_within"] if gt is not None and model is not None
               else None for k, model in (("raw", rec), ("repaired", fixed))}
@@ -163,7 +166,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
             "order_free_suspected": int(free.images["misregistered"].sum()) if free is not None else None,
             "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair_path": outcome.repair_path,
             "repair": outcome.repair,
-            "repaired": layout(fixed, index), "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]}
+            "moved_by_repair_capture_index": moved, "repaired": layout(fixed, index),
+            "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]}
 
 
 def main() -> None:

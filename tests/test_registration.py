@@ -125,6 +125,9 @@ def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_pat
     not the demo's seed): the incremental run folds; the verdict names exactly the folded
     images, and the run refined without the blamed pairs places every camera, as does the
     run re-mapped without them."""
+    from semval.registration.verdict import add_repair_moves
+    from semval.sfm.mapping import load_model
+
     scene, database, run = _mapped_scene(
         tmp_path, {"num_images": 36, "duplicate_facades": "pair", "distinguishing_objects": 0, "seed": 5}, 640)
     verdict, result, within, removed = _judge_and_repair(scene, database, run, tmp_path)
@@ -135,6 +138,10 @@ def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_pat
     assert len(removed) > 0 and "removed" in result.repair and result.status == "ok"
     assert result.repair_decision == "kept" and result.repair_path == "refined"
     assert within["repaired"] >= 0.95
+    # the repaired run's table names the images the repair moved: exactly the folded ones
+    moves = add_repair_moves(verdict.images, load_model(run / "sparse"), load_model(tmp_path / "repaired" / "sparse"),
+                             verdict.images, 0.05)
+    assert moves.moved_by_repair.tolist() == verdict.images.misregistered.tolist()
     # the repair before refinement, re-mapping from scratch, is there as the fallback
     (tmp_path / "remap").mkdir()
     _, remapped, within, _ = _judge_and_repair(scene, database, run, tmp_path / "remap", refine=False)
@@ -146,12 +153,18 @@ def test_a_folded_square_is_judged_exactly_and_its_repaired_run_is_right(tmp_pat
 def test_a_correct_model_gets_no_verdict_and_its_repaired_run_is_a_copy(tmp_path):
     from conftest import TINY_SYNTHETIC
 
+    from semval.registration.verdict import add_repair_moves
+    from semval.sfm.mapping import load_model
+
     scene, database, run = _mapped_scene(tmp_path, TINY_SYNTHETIC, 320)
     verdict, result, within, removed = _judge_and_repair(scene, database, run, tmp_path)
     assert within["raw"] == 1.0 and len(verdict.groups) == 1
     assert not verdict.images["misregistered"].any() and (verdict.images["verdict"] == "ok").all()
     assert removed.empty and result.repair.startswith("nothing to repair")
     assert within["repaired"] == 1.0
+    moves = add_repair_moves(verdict.images, load_model(run / "sparse"), load_model(tmp_path / "repaired" / "sparse"),
+                             verdict.images, 0.05)
+    assert not moves.moved_by_repair.any() and moves.repair_shift.max() < 1e-9
     for name in ("cameras.bin", "images.bin", "points3D.bin"):
         assert (run / "sparse" / name).read_bytes() == (tmp_path / "repaired" / "sparse" / name).read_bytes()
 

@@ -134,3 +134,15 @@ def test_aggregate_writes_all_rows_and_both_documents(tmp_path):
     page = (tmp_path / "r" / "s.html").read_text()
     assert "<caption>" in page and "<pre>" not in page
     assert "<td>pycolmap</td><td>4.2.1</td>" in page and "<td>runs.seeds</td><td>[0]</td>" in page
+
+
+def test_the_summary_shows_what_each_repair_moved_and_a_dash_for_mapped_runs(tmp_path):
+    from semval.report.summary import summarise
+
+    rows = [{"scene": "s", "run": run, "stage": "raw", "status": "ok", "registered_images": 36, "images": 36,
+             "suspected_misregistered_images": suspected, "repair_moved_images": moved}
+            for run, suspected, moved in (("global-seed0", 20, None), ("global-seed0-repaired", 0, 28))]
+    pd.DataFrame(rows).to_parquet(tmp_path / "statistics.parquet")
+    lines = summarise(tmp_path).splitlines()
+    assert "repair_moved_images" in lines[3]
+    assert lines[4].split()[-1] == "-" and lines[5].split()[-1] == "28"

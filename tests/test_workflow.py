@@ -133,7 +133,12 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tiny_workflow, tmp_path):
         assert json.loads((repaired / "reconstruction.json").read_text())["repair"].startswith("nothing to repair")
         assert (repaired / "sparse" / "images.bin").read_bytes() == (run_dir / "sparse" / "images.bin").read_bytes()
         assert row.suspected_misregistered_images == 0 and row.gt_misregistered_images == 0
+        # the repaired run's table says how far the repair moved each image: a copy moves none
+        moves = pd.read_parquet(repaired / "registration.parquet")
+        assert (moves.repair_shift[moves.registered] < 1e-9).all() and not moves.moved_by_repair.any()
+        assert "repair_shift" not in verdict
         repaired_raw = pd.read_parquet(repaired / "statistics.parquet").iloc[0]
+        assert repaired_raw.repair_moved_images == 0
         assert repaired_raw.points == row.points and repaired_raw.gt_fraction_within == row.gt_fraction_within
         assert pd.read_parquet(res / "noise" / "runs" / f"{run}-repaired" / "statistics.parquet").status.iloc[0] \
             == "failed"
@@ -154,6 +159,7 @@ def test_end_to_end_tiny_scene_and_a_failed_scene(tiny_workflow, tmp_path):
 
     assert all(f"id='tiny-{section.key}'" in index for section in SECTIONS)
     assert "Gated vs ungated runs" in index and "inliers after gating" not in index  # titles are in PNGs
+    assert "<th>moved by the repair</th>" in index
     assert (res / "report" / "figures" / "tiny" / "matches-after-gating.png").exists()
     # Snakemake's own report collects the same figures.
     smk = run_snakemake(tiny_workflow.workdir, config, "--report", str(tmp_path / "smk-report.html"))

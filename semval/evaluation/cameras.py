@@ -103,7 +103,7 @@ def _columns(prefix: str, values: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
-                  threshold_fraction: float) -> tuple[pd.DataFrame, dict]:
+                  threshold_fraction: float, anchor: list[str] | None = None) -> tuple[pd.DataFrame, dict]:
     """Per-image centre and rotation error of ``rec`` against ``gt``, and their summary.
 
     One row per image of the GT or the run: ``centre_error`` and ``rotation_error_deg``
@@ -114,6 +114,8 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
     the GT camera extent; GT images missing from ``rec`` count as not within. The summary
     holds the ``alignment`` (gt_from_run, None when it failed) so that the run's 3D points can
     be mapped into the GT frame with the very similarity the errors were measured after.
+    ``anchor``: the images the alignment is estimated from (default: every image in both), for
+    a reference model whose other images are expected to differ (a repair's moved groups).
     """
     run = ModelCameras.of(rec).table()
     truth = ModelCameras.of(gt).table()
@@ -133,8 +135,9 @@ def camera_errors(rec: pycolmap.Reconstruction, gt: pycolmap.Reconstruction,
                                 "median_rotation_error_deg", "p90_rotation_error_deg",
                                 "max_rotation_error_deg"), np.nan)}
     alignment = None
-    if len(common) >= 3 and threshold > 0:
-        alignment = gt_alignment(run.loc[common], truth.loc[common], threshold)
+    fixed = common if anchor is None else common.intersection(pd.Index(anchor))
+    if len(fixed) >= 3 and threshold > 0:
+        alignment = gt_alignment(run.loc[fixed], truth.loc[fixed], threshold)
     if alignment is None:
         return per_image, summary
     in_run = names.isin(run.index)

@@ -37,6 +37,10 @@ class RegistrationFiles:
     pairs: Path = path_field("registration_pairs.parquet: the pair evidence")
     groups: Path = path_field("registration.json: the image groups and their corrections")
     ground_truth: Path | None = path_field("GT model (adds the gt_* columns)", optional=True)
+    raw_model: Path | None = path_field("a repaired run's raw model (adds repair_shift, moved_by_repair)",
+                                        optional=True)
+    raw_table: Path | None = path_field("a repaired run's raw registration.parquet (its reference group)",
+                                        optional=True)
 
     def verdict(self) -> tuple[Path, Path, Path]:
         return self.table, self.pairs, self.groups

@@ -306,6 +306,26 @@ def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> t
     return img[[c for c in img.columns if c not in first + rest] + first + rest], summary["alignment"]
 
 
+def add_repair_moves(img: pd.DataFrame, raw: pycolmap.Reconstruction | None, rec: pycolmap.Reconstruction | None,
+                     raw_verdict: pd.DataFrame, threshold_fraction: float) -> pd.DataFrame:
+    """A repaired run's images as the repair moved them from their raw places, without GT: the
+    raw model aligned to the repaired one on the raw verdict's reference group (which the repair
+    keeps in place and corrects the other groups towards), ``repair_shift`` (m) and
+    ``moved_by_repair`` (a shift above the GT threshold, ``evaluation.threshold_fraction`` of
+    the repaired cameras' extent). The raw verdict can miss images of a fold that a later pass
+    or the re-triangulation moves; these columns name every image that was misplaced. A failed
+    raw or repaired run (no model) moves nothing."""
+    img = img.drop(columns=["repair_shift", "moved_by_repair"], errors="ignore")
+    if raw is None or rec is None:
+        return img.assign(repair_shift=np.nan, moved_by_repair=False)
+    reference = raw_verdict.loc[raw_verdict["registered"] & ~raw_verdict["misregistered"], "image_name"].tolist()
+    per, summary = camera_errors(raw, rec, threshold_fraction, anchor=reference)
+    shift = per.set_index("image_name")["centre_error"].rename("repair_shift")
+    img = img.merge(shift, left_on="image_name", right_index=True, how="left")
+    img["moved_by_repair"] = img["repair_shift"] > summary["threshold"]
+    return img
+
+
 # --------------------------------------------------------------------------- files and the stage
 
 
@@ -350,10 +370,18 @@ def registration_stage(files: RegistrationFiles, options: RegistrationOptions, e
     verdict = judge(files.database, rec, options, semantic=semantic if "conflict_score" in semantic else None,
                     gt=gt, observations=occluded,
                     threshold_fraction=evaluation.threshold_fraction, order=CaptureOrder.read(files.capture_order))
+    if (files.raw_model is None) != (files.raw_table is None):
+        raise ValueError("registration: --raw-model and --raw-table go together (a repaired run's raw run)")
+    if files.raw_model is not None:
+        verdict.images = add_repair_moves(verdict.images, load_model(files.raw_model), rec,
+                                          pd.read_parquet(files.raw_table), evaluation.threshold_fraction)
     write_verdict(verdict, *files.verdict())
     flagged = int(verdict.images["misregistered"].sum())
     logger.info("%s/%s: %d group(s), %d of %d registered images suspected mis-registered; capture order: %s%s "
                 "(%.2f s)", files.scene, files.run, len(verdict.groups), flagged, int(verdict.images["registered"].sum()),
                 verdict.order, "" if verdict.ordered else " (no sequence verdict: image groups not formed)",
                 verdict.seconds)
+    if files.raw_model is not None:
+        logger.info("%s/%s: the repair moved %d image(s) from their raw places", files.scene, files.run,
+                    int(verdict.images["moved_by_repair"].sum()))
     return verdict

@@ -203,6 +203,11 @@ def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[s
         row["suspected mis-registered"] = (
             f"{n_suspected}: {_name_ranges(suspected.image_name.tolist(), table.image_name.tolist())}"
             if n_suspected else "0")
+        row["moved by the repair"] = "-"  # a repaired run's images its repair moved from their raw places
+        if table is not None and "moved_by_repair" in table:
+            moved = table[table["moved_by_repair"].fillna(False).astype(bool)]
+            row["moved by the repair"] = (
+                f"{len(moved)}: {_name_ranges(moved.image_name.tolist(), table.image_name.tolist())}" if len(moved) else "0")
         classes = {"verdict": css}
         if has_gt:
             threshold = _value(raw, "gt_threshold") or (files.alignment(run) or {}).get("threshold")

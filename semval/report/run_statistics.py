@@ -64,12 +64,14 @@ def run_statistics(files: StatisticsFiles) -> pd.DataFrame:
 
 
 def registration_columns(verdict: pd.DataFrame) -> dict:
-    """The run's verdict figures: suspected mis-registered images and image groups, and with
-    ground truth how many images are really off."""
+    """The run's verdict figures: suspected mis-registered images and image groups, the images a
+    repaired run's repair moved, and with ground truth how many images are really off."""
     registered = verdict[verdict["registered"]]
     columns = {"suspected_misregistered_images": int(registered["misregistered"].sum()),
                "registration_groups": int(registered["group"].nunique()),
                "ambiguous_images": int((verdict["verdict"] == "ambiguous").sum())}
+    if "moved_by_repair" in verdict:  # a repaired run: the images its repair moved from their raw places
+        columns["repair_moved_images"] = int(verdict["moved_by_repair"].sum())
     if "gt_misregistered" in verdict:
         columns["gt_misregistered_images"] = int(registered["gt_misregistered"].sum())
         # in an even split either group may be called the reference: the groups must be right

@@ -23,9 +23,13 @@ def summarise(results: Path) -> str:
         lines.append(f"report:           {index}")
     lines.append("")
     cols = [c for c in ("scene", "run", "status", "registered_images", "images", "suspected_misregistered_images",
+                        "repair_moved_images",
                         "points", "mean_reprojection_error", "gt_images_within", "gt_median_centre_error",
                         "gt_max_centre_error") if c in raw.columns]
-    lines.append(raw[cols].to_string(index=False, float_format=format_number))
+    shown = raw[cols].copy()
+    if "repair_moved_images" in shown:  # a repaired run's count; mapped runs have none
+        shown["repair_moved_images"] = shown["repair_moved_images"].map(lambda n: "-" if pd.isna(n) else f"{int(n)}")
+    lines.append(shown.to_string(index=False, float_format=format_number))
     return "\n".join(lines)
 
 

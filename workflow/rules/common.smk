@@ -242,6 +242,19 @@ def run_files(scene, name):
     return [f"results/{scene}/runs/{run}/{name}" for run in sorted(RUNS)]
 
 
+def raw_run_files(wildcards, name):
+    """A repaired run's raw run's file ``name`` (none for a mapped run)."""
+    raw = RUNS[wildcards.run]["repaired_from"]
+    return f"results/{wildcards.scene}/runs/{raw}/{name}" if raw else []
+
+
+def raw_run_flags(wildcards):
+    """--raw-model and --raw-table for a repaired run (its table then says what the repair moved)."""
+    if not RUNS[wildcards.run]["repaired_from"]:
+        return ""
+    return f"--raw-model {raw_run_files(wildcards, 'sparse')} --raw-table {raw_run_files(wildcards, 'registration.parquet')}"
+
+
 def registration_ground_truth(wildcards):
     """--ground-truth for scenes that have it (the verdict's table then gains the GT columns)."""
     return f"--ground-truth {ground_truth_model(wildcards)}" if has_ground_truth(wildcards.scene) else ""

@@ -43,6 +43,9 @@ rule registration:
         reprojection=rules.validate.output.reprojection_images,
         observations=rules.validate.output.observations,
         ground_truth=lambda wc: source_inputs(ground_truth_input(wc)) if has_ground_truth(wc.scene) else [],
+        # a repaired run's raw run: how far the repair moved each image
+        raw_model=lambda wc: raw_run_files(wc, "sparse"),
+        raw_table=lambda wc: raw_run_files(wc, "registration.parquet"),
     output:
         table="results/{scene}/runs/{run}/registration.parquet",
         pairs="results/{scene}/runs/{run}/registration_pairs.parquet",
@@ -52,6 +55,7 @@ rule registration:
         evaluation=block_json("evaluation", ["threshold_fraction"]),
         ground_truth=registration_ground_truth,
         ground_truth_files=lambda wc: source_fingerprint(user_sources(ground_truth_input(wc))),
+        raw_run=raw_run_flags,
     log:
         "results/{scene}/logs/registration-{run}.log",
     benchmark:
@@ -66,6 +70,7 @@ rule registration:
         "semval --log {log} registration --scene {wildcards.scene:q} --run {wildcards.run}"
         " --database {input.database} --model {input.model} --reprojection {input.reprojection}"
         " --observations {input.observations} {params.ground_truth} --capture-order {input.capture_order}"
+        " {params.raw_run}"
         " --options {params.options:q}"
         " --evaluation {params.evaluation:q} --table {output.table} --pairs {output.pairs}"
         " --groups {output.groups}"
