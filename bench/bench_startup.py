@@ -1,8 +1,9 @@
 """Job start-up: what each ``semval STAGE`` pays in imports before it works (issue 27).
 
 Every Snakemake job is a fresh interpreter. For each subcommand this times, in fresh
-processes, the import of the command line plus the modules that subcommand's function
-imports (read from semval/cli.py), i.e. the start-up of its job; ``--results`` adds each
+processes, the import of the command line plus the modules that subcommand loads to run
+(its stage function's and its options' modules, from semval.cli.STAGES), i.e. the
+start-up of its job; ``--results`` adds each
 rule's job wall times from a finished run's benchmark files (``results/**/benchmarks``), so
 the share of start-up in a light job is visible. Each figure is the fastest and the median
 of ``--repeats`` runs (the machine may be shared).
@@ -14,7 +15,6 @@ of ``--repeats`` runs (the machine may be shared).
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
 import re
 import statistics
@@ -26,17 +26,13 @@ from pathlib import Path
 
 import semval.cli
 
-CLI = Path(semval.cli.__file__)
-
 
 def command_imports() -> dict[str, list[str]]:
-    """Subcommand (cmd_NAME, with dashes) -> the semval modules its function imports."""
-    out = {}
-    for node in ast.parse(CLI.read_text()).body:
-        if isinstance(node, ast.FunctionDef) and node.name.startswith("cmd_"):
-            modules = [n.module for n in ast.walk(node) if isinstance(n, ast.ImportFrom) and n.module]
-            out[node.name[4:].replace("_", "-")] = modules
-    return out
+    """Subcommand -> the semval modules its job imports: its stage function's module and its
+    config blocks' options classes' (semval.cli.STAGES, imported only when the command runs)."""
+    return {stage.name: sorted({target.split(":")[0] for target in
+                                (stage.function, *(b.options for b in stage.blocks if b.options))})
+            for stage in semval.cli.STAGES}
 
 
 def timed(code: str, repeats: int) -> tuple[float, float]:

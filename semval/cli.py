@@ -119,7 +119,7 @@ STAGES = (
     Stage("segment", "label one chunk of a scene's images", "semval.semantics.chunks:segment_stage",
           (SegmentFiles,), (SEGMENTATION,)),
     Stage("class-fractions", "merge a scene's chunks: class fractions and the labels/, confidence/, labels_vis/ "
-          "folders", "semval.semantics.chunks:merge_stage", (ClassFractionsFiles,), unpack=True),
+          "folders", "semval.semantics.merge:merge_stage", (ClassFractionsFiles,), unpack=True),
     Stage("validate", "labelled observations, validators, corrected models", "semval.validation.stage:validate_run",
           (ValidateFiles, ValidationOutputs),
           (SEGMENTATION, Block("options", "validation", "semval.validation.stage:ValidationOptions"))),

@@ -72,6 +72,7 @@ LIGHT_STAGE_MODULES = {
     "semval.evaluation.scoring": ("open3d", "onnxruntime", "matplotlib"),
     "semval.registration.order": ("open3d", "onnxruntime", "matplotlib"),
     "semval.registration.verdict": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.semantics.merge": ("pycolmap", "open3d", "onnxruntime", "matplotlib"),
 }
 
 

@@ -29,9 +29,10 @@ from semval.semantics.errors import SegmentationError
 from semval.semantics.geometry import AxisCover, canvas_size, cover_axis
 from semval.semantics.inference import InferenceOptions, OnnxSegmenter, winning_score
 from semval.semantics.masks import MaskImporter
+from semval.semantics.merge import merge_fraction_tables
 from semval.semantics.outputs import blend_labels, write_outputs
 from semval.semantics.presets import PRESETS, ModelEntry, model_entry_from_config
-from semval.semantics.stage import chunk_items, label_source, merge_fraction_tables, segment_chunk
+from semval.semantics.stage import chunk_items, label_source, segment_chunk
 
 ROOT = Path(__file__).resolve().parents[1]
 NUM_CLASSES = 4

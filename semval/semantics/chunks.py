@@ -1,4 +1,5 @@
-"""A scene's segment jobs: chunk planning, one chunk through its label source, the merge."""
+"""A scene's segment jobs: chunk planning, one chunk through its label source (the merge:
+:mod:`semval.semantics.merge`)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,10 @@ from pathlib import Path
 import pandas as pd
 
 from semval import logger
-from semval.io import InputError, atomic_directory, link_or_copy, read_manifest, write_table
+from semval.io import InputError, atomic_directory, read_manifest, write_table
 from semval.semantics.config import SegmentationConfig
 from semval.semantics.files import SegmentFiles
-from semval.semantics.stage import OUTPUT_DIRS, chunk_items, merge_fraction_tables, segment_chunk
+from semval.semantics.stage import chunk_items, segment_chunk
 
 
 def chunk_count(image_count: int, seg_cfg: dict) -> int:
@@ -40,22 +41,3 @@ def segment_stage(files: SegmentFiles, segmentation: dict) -> pd.DataFrame:
     write_table(table, Path(files.output))
     logger.info("chunk %d: %d images", chunk, len(paths))
     return table
-
-
-def merge_stage(chunks: list[Path], output: Path, labels: Path, confidence: Path, labels_vis: Path
-                ) -> pd.DataFrame:
-    """The scene's class fractions per image and its labels/, confidence/ and labels_vis/ folders.
-
-    Each chunk table ``chunk-NNNN.parquet`` stands beside its folder ``chunk-NNNN/`` (the
-    segment rule's two outputs). The scene folders hold hard links to the chunks' files (a
-    copy where the filesystem has none), each folder written complete or not at all.
-    """
-    merged = merge_fraction_tables(chunks)
-    for name, final in zip(OUTPUT_DIRS, (labels, confidence, labels_vis)):
-        with atomic_directory(Path(final)) as tmp:
-            for table in chunks:
-                folder = Path(table).with_suffix("") / name
-                for source in sorted(folder.iterdir()) if folder.is_dir() else ():
-                    link_or_copy(source, tmp / source.name)
-    write_table(merged, Path(output))
-    return merged

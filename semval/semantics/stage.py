@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
@@ -21,12 +21,11 @@ from .config import SegmentationConfig, resolve_path
 from .errors import SegmentationError
 from .inference import OnnxSegmenter, Prediction
 from .masks import MaskImporter
+from .merge import FRACTION_COLUMNS, OUTPUT_DIRS
 from .model_file import PROJECT_ROOT
 from .outputs import write_outputs
 from .presets import model_entry_from_config
 
-OUTPUT_DIRS = ("labels", "confidence", "labels_vis")
-FRACTION_COLUMNS = ("image_name", "class_id", "class_name", "fraction")
 MAX_PENDING_WRITES = 2
 
 T = TypeVar("T")
@@ -128,14 +127,3 @@ def chunk_items(items: Sequence[T], chunk_size: int) -> list[list[T]]:
     if chunk_size < 1:
         raise SegmentationError(f"segmentation.chunk_size must be >= 1, got {chunk_size}")
     return [list(items[i:i + chunk_size]) for i in range(0, len(items), chunk_size)]
-
-
-def merge_fraction_tables(tables: Iterable[pd.DataFrame | Path]) -> pd.DataFrame:
-    """One per-scene table from chunk tables (frames or Parquet files); an image may appear once."""
-    frames = [pd.read_parquet(t) if isinstance(t, (str, Path)) else t for t in tables]
-    merged = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=list(FRACTION_COLUMNS))
-    duplicated = merged.duplicated(["image_name", "class_id"])
-    if duplicated.any():
-        names = sorted(merged.loc[duplicated, "image_name"].unique())[:5]
-        raise SegmentationError(f"images {names} appear in more than one chunk table; check the chunking")
-    return merged.sort_values(["image_name", "class_id"], ignore_index=True)
