@@ -231,3 +231,18 @@ def test_a_rerun_in_another_folder_gives_identical_tables_models_and_plys(tiny_w
         elif value != second[name]:
             differing.append(name)
     assert not differing, differing
+
+
+@pytest.mark.slow
+def test_a_finished_project_moved_to_another_folder_plans_nothing(tiny_workflow, tmp_path):
+    """Copying a finished project (to scratch space, to another disk) keeps every result: no
+    job's parameters may hold the folder it ran in, or the move reruns segmentation and all
+    that follows (a synthetic scene's label folder once did)."""
+    import shutil
+
+    assert tiny_workflow.process.returncode == 0, tiny_workflow.process.stderr[-3000:]
+    moved = tmp_path / "moved"
+    shutil.copytree(tiny_workflow.workdir, moved, symlinks=True)
+    plan = run_snakemake(moved, moved / tiny_workflow.config.relative_to(tiny_workflow.workdir), "-n")
+    assert plan.returncode == 0, plan.stderr[-3000:]
+    assert "Nothing to be done" in plan.stdout + plan.stderr, (plan.stdout + plan.stderr)[-3000:]

@@ -114,7 +114,7 @@ def model_checksums(config: dict, results: Path = Path("results")) -> dict:
         synthetic = Path(results) / scene / "synthetic" if "synthetic" in scene_cfg else None
         seg = SegmentationConfig.from_mapping(scene_segmentation(scene_cfg, synthetic))
         if seg.masks is not None:
-            folder = resolve_path(seg.masks, PROJECT_ROOT)
+            folder = resolve_path(seg.masks, Path.cwd())
             record = {"masks": display_path(folder)}
             if folder.is_dir():
                 record.update(mask_folder_digest(folder), sha256_of=MASK_DIGEST)

@@ -91,10 +91,10 @@ class SegmentationConfig:
         return groups
 
 
-def resolve_path(path: str | Path, project_root: Path) -> Path:
-    """Config paths are relative to the project root (where Snakemake runs)."""
+def resolve_path(path: str | Path, root: Path) -> Path:
+    """A config path: absolute, or relative to ``root``."""
     path = Path(path)
-    return path if path.is_absolute() else project_root / path
+    return path if path.is_absolute() else root / path
 
 
 # The keys the label maps rest on: all but the grouping (the segment stage reads these).
@@ -106,5 +106,6 @@ def scene_segmentation(scene_cfg: dict, synthetic_dir: Path | None = None) -> di
     own GT labels (Cityscapes trainIds) as masks."""
     block = dict(scene_cfg.get("segmentation") or {})
     if "synthetic" in scene_cfg and synthetic_dir is not None and not {"model", "masks"} & set(block):
-        block.update(masks=str(Path(synthetic_dir).resolve() / "labels"), classes="cityscapes")
+        # relative, as the workflow's own paths are: a project moved elsewhere reruns nothing
+        block.update(masks=str(Path(synthetic_dir) / "labels"), classes="cityscapes")
     return block

@@ -50,11 +50,13 @@ class LabelSource:
 
 def label_source(seg_config: Mapping[str, Any] | SegmentationConfig, threads: int = 1,
                  project_root: Path = PROJECT_ROOT) -> LabelSource:
-    """Build the job's one label source (loads and verifies the model once)."""
+    """Build the job's one label source (loads and verifies the model once). A relative mask
+    folder is one of the working directory, where Snakemake runs its jobs and checks their
+    inputs; a relative model path one of ``project_root``, where the models are looked up."""
     config = seg_config if isinstance(seg_config, SegmentationConfig) else SegmentationConfig.from_mapping(seg_config)
     classes, groups = config.label_space()
     if config.masks is not None:
-        importer = MaskImporter(resolve_path(config.masks, project_root), classes, config.mapping)
+        importer = MaskImporter(resolve_path(config.masks, Path.cwd()), classes, config.mapping)
         return LabelSource(classes, groups, masks=importer)
     segmenter = OnnxSegmenter(model_entry_from_config(config.model), config.inference, threads, project_root)
     return LabelSource(classes, groups, segmenter=segmenter, write_confidence=config.confidence)

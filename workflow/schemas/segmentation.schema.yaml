@@ -83,7 +83,7 @@ properties:
     default: 50
   masks:
     x-feeds: [segment, validate, gate]
-    description: directory of label PNGs named like the images (switches off inference; not with `model`)
+    description: directory of label PNGs named like the images (switches off inference; not with `model`); a relative path is one of the folder Snakemake runs in
     type: [string, "null"]
     default: null
   classes:
