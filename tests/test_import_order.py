@@ -73,6 +73,8 @@ LIGHT_STAGE_MODULES = {
     "semval.registration.order": ("open3d", "onnxruntime", "matplotlib"),
     "semval.registration.verdict": ("open3d", "onnxruntime", "matplotlib"),
     "semval.semantics.merge": ("pycolmap", "open3d", "onnxruntime", "matplotlib"),
+    # load_model and read_run_result serve the light stages; only MappingOptions needs the schema
+    "semval.sfm.mapping": ("jsonschema", "yaml", "open3d", "onnxruntime", "matplotlib"),
 }
 
 

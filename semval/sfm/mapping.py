@@ -16,7 +16,6 @@ import pycolmap
 from tqdm import tqdm
 
 from semval import logger
-from semval.config import options_from_config
 from semval.io import InputError, atomic_directory, write_model, write_text
 from semval.sfm.files import ReconstructFiles
 
@@ -65,6 +64,8 @@ class MappingOptions:
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> MappingOptions:
+        from semval.config import options_from_config  # the schema's validator, only where options are read
+
         return options_from_config(cls, "mapping", block)
 
     def retry_seeds(self, seed: int) -> list[int]:
