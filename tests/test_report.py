@@ -146,3 +146,13 @@ def test_the_summary_shows_what_each_repair_moved_and_a_dash_for_mapped_runs(tmp
     lines = summarise(tmp_path).splitlines()
     assert "repair_moved_images" in lines[3]
     assert lines[4].split()[-1] == "-" and lines[5].split()[-1] == "28"
+
+
+def test_the_raw_table_counts_what_each_repair_moved_and_hides_the_row_without_repairs():
+    raw = statistics_row(None, scene="sq", run="global-seed0", mapper="global", seed=0, stage="raw",
+                         suspected_misregistered_images=20)
+    repaired = statistics_row(None, scene="sq", run="global-seed0-repaired", mapper="global", seed=0, stage="raw",
+                              suspected_misregistered_images=0, repair_moved_images=28)
+    table = stage_table(rows_to_frame([raw, repaired]), "sq", "raw")
+    assert table.loc["Images Moved by the Repair (repaired runs)"].tolist() == ["", "28"]
+    assert "Images Moved by the Repair (repaired runs)" not in stage_table(rows_to_frame([raw]), "sq", "raw").index

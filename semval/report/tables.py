@@ -115,6 +115,7 @@ REPORT_ROWS: tuple[ReportRow, ...] = (
     ReportRow("Outlier Images (suspected mis-registration)", "outlier_images", _count, ("reprojection",)),
     ReportRow("Median Image Conflict Score", "median_image_score", _number, ("reprojection",)),
     ReportRow("Suspected Mis-registered Images (verdict)", "suspected_misregistered_images", _count, ("raw",)),
+    ReportRow("Images Moved by the Repair (repaired runs)", "repair_moved_images", _count, ("raw",)),
     ReportRow("GT Mis-registered Images", "gt_misregistered_images", _count, ("raw",)),
     ReportRow("GT Images Within Threshold", "gt_fraction_within", stages=("raw",), cell=_within),
     ReportRow("GT Median Camera Centre Error (m)", "gt_median_centre_error", _number, ("raw",)),
