@@ -28,7 +28,14 @@ from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import repair_stage
 from semval.registration.scores import gt_scores
-from semval.registration.verdict import RegistrationOptions, add_repair_moves, judge, order_options, write_verdict
+from semval.registration.verdict import (
+    RegistrationOptions,
+    add_repair_moves,
+    judge,
+    order_options,
+    reference_images,
+    write_verdict,
+)
 from semval.runs import repaired_run
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.mapping import MappingOptions, load_model, read_run_result, reconstruct, write_run_result
@@ -59,9 +66,8 @@ def moved_scores(img, raw, repaired, gt) -> tuple[int, int, int]:
     """tp, fp, fn of the images the repair moved (the repaired run's ``moved_by_repair``)
     against the images GT places off when the raw run is aligned to GT on the verdict's
     reference group, the frame the repair moves the others in (no tie of an even split)."""
-    reference = img.loc[img.registered & ~img.misregistered, "image_name"].tolist()
     moved = add_repair_moves(img, raw, repaired, img, THRESHOLD).set_index("image_name").moved_by_repair
-    per, summary = camera_errors(raw, gt, THRESHOLD, anchor=reference)
+    per, summary = camera_errors(raw, gt, THRESHOLD, anchor=reference_images(img))
     off = per.set_index("image_name").centre_error.reindex(moved.index) > summary["threshold"]
     registered = img.set_index("image_name").registered.reindex(moved.index)
     moved, off = moved[registered], off[registered]

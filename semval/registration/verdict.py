@@ -306,6 +306,12 @@ def add_ground_truth(img: pd.DataFrame, rec, gt, threshold_fraction: float) -> t
     return img[[c for c in img.columns if c not in first + rest] + first + rest], summary["alignment"]
 
 
+def reference_images(table: pd.DataFrame) -> list[str]:
+    """The images a registration table trusts (registered, in the reference group): the frame a
+    repair keeps in place and moves the other groups towards."""
+    return table.loc[table["registered"] & ~table["misregistered"], "image_name"].tolist()
+
+
 def add_repair_moves(img: pd.DataFrame, raw: pycolmap.Reconstruction | None, rec: pycolmap.Reconstruction | None,
                      raw_verdict: pd.DataFrame, threshold_fraction: float) -> pd.DataFrame:
     """A repaired run's images as the repair moved them from their raw places, without GT: the
@@ -318,8 +324,7 @@ def add_repair_moves(img: pd.DataFrame, raw: pycolmap.Reconstruction | None, rec
     img = img.drop(columns=["repair_shift", "moved_by_repair"], errors="ignore")
     if raw is None or rec is None:
         return img.assign(repair_shift=np.nan, moved_by_repair=False)
-    reference = raw_verdict.loc[raw_verdict["registered"] & ~raw_verdict["misregistered"], "image_name"].tolist()
-    per, summary = camera_errors(raw, rec, threshold_fraction, anchor=reference)
+    per, summary = camera_errors(raw, rec, threshold_fraction, anchor=reference_images(raw_verdict))
     shift = per.set_index("image_name")["centre_error"].rename("repair_shift")
     img = img.merge(shift, left_on="image_name", right_index=True, how="left")
     img["moved_by_repair"] = img["repair_shift"] > summary["threshold"]

@@ -205,7 +205,7 @@ def verdict_panel(files: SceneFiles) -> tuple[pd.DataFrame, pd.DataFrame, list[s
             if n_suspected else "0")
         row["moved by the repair"] = "-"  # a repaired run's images its repair moved from their raw places
         if table is not None and "moved_by_repair" in table:
-            moved = table[table["moved_by_repair"].fillna(False).astype(bool)]
+            moved = table[table["moved_by_repair"]]
             row["moved by the repair"] = (
                 f"{len(moved)}: {_name_ranges(moved.image_name.tolist(), table.image_name.tolist())}" if len(moved) else "0")
         classes = {"verdict": css}
