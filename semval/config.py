@@ -13,12 +13,13 @@ import dataclasses
 import functools
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import jsonschema
 import yaml
-from referencing import Registry, Resource
-from referencing.jsonschema import DRAFT202012
+
+if TYPE_CHECKING:
+    import jsonschema
+    from referencing import Registry
 
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "workflow" / "schemas"
 CONFIG_SCHEMA = SCHEMA_DIR / "config.schema.yaml"
@@ -38,6 +39,9 @@ def _load_yaml(path: Path):
 @functools.cache
 def _registry(schema_dir: Path) -> Registry:
     """The schema files beside the main one, so relative ``$ref``s resolve."""
+    from referencing import Registry, Resource
+    from referencing.jsonschema import DRAFT202012
+
     resources = []
     for path in schema_dir.glob("*.schema.yaml"):
         contents = _load_yaml(path)
@@ -53,6 +57,8 @@ RESULTS_ENTRIES = ("benchmarks", "logs", "report", "statistics.parquet")
 def config_error(config: dict, schema_path: Path = CONFIG_SCHEMA) -> str | None:
     """One line naming the first (most relevant) violation of ``config``, or None: of the
     schema, then of the scene rules it cannot express."""
+    import jsonschema
+
     schema_path = Path(schema_path)
     error = jsonschema.exceptions.best_match(_checking_validator(schema_path).iter_errors(config))
     if error is None:
@@ -81,6 +87,8 @@ def _scene_error(name: str, scene: Mapping[str, Any]) -> str | None:
 
 @functools.cache
 def _checking_validator(schema_path: Path) -> jsonschema.protocols.Validator:
+    import jsonschema
+
     return jsonschema.Draft202012Validator(_load_yaml(schema_path), registry=_registry(schema_path.parent))
 
 
@@ -88,6 +96,8 @@ def _checking_validator(schema_path: Path) -> jsonschema.protocols.Validator:
 def _filling_validator(schema_path: Path) -> jsonschema.protocols.Validator:
     """A validator that also sets every ``default`` of an object's properties, as Snakemake's
     ``validate(set_default=True)`` does."""
+    import jsonschema
+
     base = jsonschema.Draft202012Validator
     check_properties = base.VALIDATORS["properties"]
 
@@ -150,9 +160,33 @@ def stage_settings(block: str, values: Mapping[str, Any] | None, keys) -> dict:
             if key in values and values[key] != defaults.get(key, missing)}
 
 
+def _is_default(value: Any, default: Any) -> bool:
+    """``value`` is the schema's default, of its JSON type (``true`` is not the integer 1)."""
+    numbers = (int, float)
+    if isinstance(value, bool) or isinstance(default, bool) or not isinstance(value, numbers):
+        return type(value) is type(default) and value == default
+    return isinstance(default, numbers) and value == default
+
+
+def _filled_with_defaults(block: str, values: Mapping[str, Any]) -> dict | None:
+    """A top-level block's ``values`` with its defaults filled, when every value given is its
+    default: such a block is valid by construction, so no validator is needed (the workflow hands
+    its stages full blocks, mostly defaults, and jsonschema is a tenth of a second of every job's
+    start-up). None when a value must be checked."""
+    properties = _load_yaml(CONFIG_SCHEMA)["properties"].get(block, {}).get("properties", {})
+    defaults = {key: sub["default"] for key, sub in properties.items() if "default" in sub}
+    if not defaults or len(defaults) < len(properties) or any(
+            key not in defaults or not _is_default(value, defaults[key]) for key, value in values.items()):
+        return None
+    return copy.deepcopy(defaults) | dict(values)
+
+
 def options_from_config(cls: type, block: str, values: Mapping[str, Any] | None = None):
     """An options dataclass from config block ``block``: the given ``values``, the schema's
     defaults for the rest; keys the class has no field for are left to other stages."""
-    filled = block_defaults(block, values)
+    values = dict(values or {})
+    filled = _filled_with_defaults(block, values)
+    if filled is None:
+        filled = block_defaults(block, values)
     names = {field.name for field in dataclasses.fields(cls)}
     return cls(**{key: value for key, value in filled.items() if key in names})

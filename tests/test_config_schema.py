@@ -161,3 +161,33 @@ def test_a_stage_is_handed_only_the_settings_it_reads_that_differ_from_the_defau
     assert stage_settings("scene", scene, ("camera_model", "max_image_size", "fps")) == {"camera_model": "PINHOLE"}
     segmentation = {"strategy": "tile", "groups": {"dynamic": ["person"]}, "flip": True}
     assert stage_settings("segmentation", segmentation, ("strategy", "flip")) == {"flip": True}
+
+
+TOP_LEVEL_BLOCKS = sorted(set(yaml.safe_load(SCHEMA.read_text())["properties"]) - {"scenes"})
+
+
+@pytest.mark.parametrize("block", TOP_LEVEL_BLOCKS)
+def test_a_block_of_defaults_is_filled_as_the_validator_fills_it(block):
+    """The stages' options skip the validator for a block of defaults (what the workflow hands
+    them): the filling must equal the validator's, with no value given, all given, or some."""
+    from semval.config import _defaults, _filled_with_defaults, block_defaults
+
+    defaults = _defaults(block)
+    first = dict(list(defaults.items())[:1])
+    for given in ({}, defaults, first):
+        assert _filled_with_defaults(block, given) == block_defaults(block, given)
+
+
+def test_a_value_other_than_its_default_is_still_checked_naming_the_key():
+    from semval.evaluation.options import EvaluationOptions
+    from semval.registration.verdict import RegistrationOptions
+
+    assert EvaluationOptions.from_config({"threshold_fraction": 0.1}).threshold_fraction == 0.1
+    with pytest.raises(ValueError, match="evaluation.threshold_fraction"):
+        EvaluationOptions.from_config({"threshold_fraction": "0.05"})
+    # 0 equals false in Python, but is not the schema's boolean
+    assert RegistrationOptions.from_config().order_free is False
+    with pytest.raises(ValueError, match="registration.order_free"):
+        RegistrationOptions.from_config({"order_free": 0})
+    with pytest.raises(ValueError, match="no_such_key"):
+        EvaluationOptions.from_config({"no_such_key": 1})

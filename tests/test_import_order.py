@@ -63,15 +63,15 @@ def test_the_openblas_kernels_are_pinned_before_numpy_loads_and_a_users_choice_i
 # Light stages (one job per run or per scene) and the libraries their modules must not load:
 # each costs a job a tenth to most of a second at start-up (bench/bench_startup.py).
 LIGHT_STAGE_MODULES = {
-    "semval.cli": ("pandas", "pycolmap", "open3d", "onnxruntime", "matplotlib"),
+    "semval.cli": ("pandas", "pycolmap", "jsonschema", "open3d", "onnxruntime", "matplotlib"),
     "semval.report.provenance": ("pandas", "open3d", "matplotlib"),
-    "semval.report.run_statistics": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.report.run_statistics": ("jsonschema", "open3d", "onnxruntime", "matplotlib"),
     "semval.report.tables": ("open3d", "onnxruntime", "matplotlib"),
-    "semval.report.point_cloud": ("open3d", "onnxruntime", "matplotlib"),
-    "semval.evaluation.compare": ("open3d", "onnxruntime", "matplotlib"),
-    "semval.evaluation.scoring": ("open3d", "onnxruntime", "matplotlib"),
-    "semval.registration.order": ("open3d", "onnxruntime", "matplotlib"),
-    "semval.registration.verdict": ("open3d", "onnxruntime", "matplotlib"),
+    "semval.report.point_cloud": ("jsonschema", "open3d", "onnxruntime", "matplotlib"),
+    "semval.evaluation.compare": ("jsonschema", "open3d", "onnxruntime", "matplotlib"),
+    "semval.evaluation.scoring": ("jsonschema", "open3d", "onnxruntime", "matplotlib"),
+    "semval.registration.order": ("jsonschema", "open3d", "onnxruntime", "matplotlib"),
+    "semval.registration.verdict": ("jsonschema", "open3d", "onnxruntime", "matplotlib"),
     "semval.semantics.merge": ("pycolmap", "open3d", "onnxruntime", "matplotlib"),
     # load_model and read_run_result serve the light stages; only MappingOptions needs the schema
     "semval.sfm.mapping": ("jsonschema", "yaml", "open3d", "onnxruntime", "matplotlib"),
