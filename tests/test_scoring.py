@@ -181,6 +181,29 @@ def test_stage_fractions_and_validators(tmp_path):
     assert statistics_extra(tmp_path / "scoring.parquet")["raw"]["gt_erroneous_points"] == 2
 
 
+def test_a_stage_reuses_the_raw_rows_of_the_points_it_keeps_whole_exactly():
+    """Only the points that lost some observations are triangulated again: every row equals a
+    full re-triangulation of the kept observations, to the last bit, in the same order."""
+    from semval.evaluation.scoring import _kept_verdict
+    from semval.validation.points import effective_drop, point_codes
+
+    gt, points = _gt_and_points(n_images=5, n_points=60, seed=3)
+    run = _run(gt, points, swap=(2, 5, 40))
+    obs = _obs(run)
+    codes, ids = point_codes(obs)
+    raw = gt_point_errors(obs, gt, 4.0, _sizes(run))
+    rng = np.random.default_rng(0)
+    for share in (0.0, 0.1, 0.5, 1.0):
+        kept = ~effective_drop(obs, rng.random(len(obs)) < share)
+        fast = _kept_verdict(obs, kept, codes, np.bincount(codes, minlength=len(ids)), raw, gt, 4.0, _sizes(run))
+        if kept.any():
+            full = gt_point_errors(obs[kept], gt, 4.0, _sizes(run))
+            pd.testing.assert_frame_equal(fast, full, check_exact=True)
+            assert 0 < share < 1 or fast.equals(raw)
+        else:
+            assert fast.empty
+
+
 def test_score_run_rejects_ground_truth_without_common_image_names(tmp_path):
     from semval.io import InputError
 

@@ -129,19 +129,17 @@ def _gt_views(obs: pd.DataFrame, cams: dict[str, tuple[np.ndarray, pycolmap.Came
     return views
 
 
-def _conditioned_projections(projections: np.ndarray) -> np.ndarray:
-    """The projections from a world frame centred and scaled by the GT cameras (the linear
-    triangulation's conditioning)."""
-    if len(projections):
-        centres = np.stack([-P[:, :3].T @ P[:, 3] for P in projections])
-        centre = centres.mean(axis=0)
-        scale = max(float(np.linalg.norm(centres - centre, axis=1).max()), 1e-9)
-    else:
-        centre, scale = np.zeros(3), 1.0
+def _conditioning(cams: dict[str, tuple[np.ndarray, pycolmap.Camera]]) -> np.ndarray:
+    """world_from_norm: a frame centred and scaled by every GT camera (the linear
+    triangulation's conditioning). It is the same for every subset of a run's observations, so
+    a track triangulates to the same point in every stage that keeps all of it."""
+    centres = np.stack([-P[:, :3].T @ P[:, 3] for _, (P, _) in sorted(cams.items())]) if cams else np.zeros((1, 3))
+    centre = centres.mean(axis=0)
+    scale = max(float(np.linalg.norm(centres - centre, axis=1).max()), 1e-9)
     world_from_norm = np.eye(4)
     world_from_norm[:3, :3] *= scale
     world_from_norm[:3, 3] = centre
-    return projections @ world_from_norm
+    return world_from_norm
 
 
 def _triangulated(views: _GTViews, P: np.ndarray, evaluable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -197,7 +195,7 @@ def gt_point_errors(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: f
     """
     cams = _gt_cameras(gt)
     views = _gt_views(obs, cams, image_sizes)
-    P = _conditioned_projections(views.projections)[views.image_codes]  # (obs, 3, 4)
+    P = (views.projections @ _conditioning(cams))[views.image_codes]  # (obs, 3, 4)
     counts = np.bincount(views.point_codes, minlength=len(views.point_ids))
     evaluable = counts >= 2
     max_err = np.full(len(views.point_ids), np.inf)
@@ -249,11 +247,11 @@ def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error
     truth = raw.reindex(ids)
     evaluable = truth["gt_evaluable"].to_numpy()
     erroneous = truth["gt_erroneous"].to_numpy()
+    observations = np.bincount(codes, minlength=len(ids))
     for stage in drop_stages(obs):
         drop = obs[f"drop_{stage}"].to_numpy(dtype=bool)
         kept = ~effective_drop(obs, drop) if len(obs) else drop
-        verdict = gt_point_errors(obs[kept], gt, max_error, image_sizes) if kept.any() \
-            else raw.iloc[:0]
+        verdict = _kept_verdict(obs, kept, codes, observations, raw, gt, max_error, image_sizes)
         flagged = flagged_points(codes, drop, len(ids))
         row = _stage_row(stage, BY_NAME[stage].validator if stage in BY_NAME else stage, verdict)
         row.update(precision_recall(flagged[evaluable], erroneous[evaluable]))
@@ -264,6 +262,22 @@ def score_observations(obs: pd.DataFrame, gt: pycolmap.Reconstruction, max_error
         row["gt_correct_removed_fraction"] = row["gt_correct_removed_points"] / correct.sum() if correct.any() else np.nan
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def _kept_verdict(obs: pd.DataFrame, kept: np.ndarray, codes: np.ndarray, observations: np.ndarray,
+                  raw: pd.DataFrame, gt: pycolmap.Reconstruction, max_error: float,
+                  image_sizes: dict[str, tuple[int, int]] | None) -> pd.DataFrame:
+    """:func:`gt_point_errors` of the observations ``kept``: a point that keeps all its
+    observations keeps its raw row (the same track in the same frame), and only the points
+    that lost some are triangulated again."""
+    if not kept.any():
+        return raw.iloc[:0]
+    left = np.bincount(codes[kept], minlength=len(observations))
+    changed = (left > 0) & (left < observations)
+    again = gt_point_errors(obs[kept & changed[codes]], gt, max_error, image_sizes) if changed.any() else raw.iloc[:0]
+    whole = raw.reindex(pd.unique(obs.loc[kept & ~changed[codes], "point3D_id"].to_numpy()))
+    order = pd.Index(pd.unique(obs.loc[kept, "point3D_id"].to_numpy()), name="point3D_id")
+    return pd.concat([whole, again]).reindex(order)
 
 
 def _stage_row(stage: str, validator: str | None, verdict: pd.DataFrame) -> dict:
