@@ -516,14 +516,15 @@ def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_tu
     true correction the matches of the pairs straddling a junction reproject; under it turned
     a further 2 degrees about the vertical through the junction's last unfolded frame (a turn
     the epipolar test cannot see on this sideways walk) they do not."""
-    from semval.registration.pairs import model_poses, read_pairs
+    from semval.registration.pairs import gather_evidence
     from semval.registration.sequence import _window_support
     from semval.registration.verdict import RegistrationOptions
 
     folded = set(range(4, 10))
     database, rec = _hand_fold(tmp_path, folded)
-    names, _, keypoints, matches = read_pairs(database)
-    poses = model_poses(rec)
+    opts = RegistrationOptions.from_config()
+    ev = gather_evidence(database, rec, opts)
+    poses = ev.poses
     seg_of = {f"frame_{i:04d}.jpg": int(i in folded) for i in range(16)}
     window = [(4, 5), (4, 6), (3, 5)]  # image ids (frame + 1): frames 2, 3 unfolded, 4, 5 folded
     true = np.eye(4)
@@ -532,9 +533,7 @@ def test_the_straddling_matches_reproject_under_the_true_correction_and_not_a_tu
     turned = np.eye(4)
     turned[:3, :3] = _rot_z(2)
     turned[:3, 3] = junction - _rot_z(2) @ junction
-    opts = RegistrationOptions.from_config()
-    support = [_window_support(T, rec, poses, matches, keypoints, names, window, seg_of, 0, opts)
-               for T in (true, turned @ true)]
+    support = [_window_support(T, ev, window, seg_of, 0, opts) for T in (true, turned @ true)]
     assert support[0] > 0.99 and support[1] < 0.2
 
 

@@ -97,6 +97,12 @@ def point_array(rec: pycolmap.Reconstruction) -> tuple[np.ndarray, np.ndarray]:
     return ids, xyz
 
 
+def positions(points: tuple[np.ndarray, np.ndarray], ids: np.ndarray) -> np.ndarray:
+    """The positions of the model's 3D points ``ids``, looked up in :func:`point_array`'s arrays."""
+    sorted_ids, xyz = points
+    return xyz[np.searchsorted(sorted_ids, np.asarray(ids, dtype=np.int64))].reshape(-1, 3)
+
+
 def read_pairs(database) -> tuple[dict[int, str], pd.DataFrame, dict[int, np.ndarray], dict]:
     """Image names by id, the verified pairs (id1, id2, inliers) with their inlier matches, keypoints."""
     with private_database(database) as db:
@@ -144,7 +150,6 @@ def transfer_agreement(match: np.ndarray, kp_a: np.ndarray, kp_b: np.ndarray, a:
                        points: tuple[np.ndarray, np.ndarray], tol_px: float) -> tuple[float, int]:
     """Share of the matches (rows a-keypoint, b-keypoint) with a 3D point on either side whose
     point projects within ``tol_px`` of the other side's keypoint, and how many were tested."""
-    ids, xyz = points
     hits = total = 0
     for source, target, k_source, k_target, kp in ((a, b, match[:, 0], match[:, 1], kp_b),
                                                    (b, a, match[:, 1], match[:, 0], kp_a)):
@@ -152,8 +157,7 @@ def transfer_agreement(match: np.ndarray, kp_a: np.ndarray, kp_b: np.ndarray, a:
         keep = seen >= 0
         if not keep.any():
             continue
-        where = np.searchsorted(ids, seen[keep])
-        error = np.linalg.norm(target.project(xyz[where]) - kp[k_target[keep]], axis=1)
+        error = np.linalg.norm(target.project(positions(points, seen[keep])) - kp[k_target[keep]], axis=1)
         hits += int((error < tol_px).sum())
         total += int(keep.sum())
     return (hits / total if total else float("nan")), total

@@ -19,7 +19,7 @@ import pandas as pd
 import pycolmap
 
 from semval.evaluation.cameras import align_to
-from semval.registration.pairs import Evidence
+from semval.registration.pairs import Evidence, positions
 from semval.scale import box_diagonal
 
 # The verdict's unit of length: the diagonal of the 5-95 percentile box of the points (or
@@ -27,17 +27,12 @@ from semval.scale import box_diagonal
 ROBUST_PERCENTILE = 5.0
 
 
-def _correspondences(rec: pycolmap.Reconstruction, poses: dict, matches, names, pairs_between):
-    """3D-3D correspondences (point in image 1's model, point in image 2's) over the given pairs."""
-    src, tgt = [], []
-    for i, j in pairs_between:
-        m = matches[(i, j)]
-        pi, pj = poses[names[i]].point3D_ids[m[:, 0]], poses[names[j]].point3D_ids[m[:, 1]]
-        ok = (pi >= 0) & (pj >= 0) & (pi != pj)
-        for p, q in zip(pi[ok], pj[ok]):
-            src.append(rec.points3D[int(q)].xyz)  # in j's group
-            tgt.append(rec.points3D[int(p)].xyz)  # in i's group
-    return np.array(src).reshape(-1, 3), np.array(tgt).reshape(-1, 3)
+def _correspondences(points, poses: dict, matches, names, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """3D-3D correspondences of pair (i, j): (point in j's group, point in i's)."""
+    m = matches[(i, j)]
+    pi, pj = poses[names[i]].point3D_ids[m[:, 0]], poses[names[j]].point3D_ids[m[:, 1]]
+    ok = (pi >= 0) & (pj >= 0) & (pi != pj)
+    return positions(points, pj[ok]), positions(points, pi[ok])
 
 
 def _sim3_matrix(al) -> np.ndarray:
@@ -123,8 +118,7 @@ class Junctions:
         between = [(self.by_name[x], self.by_name[y]) for x, y in self.verified
                    if {seg_of.get(x), seg_of.get(y)} == {r, t}]
         window = [(i, j) for i, j in between if self.near(ev.names[i], ev.names[j])]
-        return _segment_correction(ev.rec, ev.poses, ev.matches, ev.keypoints, ev.names, window, between, seg_of, r,
-                                   self.extent_points, self.opts)
+        return _segment_correction(ev, window, between, seg_of, r, self.extent_points, self.opts)
 
 
 def contradicted_share(table: pd.DataFrame, inside: set[str], opts) -> float:
@@ -134,7 +128,7 @@ def contradicted_share(table: pd.DataFrame, inside: set[str], opts) -> float:
     return float((cross["inliers"] * cross["contradicted"]).sum() / max(cross["inliers"].sum(), 1))
 
 
-def _segment_correction(rec, poses, matches, keypoints, names, window, between, seg_of, s, extent_points, opts):
+def _segment_correction(ev: Evidence, window, between, seg_of, s, extent_points, opts):
     """Correction mapping another segment into segment s's frame: of the candidates, the one
     under which most of the ``window`` pairs' (straddling the cut) matches reproject.
 
@@ -148,12 +142,12 @@ def _segment_correction(rec, poses, matches, keypoints, names, window, between, 
     two segments of one frame are seen as one group.
     """
     thr = opts.sim3_tolerance * extent_points
-    src, tgt = _oriented_correspondences(rec, poses, matches, names, window, seg_of, s)
+    src, tgt = _oriented_correspondences(ev, window, seg_of, s)
     candidates = []
     al = align_to(src, tgt, thr) if len(src) >= opts.min_correspondences else None
     if al is not None and al.inliers >= opts.min_correspondences:
         T = _sim3_matrix(al)
-        src2, tgt2 = _oriented_correspondences(rec, poses, matches, names, between, seg_of, s)
+        src2, tgt2 = _oriented_correspondences(ev, between, seg_of, s)
         if len(src2) >= opts.min_correspondences:
             keep = np.linalg.norm(apply_similarity(T, src2) - tgt2, axis=1) < 2 * thr
             if keep.sum() >= max(opts.min_correspondences, al.inliers):
@@ -163,7 +157,7 @@ def _segment_correction(rec, poses, matches, keypoints, names, window, between, 
         candidates.append(T)
     # The mapper may keep no 3D point on the group side of the straddling matches (global
     # mapping drops inconsistent tracks): then PnP's own scale and translation are all there is.
-    pnp = _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts)
+    pnp = _pnp_correction(ev, window, seg_of, s, opts)
     if pnp is not None:
         candidates.append(pnp)
         rotation = pnp[:3, :3] / np.cbrt(np.linalg.det(pnp[:3, :3]))
@@ -172,16 +166,16 @@ def _segment_correction(rec, poses, matches, keypoints, names, window, between, 
             candidates.append(fitted)
     if len(candidates) < 2:
         return candidates[0] if candidates else None
-    support = [_window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s, opts) for T in candidates]
+    support = [_window_support(T, ev, window, seg_of, s, opts) for T in candidates]
     return candidates[int(np.argmax(support))]
 
 
-def _oriented_correspondences(rec, poses, matches, names, pairs, seg_of, s) -> tuple[np.ndarray, np.ndarray]:
+def _oriented_correspondences(ev: Evidence, pairs, seg_of, s) -> tuple[np.ndarray, np.ndarray]:
     """3D-3D correspondences over ``pairs``: (point in the other segment, point in segment s)."""
     group, ref = [], []
     for i, j in ((min(i, j), max(i, j)) for i, j in pairs):
-        src, tgt = _correspondences(rec, poses, matches, names, [(i, j)])
-        if seg_of.get(names[i]) != s:
+        src, tgt = _correspondences(ev.points, ev.poses, ev.matches, ev.names, i, j)
+        if seg_of.get(ev.names[i]) != s:
             src, tgt = tgt, src
         group.append(src)
         ref.append(tgt)
@@ -216,7 +210,7 @@ def _fit_scale_translation(src, tgt, rotation, thr, min_inliers, iterations=10) 
     return T
 
 
-def _window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s, opts) -> float:
+def _window_support(T, ev: Evidence, window, seg_of, s, opts) -> float:
     """Share of the ``window`` pairs' matches that reproject once the other segment is moved by
     ``T``: each side's 3D point of a match, projected into the other side's frame, within
     ``epipolar_px`` of that frame's keypoint. A transfer test, not an epipolar one: a turn about
@@ -224,6 +218,7 @@ def _window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s,
     the epipolar test, but not onto their keypoints."""
     scale = np.cbrt(np.linalg.det(T[:3, :3]))
     rotation = T[:3, :3] / scale
+    poses, matches, keypoints, names = ev.poses, ev.matches, ev.keypoints, ev.names
     hits = total = 0
     for i, j in ((min(i, j), max(i, j)) for i, j in window):
         ref, grp = (i, j) if seg_of.get(names[i]) == s else (j, i)
@@ -237,7 +232,7 @@ def _window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s,
             seen = ids >= 0
             if not seen.any():
                 continue
-            xyz = np.array([rec.points3D[int(p)].xyz for p in ids[seen]])
+            xyz = positions(ev.points, ids[seen])
             if moved:
                 xyz = apply_similarity(T, xyz)
             cam = xyz @ R.T + t
@@ -249,10 +244,11 @@ def _window_support(T, rec, poses, matches, keypoints, names, window, seg_of, s,
     return hits / total if total else 0.0
 
 
-def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.ndarray | None:
+def _pnp_correction(ev: Evidence, window, seg_of, s, opts) -> np.ndarray | None:
     """ref_from_group similarity from absolute poses (PnP on segment s's 3D points) of the
     group's frames in ``window``: rotation = chordal mean of the per-frame corrections, scale
     from the frames' baselines, translation = mean residual."""
+    rec, poses, matches, names = ev.rec, ev.poses, ev.matches, ev.names
     per_frame: dict[int, tuple[list, list]] = {}
     for i, j in window:
         ref, grp = (i, j) if seg_of.get(names[i]) == s else (j, i)
@@ -272,7 +268,7 @@ def _pnp_correction(rec, poses, matches, names, window, seg_of, s, opts) -> np.n
             continue
         im = rec.image(poses[names[grp]].image_id)
         xy = np.array([im.points2D[int(k)].xy for k in kp_idx])
-        xyz = np.array([rec.points3D[int(p)].xyz for p in ids])
+        xyz = positions(ev.points, ids)
         options = pycolmap.AbsolutePoseEstimationOptions()
         options.ransac.random_seed = 0
         answer = pycolmap.estimate_and_refine_absolute_pose(xy, xyz, rec.cameras[im.camera_id], options)
