@@ -183,8 +183,9 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, help="copy cases whose repaired run is under 0.95 within here")
     parser.add_argument("--remap", action="store_true",
                         help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
-    parser.add_argument("--order-free", action="store_true",
-                        help="judge runs without capture order on the spanning forest (registration.order_free)")
+    parser.add_argument("--order-free", action=argparse.BooleanOptionalAction, default=REGISTRATION.order_free,
+                        help="judge runs without capture order on the spanning forest (registration.order_free, on by "
+                             "default; --no-order-free: one group)")
     parser.add_argument("--unordered", action="store_true",
                         help="name the photos in a seeded shuffle (synthetic.unordered): a collection without capture order")
     parser.add_argument("--layout", choices=["square", "street"], default="square",

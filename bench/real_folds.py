@@ -180,8 +180,9 @@ def main() -> None:
     parser.add_argument("--fresh", action="store_true")
     parser.add_argument("--remap", action="store_true",
                         help="repair by re-mapping only, without trying the refinement first (repair.refine false)")
-    parser.add_argument("--order-free", action="store_true",
-                        help="judge runs without capture order on the spanning forest (registration.order_free); "
+    parser.add_argument("--order-free", action=argparse.BooleanOptionalAction, default=REGISTRATION.order_free,
+                        help="judge runs without capture order on the spanning forest (registration.order_free, on by "
+                             "default; --no-order-free: one group); "
                              "every run is also judged as if it had no capture order (order_free_verdict_s)")
     args = parser.parse_args()
     global REGISTRATION, REFINE

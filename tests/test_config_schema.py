@@ -185,9 +185,9 @@ def test_a_value_other_than_its_default_is_still_checked_naming_the_key():
     assert EvaluationOptions.from_config({"threshold_fraction": 0.1}).threshold_fraction == 0.1
     with pytest.raises(ValueError, match="evaluation.threshold_fraction"):
         EvaluationOptions.from_config({"threshold_fraction": "0.05"})
-    # 0 equals false in Python, but is not the schema's boolean
-    assert RegistrationOptions.from_config().order_free is False
+    # 1 equals true in Python, but is not the schema's boolean
+    assert RegistrationOptions.from_config().order_free is True
     with pytest.raises(ValueError, match="registration.order_free"):
-        RegistrationOptions.from_config({"order_free": 0})
+        RegistrationOptions.from_config({"order_free": 1})
     with pytest.raises(ValueError, match="no_such_key"):
         EvaluationOptions.from_config({"no_such_key": 1})

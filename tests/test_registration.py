@@ -624,8 +624,8 @@ def test_a_slide_along_a_sideways_walk_passes_the_epipolar_test_and_fails_transf
 @pytest.mark.parametrize("folded", [set(range(4, 10)), set()])
 def test_without_capture_order_the_spanning_tree_finds_the_hand_built_fold(tmp_path, folded):
     """The same ring judged as a photo collection (order none): the maximum spanning tree of
-    the strong pairs stands in for the sequence (registration.order_free); the fold is found
-    exactly, a correct ring gets one group, and with order_free off (the default) there is no
+    the strong pairs stands in for the sequence (registration.order_free, the default); the
+    fold is found exactly, a correct ring gets one group, and with order_free off there is no
     verdict at all."""
     from dataclasses import replace
 
@@ -634,12 +634,12 @@ def test_without_capture_order_the_spanning_tree_finds_the_hand_built_fold(tmp_p
 
     database, rec = _hand_fold(tmp_path, folded)
     options = RegistrationOptions.from_config()
-    verdict = judge(database, rec, replace(options, order_free=True), order=CaptureOrder("none"))
+    verdict = judge(database, rec, options, order=CaptureOrder("none"))
     table = verdict.images.set_index("image_name")
     assert not verdict.ordered and verdict.order == "none"
     assert {int(name[6:10]) for name in table.index[table.misregistered]} == folded
     assert len(verdict.groups) == (2 if folded else 1)
-    off = judge(database, rec, options, order=CaptureOrder("none"))  # order_free is off by default
+    off = judge(database, rec, replace(options, order_free=False), order=CaptureOrder("none"))
     assert len(off.groups) == 1 and not off.images.misregistered.any()
 
 

@@ -273,20 +273,21 @@ properties:
         default: 0.8
       order_free:
         description: >
-          without capture order (order none), form image groups on a maximum spanning forest
-          of the strong verified pairs the model places right (by inliers), as on a sequence,
-          that never joins two parts holding a conflicting pair of images (views of one spot
-          of the model that share almost none of its points); corrections across the
-          contradicted pairs that straddle the parts' bridges, and a repair by refinement
-          only, kept when it also holds fewer conflicting pairs. Off by default: on the
-          shuffled real sets it found and repaired books' and cereal's folds (order rho
-          0.26 -> 0.84, 0.35 -> 0.68) and did no harm on the correct scenes, but on shuffled
-          synthetic squares and streets, whose copied facades leave the fold's two sides
-          nothing to conflict over, its pooled precision was 0.75 and recall 0.33, and one
-          repaired square came out one camera worse (docs/folds.md, Without capture order).
-          false: one group, no verdict
+          without capture order (order none: a photo collection), form image groups on a
+          maximum spanning forest of the strong verified pairs the model places right (by
+          inliers), as on a sequence, that never joins two parts holding a conflicting pair
+          of images (views of one spot of the model that share almost none of its points);
+          corrections across the contradicted pairs that straddle the parts' bridges, and a
+          repair by refinement only, kept when it also holds fewer conflicting pairs. On the
+          shuffled real sets it finds and repairs books' and cereal's folds (order rho
+          0.26 -> 0.84, 0.35 -> 0.68); the other shuffled repairs are rejected, and the correct
+          scenes (Strecha, Sceaux, CamVid, shuffled) get no suspect. Where copied facades are
+          all the photos see, the matches support a fold better than the truth
+          (bench/truth_evidence.py): on shuffled synthetic squares its precision is 0.75 and
+          recall 0.45, and 1 of 14 repaired squares came out one camera worse (docs/folds.md,
+          Without capture order). false: a photo collection gets one group and no verdict
         type: boolean
-        default: false
+        default: true
       conflict_min_visible:
         x-feeds: [registration, repair]
         description: >
