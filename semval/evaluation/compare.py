@@ -61,20 +61,32 @@ RANKING_COLUMNS = ("scene", "run", "status", "registered_images", "scene_images"
                    "gt_median_centre_error", "gt_images_off", "gt_best", "top_is_gt_best")
 
 
+def registered_centres(rec: pycolmap.Reconstruction | None) -> pd.DataFrame | None:
+    """A run's registered cameras' centres (x, y, z) by image name; None for a failed run."""
+    if rec is None:
+        return None
+    cameras = ModelCameras.of(rec)
+    return pd.DataFrame(cameras.centres, index=pd.Index(cameras.names, name="image_name"), columns=["x", "y", "z"])
+
+
 def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction | None,
                  threshold_fraction: float) -> dict:
     """Shared registered images of two runs and A's centre error after alignment to B."""
+    return compare_centres(registered_centres(a), registered_centres(b), threshold_fraction)
+
+
+def compare_centres(pa: pd.DataFrame | None, pb: pd.DataFrame | None, threshold_fraction: float) -> dict:
+    """:func:`compare_pair` of two runs' :func:`registered_centres`."""
     empty = {"shared_images": 0, "inliers": 0, "median_relative_error": np.nan,
              "max_relative_error": np.nan, "fraction_within": np.nan, "agree": False}
-    if a is None or b is None:
+    if pa is None or pb is None:
         return empty
-    pa, pb = ModelCameras.of(a).table(), ModelCameras.of(b).table()
     shared = pa.index.intersection(pb.index)
     out = {**empty, "shared_images": len(shared)}
     if len(shared) < 3:
         return out
-    src = np.stack(pa.loc[shared, "centre"].to_numpy())
-    tgt = np.stack(pb.loc[shared, "centre"].to_numpy())
+    src = pa.loc[shared].to_numpy(dtype=np.float64)
+    tgt = pb.loc[shared].to_numpy(dtype=np.float64)
     extent = 2.0 * median_radius(tgt)
     if extent <= 0:
         return out
@@ -92,7 +104,8 @@ def compare_pair(a: pycolmap.Reconstruction | None, b: pycolmap.Reconstruction |
 def pairwise(scene: str, models: dict[str, pycolmap.Reconstruction | None],
              threshold_fraction: float) -> pd.DataFrame:
     """Every ordered pair of distinct runs (``run_a`` aligned to ``run_b``)."""
-    rows = [{"scene": scene, "run_a": a, "run_b": b, **compare_pair(models[a], models[b], threshold_fraction)}
+    centres = {run: registered_centres(model) for run, model in models.items()}
+    rows = [{"scene": scene, "run_a": a, "run_b": b, **compare_centres(centres[a], centres[b], threshold_fraction)}
             for a in sorted(models) for b in sorted(models) if a != b]
     return pd.DataFrame(rows, columns=list(PAIR_COLUMNS))
 
