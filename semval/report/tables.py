@@ -178,10 +178,11 @@ def _title(stage: str) -> str:
     return BY_NAME[stage].title if stage in BY_NAME else stage
 
 
-def statistics_markdown(frame: pd.DataFrame) -> str:
+def statistics_markdown(tables: list[tuple[str, str, pd.DataFrame]]) -> str:
+    """statistics.md: every table of :func:`tables_by_scene`."""
     parts = ["# Reconstruction statistics", ""]
     last_scene = None
-    for scene, stage, table in tables_by_scene(frame):
+    for scene, stage, table in tables:
         if scene != last_scene:
             parts += [f"## Scene `{scene}`", ""]
             last_scene = scene
@@ -192,8 +193,8 @@ def statistics_markdown(frame: pd.DataFrame) -> str:
     return "\n".join(parts)
 
 
-def statistics_html(frame: pd.DataFrame, provenance: str = "") -> str:
-    """statistics.html: every table, then ``provenance`` (an HTML fragment)."""
+def statistics_html(tables: list[tuple[str, str, pd.DataFrame]], provenance: str = "") -> str:
+    """statistics.html: every table of :func:`tables_by_scene`, then ``provenance`` (an HTML fragment)."""
     style = ("body{font-family:sans-serif;margin:2em;max-width:80em}table{border-collapse:collapse;"
              "margin-bottom:2em}td,th{border-bottom:1px dashed #999;padding:.3em .8em;text-align:right}"
              "th:first-child,td:first-child{text-align:left}caption{font-weight:bold;padding:.5em}"
@@ -201,7 +202,7 @@ def statistics_html(frame: pd.DataFrame, provenance: str = "") -> str:
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>Reconstruction statistics</title>",
              f"<style>{style}</style></head><body><h1>Reconstruction statistics</h1>"]
     last_scene = None
-    for scene, stage, table in tables_by_scene(frame):
+    for scene, stage, table in tables:
         if scene != last_scene:
             parts.append(f"<h2>Scene <code>{html.escape(scene)}</code></h2>")
             last_scene = scene
@@ -225,6 +226,7 @@ def aggregate(tables: list[Path], output: Path, markdown: Path, html_path: Path,
     write_table(frame, output)
     Path(markdown).parent.mkdir(parents=True, exist_ok=True)
     record = json.loads(Path(provenance).read_text())
-    write_text(markdown, statistics_markdown(frame) + "\n" + provenance_markdown(record))
-    write_text(html_path, statistics_html(frame, provenance_html(record)))
+    tables = tables_by_scene(frame)
+    write_text(markdown, statistics_markdown(tables) + "\n" + provenance_markdown(record))
+    write_text(html_path, statistics_html(tables, provenance_html(record)))
     return frame
