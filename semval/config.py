@@ -161,7 +161,14 @@ def stage_settings(block: str, values: Mapping[str, Any] | None, keys) -> dict:
 
 
 def _is_default(value: Any, default: Any) -> bool:
-    """``value`` is the schema's default, of its JSON type (``true`` is not the integer 1)."""
+    """``value`` is the schema's default, of its JSON type item by item (``true`` is not the
+    integer 1, ``[true]`` not ``[1]``)."""
+    if isinstance(value, list | dict) or isinstance(default, list | dict):
+        if type(value) is not type(default) or len(value) != len(default):
+            return False
+        if isinstance(value, dict):
+            return value.keys() == default.keys() and all(_is_default(value[k], default[k]) for k in value)
+        return all(_is_default(v, d) for v, d in zip(value, default))
     numbers = (int, float)
     if isinstance(value, bool) or isinstance(default, bool) or not isinstance(value, numbers):
         return type(value) is type(default) and value == default
@@ -171,14 +178,14 @@ def _is_default(value: Any, default: Any) -> bool:
 def _filled_with_defaults(block: str, values: Mapping[str, Any]) -> dict | None:
     """A top-level block's ``values`` with its defaults filled, when every value given is its
     default: such a block is valid by construction, so no validator is needed (the workflow hands
-    its stages full blocks, mostly defaults, and jsonschema is a tenth of a second of every job's
-    start-up). None when a value must be checked."""
+    its stages full blocks, mostly defaults, and a light job need not import jsonschema). None
+    when a value must be checked."""
     properties = _load_yaml(CONFIG_SCHEMA)["properties"].get(block, {}).get("properties", {})
     defaults = {key: sub["default"] for key, sub in properties.items() if "default" in sub}
     if not defaults or len(defaults) < len(properties) or any(
             key not in defaults or not _is_default(value, defaults[key]) for key, value in values.items()):
         return None
-    return copy.deepcopy(defaults) | dict(values)
+    return copy.deepcopy({**defaults, **values})
 
 
 def options_from_config(cls: type, block: str, values: Mapping[str, Any] | None = None):

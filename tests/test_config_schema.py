@@ -191,3 +191,14 @@ def test_a_value_other_than_its_default_is_still_checked_naming_the_key():
         RegistrationOptions.from_config({"order_free": 1})
     with pytest.raises(ValueError, match="no_such_key"):
         EvaluationOptions.from_config({"no_such_key": 1})
+
+
+def test_a_list_of_defaults_is_checked_item_by_item_and_copied():
+    from semval.config import _defaults, _filled_with_defaults
+
+    seeds = _defaults("runs")["seeds"]
+    assert _filled_with_defaults("runs", {"seeds": [bool(s) for s in seeds]}) is None  # [false, true] != [0, 1]
+    given = {"seeds": list(seeds)}
+    filled = _filled_with_defaults("runs", given)
+    filled["seeds"].append(99)
+    assert given["seeds"] == seeds

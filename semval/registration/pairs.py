@@ -98,7 +98,8 @@ def point_array(rec: pycolmap.Reconstruction) -> tuple[np.ndarray, np.ndarray]:
 
 
 def positions(points: tuple[np.ndarray, np.ndarray], ids: np.ndarray) -> np.ndarray:
-    """The positions of the model's 3D points ``ids``, looked up in :func:`point_array`'s arrays."""
+    """The positions of the model's 3D points ``ids``, looked up in :func:`point_array`'s arrays
+    (every id must be one of the model's: ids come from its images' keypoints)."""
     sorted_ids, xyz = points
     return xyz[np.searchsorted(sorted_ids, np.asarray(ids, dtype=np.int64))].reshape(-1, 3)
 

@@ -27,12 +27,12 @@ from semval.scale import box_diagonal
 ROBUST_PERCENTILE = 5.0
 
 
-def _correspondences(points, poses: dict, matches, names, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+def _correspondences(ev: Evidence, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
     """3D-3D correspondences of pair (i, j): (point in j's group, point in i's)."""
-    m = matches[(i, j)]
-    pi, pj = poses[names[i]].point3D_ids[m[:, 0]], poses[names[j]].point3D_ids[m[:, 1]]
+    m = ev.matches[(i, j)]
+    pi, pj = ev.poses[ev.names[i]].point3D_ids[m[:, 0]], ev.poses[ev.names[j]].point3D_ids[m[:, 1]]
     ok = (pi >= 0) & (pj >= 0) & (pi != pj)
-    return positions(points, pj[ok]), positions(points, pi[ok])
+    return positions(ev.points, pj[ok]), positions(ev.points, pi[ok])
 
 
 def _sim3_matrix(al) -> np.ndarray:
@@ -174,7 +174,7 @@ def _oriented_correspondences(ev: Evidence, pairs, seg_of, s) -> tuple[np.ndarra
     """3D-3D correspondences over ``pairs``: (point in the other segment, point in segment s)."""
     group, ref = [], []
     for i, j in ((min(i, j), max(i, j)) for i, j in pairs):
-        src, tgt = _correspondences(ev.points, ev.poses, ev.matches, ev.names, i, j)
+        src, tgt = _correspondences(ev, i, j)
         if seg_of.get(ev.names[i]) != s:
             src, tgt = tgt, src
         group.append(src)

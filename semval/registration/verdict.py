@@ -11,10 +11,10 @@ contradicted, giving segments, and the correction across each cut (a similarity 
 segments) is chained along the sequence (:mod:`semval.registration.sequence`). Segments
 whose chained corrections agree (camera centres within ``group_tolerance`` of the camera
 extent, rotation within ``group_rotation_deg``) are one group. Without capture
-order every registered image is one group (the per-image cues are still reported), unless
-``order_free``: then a spanning forest of the strong pairs stands in for the sequence, kept
-from joining the two sides of a fold by their conflicting views
-(:mod:`semval.registration.order_free`).
+order a spanning forest of the strong pairs stands in for the sequence, kept from joining
+the two sides of a fold by their conflicting views (:mod:`semval.registration.order_free`);
+with ``order_free`` off every registered image is one group (the per-image cues are still
+reported).
 
 The reference group is the largest (ties: lower semantic conflict, then first in sequence);
 images of other groups are ``misregistered``, their verdict ``ambiguous`` when the reference

@@ -383,7 +383,7 @@ def capture_order_sentence(record: dict) -> str:
         return ("Capture order: none found (no video, no sequential matching, no EXIF times in name order, and "
                 "consecutive names are not markedly the strongest neighbours): a photo collection. Its groups "
                 "come from a spanning forest of the strongest pairs that never joins images whose views "
-                "conflict (registration.order_free; off: one group). Where copied facades are all the photos "
+                "conflict (registration.order_free, on by default; off: one group). Where copied facades are all the photos "
                 "see, a fold can be better supported by the matches than the truth, and go unseen.")
     why = {"video": "frames of a video", "sequential": "sequential matching",
            "exif": "EXIF capture times that never decrease in name order",

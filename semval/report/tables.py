@@ -226,7 +226,7 @@ def aggregate(tables: list[Path], output: Path, markdown: Path, html_path: Path,
     write_table(frame, output)
     Path(markdown).parent.mkdir(parents=True, exist_ok=True)
     record = json.loads(Path(provenance).read_text())
-    tables = tables_by_scene(frame)
-    write_text(markdown, statistics_markdown(tables) + "\n" + provenance_markdown(record))
-    write_text(html_path, statistics_html(tables, provenance_html(record)))
+    report_tables = tables_by_scene(frame)
+    write_text(markdown, statistics_markdown(report_tables) + "\n" + provenance_markdown(record))
+    write_text(html_path, statistics_html(report_tables, provenance_html(record)))
     return frame

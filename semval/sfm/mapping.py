@@ -64,7 +64,7 @@ class MappingOptions:
 
     @classmethod
     def from_config(cls, block: dict | None = None) -> MappingOptions:
-        from semval.config import options_from_config  # the schema's validator, only where options are read
+        from semval.config import options_from_config  # the schema (yaml), only where options are read
 
         return options_from_config(cls, "mapping", block)
 

@@ -279,8 +279,8 @@ properties:
           of images (views of one spot of the model that share almost none of its points);
           corrections across the contradicted pairs that straddle the parts' bridges, and a
           repair by refinement only, kept when it also holds fewer conflicting pairs. On the
-          shuffled real sets it finds and repairs books' and cereal's folds (order rho
-          0.26 -> 0.84, 0.35 -> 0.68); the other shuffled repairs are rejected, and the correct
+          shuffled real sets it finds and repairs books' folds and cereal's incremental one
+          (order rho 0.26 -> 0.84, 0.35 -> 0.68); the other shuffled repairs are rejected, and the correct
           scenes (Strecha, Sceaux, CamVid, shuffled) get no suspect. Where copied facades are
           all the photos see, the matches support a fold better than the truth
           (bench/truth_evidence.py): on shuffled synthetic squares its precision is 0.75 and
