@@ -603,7 +603,7 @@ def test_a_slide_along_a_sideways_walk_passes_the_epipolar_test_and_fails_transf
     along the walk than it was. Its epipolar lines do not move (the baseline keeps its
     direction), so the Sampson test passes; the first camera's points, projected into it, land
     75 px off their keypoints, so the transfer test fails."""
-    from semval.registration.pairs import transfer_agreement
+    from semval.registration.pairs import transfer_errors
 
     rng = np.random.default_rng(0)
     X = np.c_[rng.uniform(-3, 4, 150), rng.uniform(-2, 2, 150), np.full(150, 10.0)]
@@ -617,8 +617,10 @@ def test_a_slide_along_a_sideways_walk_passes_the_epipolar_test_and_fails_transf
     norm_a, norm_b = normalised(a.camera, kp_a), normalised(b.camera, kp_b)
     assert epipolar_agreement(norm_a, norm_b, a, b, 4.0) > 0.99
     assert epipolar_agreement(norm_a, norm_b, a, slid, 4.0) > 0.99
-    assert transfer_agreement(match, kp_a, kp_b, a, b, points, 4.0) == (1.0, 150)
-    assert transfer_agreement(match, kp_a, kp_b, a, slid, points, 4.0) == (0.0, 150)
+    to_first = np.zeros(150, int)  # every match's target: the one pose listed
+    seen = a.point3D_ids[match[:, 0]]  # a's points, projected into b (or slid)
+    assert (transfer_errors(seen, to_first, kp_b[match[:, 1]], [b], points) < 4.0).all()
+    assert (transfer_errors(seen, to_first, kp_b[match[:, 1]], [slid], points) > 4.0).all()
 
 
 @pytest.mark.parametrize("folded", [set(range(4, 10)), set()])

@@ -123,45 +123,68 @@ def read_pairs(database) -> tuple[dict[int, str], pd.DataFrame, dict[int, np.nda
 
 
 def _skew(t: np.ndarray) -> np.ndarray:
-    return np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    """The cross-product matrices of rows ``t`` (n, 3) -> (n, 3, 3)."""
+    zero = np.zeros(len(t))
+    return np.stack([np.stack([zero, -t[:, 2], t[:, 1]], axis=1), np.stack([t[:, 2], zero, -t[:, 0]], axis=1),
+                     np.stack([-t[:, 1], t[:, 0], zero], axis=1)], axis=1)
+
+
+def _homogeneous(x: np.ndarray) -> np.ndarray:
+    return np.concatenate([x, np.ones((len(x), 1))], axis=1)
+
+
+def relative_pose(a: Pose, b: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """b's camera from a's camera: (R, t)."""
+    R = b.R @ a.R.T
+    return R, b.t - R @ a.t
+
+
+def sampson_errors(xi: np.ndarray, xj: np.ndarray, R: np.ndarray, t: np.ndarray, focal: np.ndarray,
+                   pose: np.ndarray) -> np.ndarray:
+    """Per correspondence (normalised xi -> xj, one row each), its Sampson error in pixels under
+    relative pose ``pose`` of R (k, 3, 3), t (k, 3) and focal (k,); where a pose's centres
+    coincide, the rotation's transfer error."""
+    hi, hj = _homogeneous(xi), _homogeneous(xj)
+    norm = np.linalg.norm(t, axis=1)
+    still = norm < 1e-9
+    E = np.zeros((len(t), 3, 3))
+    E[~still] = _skew(t[~still] / norm[~still, None]) @ R[~still]
+    err = np.empty(len(xi))
+    rows = still[pose]
+    if rows.any():
+        p = np.einsum("nij,nj->ni", R[pose[rows]], hi[rows])
+        err[rows] = np.linalg.norm(p[:, :2] / p[:, 2:3] - xj[rows], axis=1) * focal[pose[rows]]
+    rows = ~rows
+    per_row = E[pose[rows]]
+    Ex = np.einsum("nij,nj->ni", per_row, hi[rows])
+    Etx = np.einsum("nj,nji->ni", hj[rows], per_row)
+    num = np.einsum("ij,ij->i", hj[rows], Ex) ** 2
+    den = Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2 + Etx[:, 1] ** 2
+    err[rows] = np.sqrt(num / np.maximum(den, 1e-18)) * focal[pose[rows]]
+    return err
 
 
 def epipolar_agreement(xi: np.ndarray, xj: np.ndarray, a: Pose, b: Pose, tol_px: float) -> float:
     """Share of normalised correspondences (xi in a -> xj in b) within ``tol_px`` Sampson error."""
-    R = b.R @ a.R.T
-    t = b.t - R @ a.t
-    norm = np.linalg.norm(t)
-    focal = focal_length(a.camera)
-    hi = np.c_[xi, np.ones(len(xi))]
-    hj = np.c_[xj, np.ones(len(xj))]
-    if norm < 1e-9:  # coincident centres: rotation transfer error
-        p = hi @ R.T
-        err = np.linalg.norm(p[:, :2] / p[:, 2:3] - xj, axis=1) * focal
-        return float((err < tol_px).mean())
-    E = _skew(t / norm) @ R
-    Ex = hi @ E.T
-    Etx = hj @ E
-    num = np.einsum("ij,ij->i", hj, Ex) ** 2
-    den = Ex[:, 0] ** 2 + Ex[:, 1] ** 2 + Etx[:, 0] ** 2 + Etx[:, 1] ** 2
-    err = np.sqrt(num / np.maximum(den, 1e-18)) * focal
+    R, t = relative_pose(a, b)
+    err = sampson_errors(xi, xj, R[None], t[None], np.array([focal_length(a.camera)]), np.zeros(len(xi), int))
     return float((err < tol_px).mean())
 
 
-def transfer_agreement(match: np.ndarray, kp_a: np.ndarray, kp_b: np.ndarray, a: Pose, b: Pose,
-                       points: tuple[np.ndarray, np.ndarray], tol_px: float) -> tuple[float, int]:
-    """Share of the matches (rows a-keypoint, b-keypoint) with a 3D point on either side whose
-    point projects within ``tol_px`` of the other side's keypoint, and how many were tested."""
-    hits = total = 0
-    for source, target, k_source, k_target, kp in ((a, b, match[:, 0], match[:, 1], kp_b),
-                                                   (b, a, match[:, 1], match[:, 0], kp_a)):
-        seen = source.point3D_ids[k_source]
-        keep = seen >= 0
-        if not keep.any():
-            continue
-        error = np.linalg.norm(target.project(positions(points, seen[keep])) - kp[k_target[keep]], axis=1)
-        hits += int((error < tol_px).sum())
-        total += int(keep.sum())
-    return (hits / total if total else float("nan")), total
+def transfer_errors(ids: np.ndarray, targets: np.ndarray, keypoints: np.ndarray, poses: list[Pose],
+                    points: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Per match seen by a 3D point ``ids`` on its source side: how far (px) the point projects
+    from the matched ``keypoints`` in the target image (index ``targets`` into ``poses``);
+    inf behind that camera. One projection per target image."""
+    error = np.full(len(ids), np.inf)
+    xyz = positions(points, ids)
+    by_target = np.argsort(targets, kind="stable")
+    bounds = np.searchsorted(targets[by_target], np.arange(len(poses) + 1))
+    for k in range(len(poses)):
+        rows = by_target[bounds[k]:bounds[k + 1]]
+        if len(rows):
+            error[rows] = np.linalg.norm(poses[k].project(xyz[rows]) - keypoints[rows], axis=1)
+    return error
 
 
 def focal_length(camera: pycolmap.Camera) -> float:
@@ -174,28 +197,50 @@ def normalised(camera: pycolmap.Camera, keypoints: np.ndarray) -> np.ndarray:
 
 def pair_table(names: dict[int, str], pairs: pd.DataFrame, keypoints, matches, poses: dict[str, Pose],
                points: tuple[np.ndarray, np.ndarray], opts) -> pd.DataFrame:
-    """Per verified pair with both images registered: the tests of the module docstring."""
-    rows = []
-    cache: dict[int, np.ndarray] = {}
+    """Per verified pair with both images registered: the tests of the module docstring, on
+    every pair's inlier matches at once."""
+    listed = [(i, j, int(n)) for i, j, n in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False)
+              if names[i] in poses and names[j] in poses]
+    if not listed:
+        table = pd.DataFrame([], columns=list(PAIR_COLUMNS[:-1]))
+        table["contradicted"] = contradicted(table, opts)
+        return table
+    inlier_matches = [matches[(i, j)] for i, j, _ in listed]
+    sizes = np.array([len(m) for m in inlier_matches])
+    pair = np.repeat(np.arange(len(listed)), sizes)  # each match's pair
 
-    def norm_kp(i):
-        if i not in cache:
-            cache[i] = normalised(poses[names[i]].camera, keypoints[i])
-        return cache[i]
+    def stacked(of_image, side: int) -> np.ndarray:
+        """Every match's value on ``side`` (0: image 1, 1: image 2): of_image(image id)[its keypoint]."""
+        return np.concatenate([of_image(p[side])[m[:, side]] for p, m in zip(listed, inlier_matches)])
 
-    for i, j, inliers in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False):
-        ni, nj = names[i], names[j]
-        if ni not in poses or nj not in poses:
-            continue
-        m = matches[(i, j)]
-        a, b = poses[ni], poses[nj]
-        agree = epipolar_agreement(norm_kp(i)[m[:, 0]], norm_kp(j)[m[:, 1]], a, b, opts.epipolar_px)
-        transfer, transferable = transfer_agreement(m, keypoints[i], keypoints[j], a, b, points, opts.epipolar_px)
-        pi, pj = a.point3D_ids[m[:, 0]], b.point3D_ids[m[:, 1]]
-        both = (pi >= 0) & (pj >= 0)
-        rows.append((i, j, ni, nj, int(inliers), agree, transfer, transferable,
-                     float((both & (pi == pj)).mean()), float((both & (pi != pj)).mean())))
-    table = pd.DataFrame(rows, columns=list(PAIR_COLUMNS[:-1]))
+    pose_of = {i: poses[names[i]] for p in listed for i in p[:2]}
+    normal = {i: normalised(pose.camera, keypoints[i]) for i, pose in pose_of.items()}
+    relative = [relative_pose(pose_of[i], pose_of[j]) for i, j, _ in listed]
+    R, t = np.stack([r for r, _ in relative]), np.stack([v for _, v in relative])
+    focal = np.array([focal_length(pose_of[i].camera) for i, _, _ in listed])
+    epipolar = sampson_errors(stacked(normal.get, 0), stacked(normal.get, 1), R, t, focal, pair)
+    agree = np.bincount(pair, epipolar < opts.epipolar_px, minlength=len(listed)) / sizes
+
+    ids = [stacked(lambda i: pose_of[i].point3D_ids, side) for side in (0, 1)]
+    kps = [stacked(keypoints.get, side) for side in (0, 1)]
+    images = sorted(pose_of)
+    targets = [np.repeat([images.index(p[side]) for p in listed], sizes) for side in (0, 1)]
+    hits, tested = np.zeros(len(listed)), np.zeros(len(listed), np.int64)
+    for source, target in ((0, 1), (1, 0)):
+        seen = ids[source] >= 0
+        error = transfer_errors(ids[source][seen], targets[target][seen], kps[target][seen],
+                                [pose_of[i] for i in images], points)
+        hits += np.bincount(pair[seen], error < opts.epipolar_px, minlength=len(listed))
+        tested += np.bincount(pair[seen], minlength=len(listed))
+    both = (ids[0] >= 0) & (ids[1] >= 0)
+    table = pd.DataFrame({
+        "image_id1": [i for i, _, _ in listed], "image_id2": [j for _, j, _ in listed],
+        "image_name1": [names[i] for i, _, _ in listed], "image_name2": [names[j] for _, j, _ in listed],
+        "inliers": [n for _, _, n in listed], "agree": agree,
+        "transfer": np.divide(hits, tested, out=np.full(len(listed), np.nan), where=tested > 0),
+        "transferable": tested,
+        "shared": np.bincount(pair, both & (ids[0] == ids[1]), minlength=len(listed)) / sizes,
+        "conflicting": np.bincount(pair, both & (ids[0] != ids[1]), minlength=len(listed)) / sizes})
     table["contradicted"] = contradicted(table, opts)
     return table
 
