@@ -224,12 +224,13 @@ def pair_table(names: dict[int, str], pairs: pd.DataFrame, keypoints, matches, p
     ids = [stacked(lambda i: pose_of[i].point3D_ids, side) for side in (0, 1)]
     kps = [stacked(keypoints.get, side) for side in (0, 1)]
     images = sorted(pose_of)
-    targets = [np.repeat([images.index(p[side]) for p in listed], sizes) for side in (0, 1)]
+    code = {image: k for k, image in enumerate(images)}
+    targets = [np.repeat([code[p[side]] for p in listed], sizes) for side in (0, 1)]
+    target_poses = [pose_of[i] for i in images]
     hits, tested = np.zeros(len(listed)), np.zeros(len(listed), np.int64)
     for source, target in ((0, 1), (1, 0)):
         seen = ids[source] >= 0
-        error = transfer_errors(ids[source][seen], targets[target][seen], kps[target][seen],
-                                [pose_of[i] for i in images], points)
+        error = transfer_errors(ids[source][seen], targets[target][seen], kps[target][seen], target_poses, points)
         hits += np.bincount(pair[seen], error < opts.epipolar_px, minlength=len(listed))
         tested += np.bincount(pair[seen], minlength=len(listed))
     both = (ids[0] >= 0) & (ids[1] >= 0)
