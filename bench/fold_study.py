@@ -169,6 +169,7 @@ def study(images: int, objects: list[int], pair_objects: list[int], seeds: list[
 
 
 def main() -> None:
+    global REGISTRATION, REFINE
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--images", type=int, default=36)
     parser.add_argument("--objects", type=int, nargs="+", default=[0, 1, 2, 4])
@@ -196,7 +197,6 @@ def main() -> None:
     parser.add_argument("--sensitivity", action="store_true",
                         help="also re-judge every raw run with each registration threshold varied")
     args = parser.parse_args()
-    global REGISTRATION, REFINE
     REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
     REFINE = replace(REFINE, refine=not args.remap)
     global SENSITIVITY

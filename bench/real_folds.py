@@ -171,6 +171,7 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
 
 
 def main() -> None:
+    global REGISTRATION, REFINE
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
     parser.add_argument("--modes", nargs="+", default=["ordered", "unordered"])
@@ -185,7 +186,6 @@ def main() -> None:
                              "default; --no-order-free: one group); "
                              "every run is also judged as if it had no capture order (order_free_verdict_s)")
     args = parser.parse_args()
-    global REGISTRATION, REFINE
     REGISTRATION = replace(REGISTRATION, order_free=args.order_free)
     REFINE = replace(REFINE, refine=not args.remap)
     if not SHARED.is_dir():
