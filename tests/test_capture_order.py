@@ -56,6 +56,30 @@ def test_exif_times_that_never_decrease_in_name_order_order_the_names():
     assert not exif_evidence({**times, names[3]: None}, names)["exif_monotonic"]  # one photo without a time
 
 
+def test_exif_times_order_renamed_photos_and_photos_of_unsynchronised_cameras_are_not_ordered():
+    """Renamed or merged photos of one camera: the names say nothing, the times give the
+    capture order, and the sequence is the time order. Two photographers shooting at once
+    interleave in time: consecutive times are no stronger neighbours than any, so no order."""
+    rng = np.random.default_rng(1)
+    taken = [f"IMG_{k:04d}.jpg" for k in range(24)]  # in capture order
+    renamed = {n: f"photo-{m:03d}.jpg" for n, m in zip(taken, rng.permutation(len(taken)))}
+    capture = [renamed[n] for n in taken]
+    graph = _orbit_pairs(capture, rng)
+    times = {renamed[n]: 5000.0 + 3 * k for k, n in enumerate(taken)}
+    names = sorted(capture)
+    decision = decide_order("images", "exhaustive", "auto", names, graph, times, OPTS)
+    assert decision.order == "exif" and decision.sequence == capture
+    assert decision.evidence["time_ordered"] and not decision.evidence["exif_monotonic"]
+    assert decision.evidence["time_consecutive_strong_share"] == 1.0
+    assert decide_order("images", "exhaustive", "auto", names, graph, {}, OPTS).order == "none"
+    forced = decide_order("images", "exhaustive", "exif", names, graph, times, OPTS)
+    assert forced.forced and forced.sequence == capture
+    half = len(capture) // 2  # two cameras at once: the first and second half of the pass, interleaved
+    together = {n: 5000.0 + 2 * (k % half) + k // half for k, n in enumerate(capture)}
+    mixed = decide_order("images", "exhaustive", "auto", names, graph, together, OPTS)
+    assert mixed.order == "none" and not mixed.evidence["time_ordered"]
+
+
 def test_a_video_or_sequential_matching_is_ordered_only_when_its_frames_are_linked():
     names = [f"frame_{k:04d}.jpg" for k in range(12)]
     chain = pd.DataFrame([(names[k], names[k + 1], 200) for k in range(11)],
@@ -90,3 +114,14 @@ def test_capture_times_read_the_exif_time_and_none_without_it(tmp_path):
     assert times["b.jpg"] is None and times["c.jpg"] is None
     later = capture_times(tmp_path, ["a.jpg"])["a.jpg"]
     assert later == pytest.approx(times["a.jpg"]) and times["a.jpg"] % 1 == pytest.approx(0.25)
+
+
+def test_the_report_says_which_evidence_gave_the_order():
+    from semval.report.html import capture_order_sentence
+
+    by_time = {"order": "exif", "evidence": {"time_ordered": True, "time_neighbour_share": 0.93,
+                                             "time_shuffled_share_mean": 0.17}}
+    assert "in time order rather than name order: 0.93" in capture_order_sentence(by_time)
+    assert "never decrease in name order" in capture_order_sentence({"order": "exif", "evidence": {}})
+    assert "set by the scene's order key" in capture_order_sentence({"order": "exif", "forced": True})
+    assert capture_order_sentence({"order": "none"}).startswith("Capture order: none found")

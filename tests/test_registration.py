@@ -346,6 +346,7 @@ def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_th
     reprojected within a hundredth of a pixel), and frame 15, which
     the raw run left unregistered, registered by the mapper continuing from the refined model."""
     from semval.evaluation.cameras import camera_errors
+    from semval.registration.order import CaptureOrder
     from semval.registration.refine import RepairOptions, refine
     from semval.registration.repair import corrected_poses, sequence_neighbours
     from semval.registration.verdict import RegistrationOptions, judge
@@ -357,9 +358,10 @@ def test_the_refinement_puts_a_hand_built_fold_back_on_its_ring_and_registers_th
     options = RegistrationOptions.from_config()
     verdict = judge(database, rec, options)
     assert len(verdict.groups) == 2
+    in_names = CaptureOrder(verdict.order, sequence=sorted(verdict.images["image_name"]))
     refined, used = refine(rec, corrected_poses(rec, verdict, 2.0), database, tmp_path, tmp_path,
                            lambda pairs: pytest.fail("no pair is contradicted once the fold is undone"),
-                           sequence_neighbours(verdict, options), 0, 1, options, RepairOptions.from_config())
+                           sequence_neighbours(verdict, in_names, options), 0, 1, options, RepairOptions.from_config())
     assert used == database and refined.refuted.empty and refined.added == 1
     assert camera_errors(rec, gt, 0.05)[1]["fraction_within"] < 0.7
     errors = camera_errors(refined.model, gt, 0.05)[1]
@@ -770,3 +772,23 @@ def test_a_repair_left_with_suspects_is_repaired_again_and_kept_only_when_better
     for image in expected.images.values():
         np.testing.assert_allclose(repaired.find_image_with_name(image.name).projection_center(),
                                    image.projection_center(), atol=1e-6)
+
+
+def test_sequence_neighbours_follow_the_capture_order_not_the_names():
+    """Renamed photos ordered by their EXIF times: the pairs the repair never removes are the
+    neighbours in time, not in name; without capture order there are none."""
+    from dataclasses import replace
+
+    from semval.registration.order import CaptureOrder
+    from semval.registration.repair import sequence_neighbours
+    from semval.registration.verdict import RegistrationOptions, Verdict
+
+    names = ["d.jpg", "a.jpg", "c.jpg", "b.jpg", "e.jpg"]  # in capture order; e.jpg not registered
+    images = pd.DataFrame({"image_name": sorted(names), "registered": [True, True, True, True, False]})
+    options = replace(RegistrationOptions.from_config(), sequence_window=1)
+    near = sequence_neighbours(Verdict(images, pd.DataFrame(), ordered=True, order="exif"),
+                               CaptureOrder("exif", sequence=names), options)
+    assert near("d.jpg", "a.jpg") and near("c.jpg", "b.jpg") and near("a.jpg", "c.jpg")
+    assert not near("a.jpg", "b.jpg") and not near("d.jpg", "c.jpg") and not near("b.jpg", "e.jpg")
+    unordered = sequence_neighbours(Verdict(images, pd.DataFrame()), CaptureOrder("none"), options)
+    assert not unordered("d.jpg", "a.jpg")

@@ -7,7 +7,11 @@ order is decided once per scene, from the first of these that holds:
 * ``video``: frames extracted from a video (numbered in time);
 * ``sequential``: the scene is matched sequentially (the user says the names are in order);
 * ``exif``: every image has an EXIF capture time (DateTimeOriginal, with SubSecTimeOriginal
-  where present), the times are not all equal, and they never decrease in name order;
+  where present), the times are not all equal, and either they never decrease in name order
+  or, in time order, consecutive photos are markedly stronger neighbours than the rest (the
+  ``names`` test below, on the time order). The sequence is then the time order: renamed or
+  merged photos of one camera keep their capture order, while photos of several cameras whose
+  clocks disagree fail the test;
 * ``names``: consecutive names are markedly stronger neighbours than the rest: the share of
   the images' strongest verified partners that lie within ``order_window`` names of them is
   above what the same match graph gives under random name orders (a permutation test).
@@ -15,8 +19,9 @@ order is decided once per scene, from the first of these that holds:
   verified consecutive pairs say nothing about order; their strength does;
 * ``none``: a collection without capture order.
 
-Any of them also needs ``ordered_fraction`` of consecutive names to be strong pairs: a
-sequence without links cannot carry the verdict. A scene's ``order:`` key forces the answer.
+Any of them also needs ``ordered_fraction`` of consecutive images in its sequence to be
+strong pairs: a sequence without links cannot carry the verdict. A scene's ``order:`` key
+forces the answer (``exif`` forced: the time order where every image has a time).
 """
 
 from __future__ import annotations
@@ -117,6 +122,15 @@ def exif_evidence(times: dict[str, float | None], names: list[str]) -> dict:
             "exif_monotonic": bool(len(present) == len(values) and len(set(present)) > 1 and (steps >= 0).all())}
 
 
+def time_order(times: dict[str, float | None], names: list[str]) -> list[str] | None:
+    """The names sorted by EXIF capture time (name order among equal times), or None where an
+    image has no time or all the times are equal."""
+    values = [times.get(n) for n in names]
+    if any(v is None for v in values) or len(set(values)) < 2:
+        return None
+    return [n for _, n in sorted(zip(values, names))]
+
+
 def strong_pairs(pairs: pd.DataFrame, names: list[str], min_inliers: int) -> pd.DataFrame:
     """The verified pairs with at least ``min_inliers`` inliers, as name positions (a, b, inliers)."""
     position = {n: k for k, n in enumerate(names)}
@@ -146,8 +160,9 @@ def neighbour_statistic(partners: np.ndarray, position: np.ndarray, window: int)
 
 
 def names_evidence(strong: pd.DataFrame, count: int, opts: OrderOptions) -> dict:
-    """The neighbour statistic of the name order against random name orders of the same
-    graph (seeded: the decision is reproducible): p = share of permutations as strong."""
+    """The neighbour statistic of the name order (``strong``'s positions) against random
+    orders of the same graph (seeded: the decision is reproducible): p = share of
+    permutations as strong."""
     both = pd.concat([strong.rename(columns={"a": "k", "b": "j"}), strong.rename(columns={"b": "k", "a": "j"})])
     both = both.sort_values(["k", "inliers", "j"], ascending=[True, False, True], kind="stable")
     top = both.groupby("k").head(opts.order_partners)
@@ -169,17 +184,34 @@ def decide_order(source: str, matching: str, forced: str, names: list[str], pair
     """The scene's capture order (module docstring): ``source`` video | images | synthetic,
     ``matching`` exhaustive | sequential, ``forced`` the scene's ``order:`` (auto: decide)."""
     names = sorted(names)
+    by_time = time_order(times, names)
     strong = strong_pairs(pairs, names, opts.min_inliers)
     evidence = {"images": len(names), "consecutive_strong_share": round(consecutive_share(strong, len(names)), 4),
                 **exif_evidence(times, names)}
     if forced != "auto":
-        return CaptureOrder(forced, True, [] if forced == "none" else names, evidence)
+        sequence = by_time if forced == "exif" and by_time else names
+        return CaptureOrder(forced, True, [] if forced == "none" else sequence, evidence)
     evidence.update(names_evidence(strong, len(names), opts))
-    linked = evidence["consecutive_strong_share"] >= opts.ordered_fraction
-    claims = [("video", source == "video"), ("sequential", matching == "sequential"),
-              ("exif", evidence["exif_monotonic"]), ("names", evidence["names_ordered"])]
-    order = next((name for name, holds in claims if holds), "none") if linked else "none"
-    return CaptureOrder(order, False, [] if order == "none" else names, evidence)
+    evidence.update(_time_evidence(pairs, by_time, names, opts))
+    claims = [("video", source == "video", names), ("sequential", matching == "sequential", names),
+              ("exif", evidence["exif_monotonic"], names), ("exif", evidence.get("time_ordered", False), by_time),
+              ("names", evidence["names_ordered"], names)]
+    order, sequence = next(((name, seq) for name, holds, seq in claims if holds), ("none", []))
+    share = evidence["time_consecutive_strong_share"] if sequence is by_time else evidence["consecutive_strong_share"]
+    if share < opts.ordered_fraction:
+        order, sequence = "none", []
+    return CaptureOrder(order, False, sequence, evidence)
+
+
+def _time_evidence(pairs: pd.DataFrame, by_time: list[str] | None, names: list[str], opts: OrderOptions) -> dict:
+    """The ``names`` test on the EXIF time order, where it is not the name order."""
+    if by_time is None or by_time == names:
+        return {}
+    strong = strong_pairs(pairs, by_time, opts.min_inliers)
+    test = names_evidence(strong, len(by_time), opts)
+    return {"time_consecutive_strong_share": round(consecutive_share(strong, len(by_time)), 4),
+            "time_neighbour_share": test["neighbour_share"], "time_shuffled_share_mean": test["shuffled_share_mean"],
+            "time_p": test["names_p"], "time_ordered": test["names_ordered"]}
 
 
 def capture_order_stage(files: CaptureOrderFiles, options: OrderOptions) -> CaptureOrder:

@@ -66,12 +66,13 @@ def corrected_poses(rec: pycolmap.Reconstruction, verdict: Verdict, max_scale: f
     return {n: poses[n].moved(usable[g]) for g, d in verdict.groups.items() if g in usable for n in d["images"]}
 
 
-def sequence_neighbours(verdict: Verdict, opts: RegistrationOptions) -> Callable[[str, str], bool]:
+def sequence_neighbours(verdict: Verdict, order: CaptureOrder, opts: RegistrationOptions) -> Callable[[str, str], bool]:
     """Whether two images are sequence neighbours (within ``sequence_window`` of each other
-    among the registered images in capture order): the prior the grouping rests on, so the
-    repair never removes their pairs. Without capture order there are none."""
-    registered = verdict.images.loc[verdict.images["registered"], "image_name"]
-    position = {n: k for k, n in enumerate(sorted(registered))}
+    among the registered images in ``order``, the scene's capture order): the prior the
+    grouping rests on, so the repair never removes their pairs. Without capture order there
+    are none."""
+    registered = set(verdict.images.loc[verdict.images["registered"], "image_name"])
+    position = {n: k for k, n in enumerate(n for n in order.sequence if n in registered)}
 
     def near(a: str, b: str) -> bool:
         return (verdict.ordered and a in position and b in position
@@ -79,7 +80,7 @@ def sequence_neighbours(verdict: Verdict, opts: RegistrationOptions) -> Callable
     return near
 
 
-def blamed_pairs(database: Path, poses: dict[str, Pose], verdict: Verdict,
+def blamed_pairs(database: Path, poses: dict[str, Pose], verdict: Verdict, order: CaptureOrder,
                  opts: RegistrationOptions) -> pd.DataFrame:
     """Verified pairs contradicted by the corrected model ``poses`` (empty when the run has one group)."""
     cols = list(REPAIR_COLUMNS)
@@ -88,7 +89,7 @@ def blamed_pairs(database: Path, poses: dict[str, Pose], verdict: Verdict,
     names, pairs, keypoints, matches = read_pairs(database)
     raw = verdict.pairs.set_index(["image_id1", "image_id2"])["agree"]
     group = verdict.images.set_index("image_name")["group"]
-    near = sequence_neighbours(verdict, opts)
+    near = sequence_neighbours(verdict, order, opts)
     rows = []
     for i, j, n in pairs[["image_id1", "image_id2", "inliers"]].itertuples(index=False):
         a, b = poses.get(names[i]), poses.get(names[j])
@@ -228,7 +229,8 @@ def repair_stage(files: RepairFiles, options: RegistrationOptions, mapping: Mapp
     rec = load_model(files.model)
     verdict = read_verdict(*files.verdict())
     poses = corrected_poses(rec, verdict, repair.max_correction_scale) if rec is not None else {}
-    removed = blamed_pairs(files.database, poses, verdict, options)  # a failed run has one (empty) group: none
+    order = CaptureOrder.read(files.capture_order)
+    removed = blamed_pairs(files.database, poses, verdict, order, options)  # a failed run has one group: none
     if removed.empty:
         why = ("one consistent image group" if len(verdict.groups) < 2 else
                f"{len(verdict.groups)} groups, but no pair to remove: no group besides the reference has a usable "
@@ -281,7 +283,7 @@ class _Attempts:
         refined, refined_database = refine(
             self.rec, poses, database, self.files.images, self.scratch,
             lambda pairs: _without(database, self.scratch / f"refined-{database.stem}.db", pairs, threads),
-            sequence_neighbours(self.verdict, self.options), self.base.seed, threads, self.options, repair)
+            sequence_neighbours(self.verdict, self.order, self.options), self.base.seed, threads, self.options, repair)
         steps = (f"the groups moved by their corrections ({loops}), {len(refined.refuted)} more pairs the "
                  f"triangulated model contradicts removed, bundle-adjusted"
                  + (f", {refined.added} image(s) registered after" if refined.added else ""))
@@ -322,9 +324,10 @@ def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
     steps = [result.repair]
     while passes and passes < repair.passes and suspected:
         model = load_model(files.output)
-        again = judge(files.database, model, options, order=CaptureOrder.read(files.capture_order))
+        order = CaptureOrder.read(files.capture_order)
+        again = judge(files.database, model, options, order=order)
         moved = corrected_poses(model, again, repair.max_correction_scale)
-        blamed = blamed_pairs(files.database, moved, again, options)
+        blamed = blamed_pairs(files.database, moved, again, order, options)
         if blamed.empty:
             break
         last = passes + 1 == repair.passes

@@ -380,13 +380,16 @@ def capture_order_sentence(record: dict) -> str:
     if record.get("forced"):
         return f"Capture order: {order}, set by the scene's order key."
     if order == "none":
-        return ("Capture order: none found (no video, no sequential matching, no EXIF times in name order, and "
+        return ("Capture order: none found (no video, no sequential matching, no EXIF times that order the photos, and "
                 "consecutive names are not markedly the strongest neighbours): a photo collection. Its groups "
                 "come from a spanning forest of the strongest pairs that never joins images whose views "
                 "conflict (registration.order_free, on by default; off: one group). Where copied facades are all the photos "
                 "see, a fold can be better supported by the matches than the truth, and go unseen.")
     why = {"video": "frames of a video", "sequential": "sequential matching",
-           "exif": "EXIF capture times that never decrease in name order",
+           "exif": ("EXIF capture times that never decrease in name order" if not evidence.get("time_ordered") else
+                    f"EXIF capture times, in time order rather than name order: {_format(evidence.get('time_neighbour_share'))} "
+                    f"of each image's strongest partners are taken next or previous, against "
+                    f"{_format(evidence.get('time_shuffled_share_mean'))} for a shuffled order"),
            "names": (f"consecutive names are the strongest neighbours: {_format(evidence.get('neighbour_share'))} of "
                      f"each image's strongest partners are its next or previous name, against "
                      f"{_format(evidence.get('shuffled_share_mean'))} for shuffled names")}[order]

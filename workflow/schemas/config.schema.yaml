@@ -708,9 +708,11 @@ $defs:
         x-feeds: [capture_order]
         description: >
           the capture order the fold verdict may rest on; auto decides from evidence (a video,
-          sequential matching, EXIF capture times that never decrease in name order, or
-          consecutive names that are markedly the strongest neighbours; else none), a value
-          forces it (none: a photo collection taken in no order)
+          sequential matching, EXIF capture times that never decrease in name order or that,
+          sorted, make consecutive photos markedly the strongest neighbours (renamed or merged
+          photos of one camera), or consecutive names that are markedly the strongest
+          neighbours; else none), a value forces it (exif: the time order; none: a photo
+          collection taken in no order)
         type: string
         enum: [auto, video, sequential, exif, names, none]
         default: auto
