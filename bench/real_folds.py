@@ -1,6 +1,7 @@
 """The registration verdict and the repair on real photo sets: those with duplicate structure
 (``../shared/data/duplicate-structure``: books, cereal, oats), in capture order and as an
-unordered collection (the same photos under shuffled names, their EXIF removed), and the
+unordered collection (the same photos under shuffled names, their EXIF removed), renamed
+(shuffled names, EXIF kept: merged or renamed photos of one camera), and the
 correct real scenes where the verdict must do no harm (Strecha herzjesu-p8 and fountain-p11
 with GT cameras, Sceaux castle, every 4th frame of CamVid 0016E5 matched sequentially, and
 all its 101 frames: the verdict's cost beside the mapping's at 100 images).
@@ -10,13 +11,15 @@ layout is the capture order itself: a correct model places each photo beside its
 in capture order, a folded one places photos taken far apart in the pass beside each other.
 Per run this prints the verdict (order evidence, groups, suspects), the repair's decision
 and the images it moved from their raw places, the layout check of the raw and the
-repaired model (:func:`layout`) and, with GT, the share of cameras within 5% of the GT
-camera extent.
+repaired model (:func:`layout`), with GT the share of cameras within 5% of the GT
+camera extent, and for a run repaired with capture order, both models judged on the scene's
+database as if it had none (``repaired_without_order``: does the evidence a verdict without
+capture order has prefer the repair the capture order made, by the repair's own measure?).
 
 Databases and raw models are cached in ``--work`` (default ``/tmp/semval-real-folds``), so
 rerunning after a change of the verdict re-judges without re-mapping; ``--fresh`` remaps.
 
-Usage: .venv/bin/python bench/real_folds.py [--sets books cereal oats] [--modes ordered unordered]
+Usage: .venv/bin/python bench/real_folds.py [--sets books cereal oats] [--modes ordered unordered renamed]
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import argparse
 import json
 import shutil
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +40,7 @@ from semval.evaluation.ground_truth import load_ground_truth
 from semval.registration.files import CaptureOrderFiles, RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
-from semval.registration.repair import repair_stage
+from semval.registration.repair import RunEvidence, repair_stage, repair_verdict
 from semval.registration.verdict import RegistrationOptions, add_repair_moves, judge, order_options, write_verdict
 from semval.runs import repaired_run, run_id
 from semval.sfm.features import FeatureOptions, build_database
@@ -80,13 +83,14 @@ def prepare_images(name: str, mode: str, work: Path) -> tuple[Path, dict[str, in
     source = work / f"{name}-{mode}" / "source"
     if not source.exists():
         source.mkdir(parents=True)
-        order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files)) if mode == "unordered" else None
+        order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files)) if mode != "ordered" else None
         for k, f in enumerate(files):
             if order is None:
                 (source / f.name).symlink_to(f)
             else:
-                (source / f"photo-{order[k]:03d}{f.suffix}").write_bytes(strip_exif(f.read_bytes()))
-    if mode == "unordered":
+                data = f.read_bytes()
+                (source / f"photo-{order[k]:03d}{f.suffix}").write_bytes(strip_exif(data) if mode == "unordered" else data)
+    if mode != "ordered":
         order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files))
         index = {f"photo-{order[k]:03d}{f.suffix}": k for k, f in enumerate(files)}
     else:
@@ -156,6 +160,7 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     fixed = load_model(repaired / "sparse")
     moves = add_repair_moves(verdict.images, rec, fixed, verdict.images, THRESHOLD)
     moved = moves[moves["moved_by_repair"]]["image_name"].map(index).sort_values().tolist()
+    without_order = order_free_evidence(db, rec, fixed) if verdict.ordered and outcome.repair_decision == "kept" else None
     gt = load_ground_truth(SHARED / SETS[name][2]) if SETS[name][2] and mode == "ordered" else None
     within = {k: camera_errors(model, gt, THRESHOLD)[1]["fraction_within"] if gt is not None and model is not None
               else None for k, model in (("raw", rec), ("repaired", fixed))}
@@ -167,14 +172,26 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
             "raw": layout(rec, index), "repair_decision": outcome.repair_decision, "repair_path": outcome.repair_path,
             "repair": outcome.repair,
             "moved_by_repair_capture_index": moved, "repaired": layout(fixed, index),
-            "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"]}
+            "gt_within_raw": within["raw"], "gt_within_repaired": within["repaired"],
+            "repaired_without_order": without_order}
+
+
+def order_free_evidence(db: Path, rec: pycolmap.Reconstruction, fixed: pycolmap.Reconstruction) -> dict:
+    """The raw model and the repair made with capture order, both judged on the scene's
+    database as if it had none: the evidence a verdict without capture order has (trusted
+    images, contradicted inliers, conflicting views), and whether by the repair's measure
+    (:func:`repair_verdict`) that evidence prefers the repair."""
+    raw, repaired = (RunEvidence.of(db, model, REGISTRATION, CaptureOrder("none")) for model in (rec, fixed))
+    return {"raw": asdict(raw) | {"trusted": raw.trusted}, "repaired": asdict(repaired) | {"trusted": repaired.trusted},
+            "kept": not repair_verdict(raw, repaired), "why": repair_verdict(raw, repaired)}
 
 
 def main() -> None:
     global REGISTRATION, REFINE
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
-    parser.add_argument("--modes", nargs="+", default=["ordered", "unordered"])
+    parser.add_argument("--modes", nargs="+", default=["ordered", "unordered", "renamed"],
+                        choices=["ordered", "unordered", "renamed"])
     parser.add_argument("--mappers", nargs="+", default=["incremental", "global"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/semval-real-folds"))
