@@ -89,3 +89,27 @@ def test_short_video_warns_and_bad_video_fails(tmp_path, caplog):
         ingest_video(bad, tmp_path / "out2", fps=None, max_frames=None)
     with pytest.raises(InputError, match="absent.mp4: video not found"):
         ingest_video(tmp_path / "absent.mp4", tmp_path / "out3", fps=None, max_frames=None)
+
+
+def test_ingest_keeps_the_capture_times_of_copied_and_normalised_photos(tmp_path):
+    """The capture order may rest on the EXIF times (semval.registration.order), which are
+    read from the ingested images: a photo rotated upright by its EXIF orientation (written
+    again) keeps its time as a copied one does."""
+    from PIL import Image
+
+    from semval.registration.order import capture_times
+
+    source = tmp_path / "photos"
+    source.mkdir()
+    for name, orientation, stamp in (("b.jpg", 1, "2024:05:01 09:00:02"), ("a.jpg", 6, "2024:05:01 09:00:07")):
+        exif = Image.Exif()
+        exif[0x0112] = orientation
+        exif.get_ifd(0x8769)[0x9003] = stamp
+        exif.get_ifd(0x8769)[0x9291] = "40"
+        Image.fromarray(np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)).save(
+            source / name, exif=exif.tobytes())
+    ingest_folder(source, tmp_path / "images", single_camera=False)
+    names = ["a.jpg", "b.jpg"]
+    assert capture_times(tmp_path / "images", names) == capture_times(source, names)
+    assert None not in capture_times(tmp_path / "images", names).values()
+    assert Image.open(tmp_path / "images" / "a.jpg").size == (48, 64)  # written upright
