@@ -388,7 +388,7 @@ def capture_order_sentence(record: dict) -> str:
     why = {"video": "frames of a video", "sequential": "sequential matching",
            "exif": ("EXIF capture times that never decrease in name order" if not evidence.get("time_ordered") else
                     f"EXIF capture times, in time order rather than name order: {_format(evidence.get('time_neighbour_share'))} "
-                    f"of each image's strongest partners are taken next or previous, against "
+                    f"of the images' strongest partners were taken just before or after them, against "
                     f"{_format(evidence.get('time_shuffled_share_mean'))} for a shuffled order"),
            "names": (f"consecutive names are the strongest neighbours: {_format(evidence.get('neighbour_share'))} of "
                      f"each image's strongest partners are its next or previous name, against "
