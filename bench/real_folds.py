@@ -1,7 +1,9 @@
 """The registration verdict and the repair on real photo sets: those with duplicate structure
 (``../shared/data/duplicate-structure``: books, cereal, oats), in capture order and as an
 unordered collection (the same photos under shuffled names, their EXIF removed), renamed
-(shuffled names, EXIF kept: merged or renamed photos of one camera), and the
+(shuffled names, EXIF kept: merged or renamed photos of one camera), as two cameras' folders
+merged (two-cameras: the first half of the pass under another camera's EXIF model, its clock
+2 hours ahead, named so that the second half comes first), and the
 correct real scenes where the verdict must do no harm (Strecha herzjesu-p8 and fountain-p11
 with GT cameras, Sceaux castle, every 4th frame of CamVid 0016E5 matched sequentially, and
 all its 101 frames: the verdict's cost beside the mapping's at 100 images).
@@ -19,16 +21,18 @@ capture order has prefer the repair the capture order made, by the repair's own 
 Databases and raw models are cached in ``--work`` (default ``/tmp/semval-real-folds``), so
 rerunning after a change of the verdict re-judges without re-mapping; ``--fresh`` remaps.
 
-Usage: .venv/bin/python bench/real_folds.py [--sets books cereal oats] [--modes ordered unordered renamed]
+Usage: .venv/bin/python bench/real_folds.py [--sets books cereal oats] [--modes ordered unordered renamed two-cameras]
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import shutil
 import time
 from dataclasses import asdict, replace
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +80,34 @@ def strip_exif(data: bytes) -> bytes:
     return bytes(out + data[k:])
 
 
+def other_camera(data: bytes, hours: float) -> bytes:
+    """A JPEG's bytes as another camera of the same model line took them: its EXIF Model's last
+    letter changed and its times (DateTime, DateTimeOriginal, DateTimeDigitized) ``hours``
+    later, each string rewritten in place at its length, so the pixels stay byte for byte."""
+    from PIL import Image
+
+    with Image.open(io.BytesIO(data)) as image:
+        exif = image.getexif()
+        model = str(exif[0x0110]).rstrip("\x00")
+        stamps = {str(v).rstrip("\x00") for v in (exif.get(0x0132), *(exif.get_ifd(0x8769).get(t) for t in (0x9003, 0x9004)))
+                  if v}
+    header = data[:65536]
+    header = header.replace(model.encode(), (model[:-1] + ("Y" if model[-1] != "Y" else "Z")).encode(), 1)
+    for stamp in stamps:
+        later = datetime.strptime(stamp, "%Y:%m:%d %H:%M:%S") + timedelta(hours=hours)
+        header = header.replace(stamp.encode(), later.strftime("%Y:%m:%d %H:%M:%S").encode())
+    return header + data[65536:]
+
+
+def source_name(mode: str, k: int, count: int, suffix: str) -> str:
+    """Capture index ``k``'s file name in ``mode``: shuffled names (unordered, renamed), or two
+    cameras' folders merged (two-cameras: the first half of the pass named B-..., the second
+    A-..., so that name order lists the second camera first)."""
+    if mode == "two-cameras":
+        return f"B-{k:03d}{suffix}" if k < count // 2 else f"A-{k:03d}{suffix}"
+    return f"photo-{np.random.default_rng(SHUFFLE_SEED).permutation(count)[k]:03d}{suffix}"
+
+
 def prepare_images(name: str, mode: str, work: Path) -> tuple[Path, dict[str, int]]:
     """The set's images as the workflow ingests them, and each ingested name's capture index."""
     folder, _, _, step = SETS[name]
@@ -83,16 +115,18 @@ def prepare_images(name: str, mode: str, work: Path) -> tuple[Path, dict[str, in
     source = work / f"{name}-{mode}" / "source"
     if not source.exists():
         source.mkdir(parents=True)
-        order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files)) if mode != "ordered" else None
         for k, f in enumerate(files):
-            if order is None:
+            if mode == "ordered":
                 (source / f.name).symlink_to(f)
-            else:
-                data = f.read_bytes()
-                (source / f"photo-{order[k]:03d}{f.suffix}").write_bytes(strip_exif(data) if mode == "unordered" else data)
+                continue
+            data = f.read_bytes()
+            if mode == "unordered":
+                data = strip_exif(data)
+            elif mode == "two-cameras" and k < len(files) // 2:
+                data = other_camera(data, hours=2)  # its clock ahead: its photos come last in time order too
+            (source / source_name(mode, k, len(files), f.suffix)).write_bytes(data)
     if mode != "ordered":
-        order = np.random.default_rng(SHUFFLE_SEED).permutation(len(files))
-        index = {f"photo-{order[k]:03d}{f.suffix}": k for k, f in enumerate(files)}
+        index = {source_name(mode, k, len(files), f.suffix): k for k, f in enumerate(files)}
     else:
         index = {f.name: k for k, f in enumerate(files)}
     images = work / f"{name}-{mode}" / "images"
@@ -190,8 +224,8 @@ def main() -> None:
     global REGISTRATION, REFINE
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sets", nargs="+", default=list(SETS), choices=list(SETS))
-    parser.add_argument("--modes", nargs="+", default=["ordered", "unordered", "renamed"],
-                        choices=["ordered", "unordered", "renamed"])
+    parser.add_argument("--modes", nargs="+", default=["ordered", "unordered", "renamed", "two-cameras"],
+                        choices=["ordered", "unordered", "renamed", "two-cameras"])
     parser.add_argument("--mappers", nargs="+", default=["incremental", "global"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/semval-real-folds"))

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from semval.registration.order import capture_times, decide_order, exif_evidence
+from semval.registration.order import capture_exif, capture_times, decide_order, exif_evidence
 from semval.registration.verdict import RegistrationOptions, order_options
 
 OPTS = order_options(RegistrationOptions.from_config())
@@ -80,6 +80,30 @@ def test_exif_times_order_renamed_photos_and_photos_of_unsynchronised_cameras_ar
     assert mixed.order == "none" and not mixed.evidence["time_ordered"]
 
 
+def test_photos_of_two_cameras_are_a_collection_whatever_their_names_and_times():
+    """Two people's folders merged: each camera's photos are in order, by name and by time,
+    but one camera's follow the other's, so the junction between them joins the end of one
+    pass to the start of the other. Neither names nor times are taken; video and sequential
+    matching still are, and the scene's order key still forces one."""
+    rng = np.random.default_rng(2)
+    first, second = [f"B_{k:03d}.jpg" for k in range(12)], [f"A_{k:03d}.jpg" for k in range(12)]
+    capture = first + second  # taken in this order; sorted names put the second camera first
+    graph = _orbit_pairs(capture, rng)
+    names = sorted(capture)
+    times = {n: 9000.0 + 2 * k for k, n in enumerate(second)} | {n: 100.0 + 2 * k for k, n in enumerate(first)}
+    one = dict.fromkeys(capture, "Panasonic DMC-LX5")
+    two = dict.fromkeys(first, "Panasonic DMC-LX5") | dict.fromkeys(second, "Apple iPhone 12")
+    assert decide_order("images", "exhaustive", "auto", names, graph, {}, OPTS, one).order == "names"
+    assert decide_order("images", "exhaustive", "auto", names, graph, times, OPTS, one).order == "exif"
+    for clocks in ({}, times):
+        mixed = decide_order("images", "exhaustive", "auto", names, graph, clocks, OPTS, two)
+        assert mixed.order == "none" and mixed.evidence["exif_cameras"] == 2
+    assert decide_order("images", "sequential", "auto", names, graph, times, OPTS, two).order == "sequential"
+    assert decide_order("images", "exhaustive", "names", names, graph, times, OPTS, two).order == "names"
+    unknown = dict.fromkeys(first, "Panasonic DMC-LX5") | dict.fromkeys(second)  # no camera recorded
+    assert decide_order("images", "exhaustive", "auto", names, graph, {}, OPTS, unknown).order == "names"
+
+
 def test_a_video_or_sequential_matching_is_ordered_only_when_its_frames_are_linked():
     names = [f"frame_{k:04d}.jpg" for k in range(12)]
     chain = pd.DataFrame([(names[k], names[k + 1], 200) for k in range(11)],
@@ -116,6 +140,22 @@ def test_capture_times_read_the_exif_time_and_none_without_it(tmp_path):
     assert later == pytest.approx(times["a.jpg"]) and times["a.jpg"] % 1 == pytest.approx(0.25)
 
 
+def test_capture_exif_reads_the_camera_and_none_without_it(tmp_path):
+    from PIL import Image
+
+    for name, make, model, serial in (("a.jpg", "Panasonic", "DMC-LX5", None), ("b.jpg", "Panasonic", "DMC-LX5", "F11"),
+                                      ("c.jpg", None, None, None)):
+        exif = Image.Exif()
+        if make:
+            exif[0x010F], exif[0x0110] = make, model
+        if serial:
+            exif.get_ifd(0x8769)[0xA431] = serial
+        Image.new("RGB", (8, 8)).save(tmp_path / name, exif=exif)
+    (tmp_path / "d.jpg").write_bytes(b"not an image")
+    _, cameras = capture_exif(tmp_path, ["a.jpg", "b.jpg", "c.jpg", "d.jpg"])
+    assert cameras == {"a.jpg": "Panasonic DMC-LX5", "b.jpg": "Panasonic DMC-LX5 F11", "c.jpg": None, "d.jpg": None}
+
+
 def test_the_report_says_which_evidence_gave_the_order():
     from semval.report.html import capture_order_sentence
 
@@ -124,4 +164,5 @@ def test_the_report_says_which_evidence_gave_the_order():
     assert "in time order rather than name order: 0.93" in capture_order_sentence(by_time)
     assert "never decrease in name order" in capture_order_sentence({"order": "exif", "evidence": {}})
     assert "set by the scene's order key" in capture_order_sentence({"order": "exif", "forced": True})
-    assert capture_order_sentence({"order": "none"}).startswith("Capture order: none found")
+    assert capture_order_sentence({"order": "none"}).startswith("Capture order: none found (no video")
+    assert "photos of 2 cameras" in capture_order_sentence({"order": "none", "evidence": {"exif_cameras": 2}})

@@ -20,8 +20,13 @@ order is decided once per scene, from the first of these that holds:
 * ``none``: a collection without capture order.
 
 Any of them also needs ``ordered_fraction`` of consecutive images in its sequence to be
-strong pairs: a sequence without links cannot carry the verdict. A scene's ``order:`` key
-forces the answer (``exif`` forced: the time order where every image has a time).
+strong pairs: a sequence without links cannot carry the verdict. Photos of more than one
+camera (EXIF Make, Model and BodySerialNumber) take neither the ``exif`` nor the ``names``
+order: merged folders list one camera's photos after another's, in name or in time (clocks
+differ), and the last photo of one and the first of the other are no capture neighbours;
+where they look alike the verdict would take their junction for a fold. Such a set is a
+collection. A scene's ``order:`` key forces the answer (``exif`` forced: the time order
+where every image has a time).
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from semval.sfm.database import verified_pair_counts
 
 ORDER_EVIDENCE = ("video", "sequential", "exif", "names", "none")
 _DATETIME_ORIGINAL, _DATETIME_DIGITIZED, _SUBSEC_ORIGINAL, _EXIF_IFD = 0x9003, 0x9004, 0x9291, 0x8769
+_MAKE, _MODEL, _BODY_SERIAL = 0x010F, 0x0110, 0xA431
 
 
 @dataclass(frozen=True)
@@ -83,22 +89,32 @@ class CaptureOrder:
         return cls(**json.loads(Path(path).read_text()))
 
 
-def capture_times(image_dir: Path, names: list[str]) -> dict[str, float | None]:
-    """Each image's EXIF capture time in seconds (None: no time): DateTimeOriginal (else
-    DateTimeDigitized) with SubSecTimeOriginal. Only the EXIF block is read, not the pixels."""
+def capture_exif(image_dir: Path, names: list[str]) -> tuple[dict[str, float | None], dict[str, str | None]]:
+    """Each image's EXIF capture time in seconds, DateTimeOriginal (else DateTimeDigitized)
+    with SubSecTimeOriginal, and its camera, Make, Model and BodySerialNumber (None: not
+    recorded). Only the EXIF block is read, not the pixels."""
     from PIL import Image
 
-    times = {}
+    times, cameras = {}, {}
     for name in names:
         try:
             with Image.open(Path(image_dir) / name) as image:
-                exif = image.getexif().get_ifd(_EXIF_IFD)
+                main = image.getexif()
+                exif = main.get_ifd(_EXIF_IFD)
         except (OSError, SyntaxError, ValueError):
-            times[name] = None
+            times[name] = cameras[name] = None
             continue
         stamp = exif.get(_DATETIME_ORIGINAL) or exif.get(_DATETIME_DIGITIZED)
         times[name] = _seconds(stamp, exif.get(_SUBSEC_ORIGINAL))
-    return times
+        identity = [str(value).strip().rstrip("\x00") for value in
+                    (main.get(_MAKE), main.get(_MODEL), exif.get(_BODY_SERIAL)) if value]
+        cameras[name] = " ".join(identity) or None
+    return times, cameras
+
+
+def capture_times(image_dir: Path, names: list[str]) -> dict[str, float | None]:
+    """Each image's EXIF capture time in seconds (None: no time): :func:`capture_exif`."""
+    return capture_exif(image_dir, names)[0]
 
 
 def _seconds(stamp, subsec) -> float | None:
@@ -180,22 +196,27 @@ def names_evidence(strong: pd.DataFrame, count: int, opts: OrderOptions) -> dict
 
 
 def decide_order(source: str, matching: str, forced: str, names: list[str], pairs: pd.DataFrame,
-                 times: dict[str, float | None], opts: OrderOptions) -> CaptureOrder:
+                 times: dict[str, float | None], opts: OrderOptions,
+                 cameras: dict[str, str | None] | None = None) -> CaptureOrder:
     """The scene's capture order (module docstring): ``source`` video | images | synthetic,
-    ``matching`` exhaustive | sequential, ``forced`` the scene's ``order:`` (auto: decide)."""
+    ``matching`` exhaustive | sequential, ``forced`` the scene's ``order:`` (auto: decide),
+    ``times`` and ``cameras`` each image's EXIF capture time and camera (:func:`capture_exif`)."""
     names = sorted(names)
     by_time = time_order(times, names)
     strong = strong_pairs(pairs, names, opts.min_inliers)
     evidence = {"images": len(names), "consecutive_strong_share": round(consecutive_share(strong, len(names)), 4),
-                **exif_evidence(times, names)}
+                **exif_evidence(times, names),
+                "exif_cameras": len({cameras.get(n) for n in names} - {None}) if cameras else 0}
     if forced != "auto":
         sequence = by_time if forced == "exif" and by_time else names
         return CaptureOrder(forced, True, [] if forced == "none" else sequence, evidence)
     evidence.update(names_evidence(strong, len(names), opts))
     evidence.update(_time_evidence(pairs, by_time, names, opts))
+    one_camera = evidence["exif_cameras"] <= 1
     claims = [("video", source == "video", names), ("sequential", matching == "sequential", names),
-              ("exif", evidence["exif_monotonic"], names), ("exif", evidence.get("time_ordered", False), by_time),
-              ("names", evidence["names_ordered"], names)]
+              ("exif", one_camera and evidence["exif_monotonic"], names),
+              ("exif", one_camera and evidence.get("time_ordered", False), by_time),
+              ("names", one_camera and evidence["names_ordered"], names)]
     order, sequence = next(((name, seq) for name, holds, seq in claims if holds), ("none", []))
     share = evidence["time_consecutive_strong_share"] if sequence is by_time else evidence["consecutive_strong_share"]
     if share < opts.ordered_fraction:
@@ -221,8 +242,8 @@ def capture_order_stage(files: CaptureOrderFiles, options: OrderOptions) -> Capt
     if forced not in ("auto", *ORDER_EVIDENCE):
         raise InputError(f"order '{forced}': use auto or one of {', '.join(ORDER_EVIDENCE)}")
     names, pairs = verified_pair_counts(files.database)
-    times = capture_times(files.images, names) if files.source == "images" else {}
-    decision = decide_order(files.source, files.matching, forced, names, pairs, times, options)
+    times, cameras = capture_exif(files.images, names) if files.source == "images" else ({}, {})
+    decision = decide_order(files.source, files.matching, forced, names, pairs, times, options, cameras)
     write_text(Path(files.output), decision.to_json())
     logger.info("%s: capture order %s%s (%s)", files.scene, decision.order, " (forced by the scene's order key)"
                 if decision.forced else "", ", ".join(f"{k} {v}" for k, v in decision.evidence.items()))

@@ -380,8 +380,11 @@ def capture_order_sentence(record: dict) -> str:
     if record.get("forced"):
         return f"Capture order: {order}, set by the scene's order key."
     if order == "none":
-        return ("Capture order: none found (no video, no sequential matching, no EXIF times that order the photos, and "
-                "consecutive names are not markedly the strongest neighbours): a photo collection. Its groups "
+        cameras = evidence.get("exif_cameras", 0)
+        why = (f"photos of {cameras} cameras, which no name or time order joins into one capture" if cameras > 1 else
+               "no video, no sequential matching, no EXIF times that order the photos, and consecutive names are not "
+               "markedly the strongest neighbours")
+        return (f"Capture order: none found ({why}): a photo collection. Its groups "
                 "come from a spanning forest of the strongest pairs that never joins images whose views "
                 "conflict (registration.order_free, on by default; off: one group). Where copied facades are all the photos "
                 "see, a fold can be better supported by the matches than the truth, and go unseen.")

@@ -711,8 +711,9 @@ $defs:
           sequential matching, EXIF capture times that never decrease in name order or that,
           sorted, make consecutive photos markedly the strongest neighbours (renamed or merged
           photos of one camera), or consecutive names that are markedly the strongest
-          neighbours; else none), a value forces it (exif: the time order; none: a photo
-          collection taken in no order)
+          neighbours; else none; photos of more than one camera by their EXIF are a
+          collection, since merged folders join one camera's pass to another's), a value
+          forces it (exif: the time order; none: a photo collection taken in no order)
         type: string
         enum: [auto, video, sequential, exif, names, none]
         default: auto
