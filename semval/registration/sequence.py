@@ -216,8 +216,6 @@ def _window_support(T, ev: Evidence, window, seg_of, s, opts) -> float:
     ``epipolar_px`` of that frame's keypoint. A transfer test, not an epipolar one: a turn about
     the vertical moves points along the horizontal epipolar lines of a sideways step, unseen by
     the epipolar test, but not onto their keypoints."""
-    scale = np.cbrt(np.linalg.det(T[:3, :3]))
-    rotation = T[:3, :3] / scale
     poses, matches, keypoints, names = ev.poses, ev.matches, ev.keypoints, ev.names
     hits = total = 0
     for i, j in ((min(i, j), max(i, j)) for i, j in window):
@@ -225,20 +223,15 @@ def _window_support(T, ev: Evidence, window, seg_of, s, opts) -> float:
         a, b = poses[names[ref]], poses[names[grp]]
         m = matches[(i, j)]
         m_ref, m_grp = (m[:, 0], m[:, 1]) if ref == i else (m[:, 1], m[:, 0])
-        R_b = b.R @ rotation.T
-        t_b = -R_b @ (scale * rotation @ b.centre + T[:3, 3])
-        for ids, kp, R, t, camera, moved in ((a.point3D_ids[m_ref], keypoints[grp][m_grp], R_b, t_b, b.camera, False),
-                                             (b.point3D_ids[m_grp], keypoints[ref][m_ref], a.R, a.t, a.camera, True)):
+        for ids, kp, target, moved in ((a.point3D_ids[m_ref], keypoints[grp][m_grp], b.moved(T), False),
+                                       (b.point3D_ids[m_grp], keypoints[ref][m_ref], a, True)):
             seen = ids >= 0
             if not seen.any():
                 continue
             xyz = positions(ev.points, ids[seen])
             if moved:
                 xyz = apply_similarity(T, xyz)
-            cam = xyz @ R.T + t
-            front = cam[:, 2] > 1e-9
-            error = np.full(len(cam), np.inf)
-            error[front] = np.linalg.norm(np.asarray(camera.img_from_cam(cam[front])) - kp[seen][front], axis=1)
+            error = np.linalg.norm(target.project(xyz) - kp[seen], axis=1)  # inf behind the camera
             hits += int((error < opts.epipolar_px).sum())
             total += len(error)
     return hits / total if total else 0.0
