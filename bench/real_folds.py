@@ -45,7 +45,7 @@ from semval.registration.files import CaptureOrderFiles, RepairFiles
 from semval.registration.order import CaptureOrder, capture_order_stage
 from semval.registration.refine import RepairOptions
 from semval.registration.repair import RunEvidence, repair_stage, repair_verdict
-from semval.registration.verdict import RegistrationOptions, add_repair_moves, judge, order_options, write_verdict
+from semval.registration.verdict import RegistrationOptions, Verdict, add_repair_moves, judge, order_options, write_verdict
 from semval.runs import repaired_run, run_id
 from semval.sfm.features import FeatureOptions, build_database
 from semval.sfm.ingest import ingest_folder
@@ -194,7 +194,8 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
     fixed = load_model(repaired / "sparse")
     moves = add_repair_moves(verdict.images, rec, fixed, verdict.images, THRESHOLD)
     moved = moves[moves["moved_by_repair"]]["image_name"].map(index).sort_values().tolist()
-    without_order = order_free_evidence(db, rec, fixed) if verdict.ordered and outcome.repair_decision == "kept" else None
+    without_order = (order_free_evidence(db, free, fixed) if verdict.ordered and outcome.repair_decision == "kept"
+                     else None)
     gt = load_ground_truth(SHARED / SETS[name][2]) if SETS[name][2] and mode == "ordered" else None
     within = {k: camera_errors(model, gt, THRESHOLD)[1]["fraction_within"] if gt is not None and model is not None
               else None for k, model in (("raw", rec), ("repaired", fixed))}
@@ -210,14 +211,17 @@ def mapped_run(name: str, mode: str, mapper: str, seed: int, work: Path, fresh: 
             "repaired_without_order": without_order}
 
 
-def order_free_evidence(db: Path, rec: pycolmap.Reconstruction, fixed: pycolmap.Reconstruction) -> dict:
-    """The raw model and the repair made with capture order, both judged on the scene's
-    database as if it had none: the evidence a verdict without capture order has (trusted
-    images, contradicted inliers, conflicting views), and whether by the repair's measure
-    (:func:`repair_verdict`) that evidence prefers the repair."""
-    raw, repaired = (RunEvidence.of(db, model, REGISTRATION, CaptureOrder("none")) for model in (rec, fixed))
+def order_free_evidence(db: Path, free: Verdict, fixed: pycolmap.Reconstruction) -> dict:
+    """The raw model (``free``: its verdict without capture order) and the repair made with
+    capture order, both judged on the scene's database as if it had none: the evidence a
+    verdict without capture order has (trusted images, contradicted inliers, conflicting
+    views), and whether by the repair's measure (:func:`repair_verdict`) that evidence prefers
+    the repair."""
+    raw = RunEvidence.of_verdict(free)
+    repaired = RunEvidence.of(db, fixed, REGISTRATION, CaptureOrder("none"))
+    why = repair_verdict(raw, repaired)
     return {"raw": asdict(raw) | {"trusted": raw.trusted}, "repaired": asdict(repaired) | {"trusted": repaired.trusted},
-            "kept": not repair_verdict(raw, repaired), "why": repair_verdict(raw, repaired)}
+            "kept": not why, "why": why}
 
 
 def main() -> None:

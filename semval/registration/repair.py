@@ -192,7 +192,10 @@ class RunEvidence:
     @classmethod
     def of(cls, database: Path, rec: pycolmap.Reconstruction | None, opts: RegistrationOptions,
            order: CaptureOrder) -> RunEvidence:
-        verdict = judge(database, rec, opts, order=order)
+        return cls.of_verdict(judge(database, rec, opts, order=order))
+
+    @classmethod
+    def of_verdict(cls, verdict: Verdict) -> RunEvidence:
         registered = verdict.images["registered"]
         pairs = verdict.pairs
         return cls(int(registered.sum()), int((registered & verdict.images["misregistered"]).sum()),
