@@ -242,7 +242,7 @@ def repair_stage(files: RepairFiles, options: RegistrationOptions, mapping: Mapp
         result = replace(base, repair=f"nothing to repair ({why}): raw model copied", repair_decision="copied",
                          repair_path="none")
     else:
-        result, removed = _passes(files, rec, verdict, poses, removed, base, options, mapping, repair)
+        result, removed = _passes(files, rec, verdict, poses, removed, base, order, options, mapping, repair)
     write_table(removed.assign(repair_path=result.repair_path), files.table)
     if result.repair_decision != "kept":
         copy_database(files.database, files.output_database)
@@ -311,7 +311,7 @@ class _Attempts:
 
 
 def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], removed: pd.DataFrame,
-            base: RunResult, options: RegistrationOptions, mapping: MappingOptions,
+            base: RunResult, order: CaptureOrder, options: RegistrationOptions, mapping: MappingOptions,
             repair: RepairOptions) -> tuple[RunResult, pd.DataFrame]:
     """The repair made again from its own kept model while that model's verdict still suspects
     images, up to ``repair.passes`` passes, each judged on the scene's database and kept only
@@ -327,7 +327,6 @@ def _passes(files: RepairFiles, rec, verdict: Verdict, poses: dict[str, Pose], r
     steps = [result.repair]
     while passes and passes < repair.passes and suspected:
         model = load_model(files.output)
-        order = CaptureOrder.read(files.capture_order)
         again = judge(files.database, model, options, order=order)
         moved = corrected_poses(model, again, repair.max_correction_scale)
         blamed = blamed_pairs(files.database, moved, again, order, options)
